@@ -1,0 +1,308 @@
+//! Quality table of the reconstruction on the paper's eleven seed scenarios, scanned by the
+//! simulator: IoU against the true footprint, orientation and length errors and class, for
+//! the best method, the paper's Wiener filter and scikit-image's Wiener tuned on the truth.
+//!
+//! Run: `cargo run --release -p demine-recon --example quality [-- --seed N] [--png DIR]`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use demine_recon::deconv::{coil_kernel, kernel_margin};
+use demine_recon::metrics::{bbox, iou, orientation_error_deg, tolerant_iou, Raster};
+use demine_recon::shape::{outline_geojson, segment};
+use demine_recon::{render_png, Grid, Method, ReconConfig, Reconstruction, Reconstructor, Sample, ShapeClass};
+use serde_json::Value;
+
+const SCENARIOS: [&str; 11] = [
+    "seed-I-0",
+    "seed-I-45",
+    "seed-I-90",
+    "seed-L-0",
+    "seed-L-45",
+    "seed-L-90",
+    "seed-C-0",
+    "seed-C-90",
+    "seed-E-0",
+    "seed-E-90",
+    "seed-copper-loop",
+];
+/// Raster of the scores (m): fine enough for the 5 mm copper wire.
+const SCORE_CELL_M: f64 = 0.0025;
+/// Boundary tolerance of the tolerant IoU (m).
+const TOLERANCE_M: f64 = 0.02;
+
+#[derive(Debug, Clone, Default)]
+struct Score {
+    iou: f64,
+    tolerant: f64,
+    dilated: f64,
+    orientation_err_deg: f64,
+    length_err_m: f64,
+    width_m: f64,
+    ends: usize,
+    class: String,
+    ms: f64,
+}
+
+fn score(shape: &Value, truth: &Value, window: [[f64; 2]; 2]) -> (f64, f64, f64, f64, f64) {
+    let (x0, y0, x1, y1) = bbox(&[shape, truth]).unwrap_or((window[0][0], window[0][1], window[1][0], window[1][1]));
+    let pad = 0.05;
+    let mut est = Raster::empty(x0 - pad, y0 - pad, x1 + pad, y1 + pad, SCORE_CELL_M);
+    let mut tru = est.clone();
+    est.fill_geojson(shape);
+    tru.fill_geojson(truth);
+    let (ea, ta) = (est.axes(), tru.axes());
+    let orientation = orientation_error_deg(ea.orientation_deg, ta.orientation_deg);
+    let length = if est.count() == 0 { ta.length } else { (ea.length - ta.length).abs() };
+    let dilated = iou(&est, &tru.dilated(TOLERANCE_M));
+    (iou(&est, &tru), tolerant_iou(&est, &tru, TOLERANCE_M), dilated, orientation, length)
+}
+
+fn scored(r: &Reconstruction, truth: &Value, window: [[f64; 2]; 2], ms: f64) -> Score {
+    let (iou, tolerant, dilated, orientation_err_deg, length_err_m) = score(&r.shape, truth, window);
+    Score {
+        iou,
+        tolerant,
+        dilated,
+        orientation_err_deg,
+        length_err_m,
+        width_m: r.features.width_m,
+        ends: r.features.skeleton_ends,
+        class: r.class.to_string(),
+        ms,
+    }
+}
+
+struct Case {
+    name: &'static str,
+    truth: Value,
+    window: [[f64; 2]; 2],
+    best: Score,
+    paper: Score,
+    paper_recon: Reconstruction,
+    skimage: Option<Score>,
+    skimage_ms: Option<f64>,
+}
+
+fn write_npy(path: &Path, ny: usize, nx: usize, data: &[f64]) -> std::io::Result<()> {
+    let mut header = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': ({ny}, {nx}), }}");
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut out = b"\x93NUMPY\x01\x00".to_vec();
+    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    for v in data {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    std::fs::write(path, out)
+}
+
+fn read_npy(path: &Path) -> Option<Vec<f64>> {
+    let bytes = std::fs::read(path).ok()?;
+    let len = u16::from_le_bytes([*bytes.get(8)?, *bytes.get(9)?]) as usize;
+    let body = bytes.get(10 + len..)?;
+    Some(
+        body.chunks_exact(8)
+            .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
+            .collect(),
+    )
+}
+
+fn export(dir: &Path, grid: &Grid, z_m: f64, truth: &Value) -> std::io::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    write_npy(&dir.join("grid.npy"), grid.ny, grid.nx, &grid.values)?;
+    let support: Vec<f64> = grid.support.iter().map(|s| f64::from(u8::from(*s))).collect();
+    write_npy(&dir.join("support.npy"), grid.ny, grid.nx, &support)?;
+    let m = kernel_margin(grid.cell_m, z_m) as isize;
+    let n = (2 * m + 1) as usize;
+    let mut k: Vec<f64> = (-m..=m)
+        .flat_map(|j| (-m..=m).map(move |i| (i, j)))
+        .map(|(i, j)| coil_kernel(i as f64 * grid.cell_m, j as f64 * grid.cell_m, z_m))
+        .collect();
+    let sum: f64 = k.iter().sum();
+    k.iter_mut().for_each(|v| *v /= sum);
+    write_npy(&dir.join("kernel.npy"), n, n, &k)?;
+    let mut cells = Raster::empty(
+        grid.x0_m - 0.5 * grid.cell_m,
+        grid.y0_m - 0.5 * grid.cell_m,
+        grid.x0_m + (grid.nx as f64 - 0.5) * grid.cell_m,
+        grid.y0_m + (grid.ny as f64 - 0.5) * grid.cell_m,
+        grid.cell_m,
+    );
+    cells.fill_geojson(truth);
+    let t: Vec<f64> = cells.cells.iter().map(|c| f64::from(u8::from(*c))).collect();
+    write_npy(&dir.join("truth.npy"), grid.ny, grid.nx, &t)
+}
+
+fn run_skimage(root: &Path) -> bool {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/run_skimage.sh");
+    match std::process::Command::new("bash").arg(script).arg(root).status() {
+        Ok(s) if s.success() => true,
+        Ok(s) => {
+            eprintln!("skimage script failed: {s}");
+            false
+        }
+        Err(e) => {
+            eprintln!("skimage script did not start: {e}");
+            false
+        }
+    }
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().collect();
+    let arg = |flag: &str| args.iter().position(|a| a == flag).and_then(|i| args.get(i + 1)).cloned();
+    let seed: u64 = arg("--seed").map(|s| s.parse()).transpose()?.unwrap_or(1);
+    let png_dir = arg("--png").map(PathBuf::from);
+    let no_skimage = args.iter().any(|a| a == "--no-skimage");
+    let root = std::env::temp_dir().join(format!("demine-quality-{}", std::process::id()));
+    let mut best_r = Reconstructor::new(ReconConfig::with_method(Method::Best));
+    let mut paper_r = Reconstructor::new(ReconConfig::with_method(Method::PaperWiener));
+    let mut cases = Vec::new();
+    for name in SCENARIOS {
+        let scenario = demine_sim::load_scenario(name)?;
+        let scan = demine_sim::scripted_shape_scan(&scenario, seed)?;
+        let mut coils: Vec<Vec<Sample>> = vec![Vec::new(); 3];
+        for s in &scan.samples {
+            coils[usize::from(s.coil.min(2))].push(Sample { x: s.x, y: s.y, h: s.h, value: s.value });
+        }
+        let refs: Vec<&[Sample]> = coils.iter().map(Vec::as_slice).collect();
+        let t = Instant::now();
+        let best = best_r.reconstruct_coils(&refs)?;
+        let best_ms = t.elapsed().as_secs_f64() * 1e3;
+        let t = Instant::now();
+        let paper = paper_r.reconstruct_coils(&refs)?;
+        let paper_ms = t.elapsed().as_secs_f64() * 1e3;
+        if let Some(dir) = &png_dir {
+            std::fs::create_dir_all(dir)?;
+            std::fs::write(dir.join(format!("recon-{name}.png")), render_png(&best))?;
+            std::fs::write(dir.join(format!("recon-{name}-paper.png")), render_png(&paper))?;
+        }
+        if !no_skimage {
+            export(&root.join(name), &paper.raw_grid, paper.kernel_z_m, &scan.truth)?;
+        }
+        cases.push(Case {
+            name,
+            best: scored(&best, &scan.truth, scan.window, best_ms),
+            paper: scored(&paper, &scan.truth, scan.window, paper_ms),
+            truth: scan.truth,
+            window: scan.window,
+            paper_recon: paper,
+            skimage: None,
+            skimage_ms: None,
+        });
+    }
+    let skimage_ok = !no_skimage && run_skimage(&root);
+    if skimage_ok {
+        let shape_cfg = ReconConfig::default().wiener_shape;
+        for c in &mut cases {
+            let dir = root.join(c.name);
+            let (Some(values), Ok(text)) = (read_npy(&dir.join("estimate.npy")), std::fs::read_to_string(dir.join("result.json")))
+            else {
+                continue;
+            };
+            let result: Value = serde_json::from_str(&text)?;
+            let mut est = c.paper_recon.raw_grid.with_values(values);
+            est.support = c.paper_recon.raw_grid.support.clone();
+            let seg = segment(&est, &shape_cfg);
+            let gj = outline_geojson(&seg.mask, &est);
+            let (iou, tolerant, dilated, orientation_err_deg, length_err_m) = score(&gj, &c.truth, c.window);
+            let (class, _, _) = demine_recon::classify::classify(&seg.features);
+            let ms = result["wiener_s"].as_f64().unwrap_or(f64::NAN) * 1e3;
+            c.skimage_ms = Some(ms);
+            c.skimage = Some(Score {
+                iou,
+                tolerant,
+                dilated,
+                orientation_err_deg,
+                length_err_m,
+                width_m: seg.features.width_m,
+                ends: seg.features.skeleton_ends,
+                class: class.to_string(),
+                ms,
+            });
+        }
+    }
+    let _ = std::fs::remove_dir_all(&root);
+    print_table(&cases, skimage_ok);
+    Ok(())
+}
+
+fn row(name: &str, method: &str, s: &Score) {
+    println!(
+        "| {name:<16} | {method:<14} | {:>5.3} | {:>5.3} | {:>5.3} | {:>5.1} | {:>5.1} | {:>5.1} | {:>2} | {:<12} | {:>7.1} |",
+        s.iou,
+        s.tolerant,
+        s.dilated,
+        s.orientation_err_deg,
+        s.length_err_m * 100.0,
+        s.width_m * 100.0,
+        s.ends,
+        s.class,
+        s.ms
+    );
+}
+
+fn mean(v: impl Iterator<Item = f64>) -> f64 {
+    let v: Vec<f64> = v.collect();
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+fn print_table(cases: &[Case], skimage_ok: bool) {
+    println!("| scenario         | method         |  IoU  | IoU±2 | IoU+2 | orErr | lenEr | width | ends | class        |    ms   |");
+    println!("|------------------|----------------|-------|-------|-------|-------|-------|-------|----|--------------|---------|");
+    for c in cases {
+        row(c.name, "best", &c.best);
+        row("", "paper_wiener", &c.paper);
+        match &c.skimage {
+            Some(s) => row("", "skimage_tuned", s),
+            None => println!("| {:<16} | skimage: unavailable |", ""),
+        }
+    }
+    println!();
+    let strips = &cases[..10];
+    let summary = |label: &str, pick: &dyn Fn(&Case) -> Option<Score>| {
+        let all: Vec<Score> = cases.iter().filter_map(pick).collect();
+        let st: Vec<Score> = strips.iter().filter_map(pick).collect();
+        if all.len() < cases.len() {
+            println!("{label}: unavailable");
+            return;
+        }
+        let min_strip = st.iter().map(|s| s.iou).fold(f64::INFINITY, f64::min);
+        let elongated_err = st
+            .iter()
+            .zip(strips)
+            .filter(|(_, c)| c.name.starts_with("seed-I"))
+            .map(|(s, _)| s.orientation_err_deg)
+            .fold(0.0, f64::max);
+        println!(
+            "{label}: strips mean IoU {:.3} (min {:.3}); all-11 mean IoU {:.3}, tolerant IoU±2cm {:.3}, dilated IoU+2cm {:.3}; copper loop IoU±2cm {:.3} class {}; I orientation error max {:.1} deg; E ends {:?}",
+            mean(st.iter().map(|s| s.iou)),
+            min_strip,
+            mean(all.iter().map(|s| s.iou)),
+            mean(all.iter().map(|s| s.tolerant)),
+            mean(all.iter().map(|s| s.dilated)),
+            all[10].tolerant,
+            all[10].class,
+            elongated_err,
+            [all[8].ends, all[9].ends],
+        );
+    };
+    summary("best", &|c: &Case| Some(c.best.clone()));
+    summary("paper_wiener", &|c: &Case| Some(c.paper.clone()));
+    summary("skimage_tuned", &|c: &Case| c.skimage.clone());
+    if skimage_ok {
+        let ours = mean(cases.iter().map(|c| c.best.ms));
+        let theirs = mean(cases.iter().filter_map(|c| c.skimage_ms));
+        println!(
+            "time: best pipeline mean {ours:.2} ms per case (samples to features); skimage wiener call alone {theirs:.2} ms; ratio skimage/best {:.2}",
+            theirs / ours
+        );
+    } else {
+        println!("skimage: unavailable");
+    }
+    let loop_class = cases[10].best.class == ShapeClass::LoopOrWire.to_string();
+    println!("copper loop classified loop_or_wire: {loop_class}");
+}

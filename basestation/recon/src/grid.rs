@@ -1,0 +1,415 @@
+//! Regular grids and the gridding of scattered coil samples onto them: baseline and drift
+//! removal, inverse-distance interpolation limited to where samples exist, border taper.
+
+use serde::Serialize;
+
+use crate::sample::{bounds, Sample};
+use crate::ReconError;
+
+/// Largest grid the reconstruction builds (cells).
+pub const MAX_GRID_CELLS: usize = 1 << 20;
+
+/// A regular grid of values at cell centres; cell `(i, j)` sits at
+/// `(x0_m + i * cell_m, y0_m + j * cell_m)`. `support` marks cells backed by samples.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Grid {
+    pub nx: usize,
+    pub ny: usize,
+    pub x0_m: f64,
+    pub y0_m: f64,
+    pub cell_m: f64,
+    pub values: Vec<f64>,
+    pub support: Vec<bool>,
+}
+
+impl Grid {
+    /// A grid of zeros, all cells supported.
+    pub fn zeros(nx: usize, ny: usize, x0_m: f64, y0_m: f64, cell_m: f64) -> Self {
+        Self {
+            nx,
+            ny,
+            x0_m,
+            y0_m,
+            cell_m,
+            values: vec![0.0; nx * ny],
+            support: vec![true; nx * ny],
+        }
+    }
+
+    pub fn index(&self, i: usize, j: usize) -> usize {
+        j * self.nx + i
+    }
+
+    pub fn x_m(&self, i: usize) -> f64 {
+        self.x0_m + i as f64 * self.cell_m
+    }
+
+    pub fn y_m(&self, j: usize) -> f64 {
+        self.y0_m + j as f64 * self.cell_m
+    }
+
+    /// Same geometry, other values.
+    pub fn with_values(&self, values: Vec<f64>) -> Self {
+        Self {
+            values,
+            ..self.clone()
+        }
+    }
+
+    /// Largest value over supported cells (0 if none).
+    pub fn max_supported(&self) -> f64 {
+        self.values
+            .iter()
+            .zip(&self.support)
+            .filter(|(_, s)| **s)
+            .map(|(v, _)| *v)
+            .fold(0.0, f64::max)
+    }
+}
+
+/// How samples become a grid.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct GriddingConfig {
+    /// Cell size (m).
+    pub cell_m: f64,
+    /// Samples farther than this from a cell do not inform it (m).
+    pub support_radius_m: f64,
+    /// Samples within this share of the window span from its edge form the baseline set.
+    pub border_fraction: f64,
+    /// Fit and remove a linear drift of the baseline over sample order (time).
+    pub detrend: bool,
+    /// Width of the cosine taper at the grid border (cells).
+    pub taper_cells: usize,
+    /// Detector response lag in samples (VMP3: about 0.08 s at 30 Hz); each sample is
+    /// moved back along its coil's track by this many sample steps. 0 disables.
+    pub lag_samples: f64,
+}
+
+impl Default for GriddingConfig {
+    fn default() -> Self {
+        Self {
+            cell_m: 0.01,
+            support_radius_m: 0.03,
+            border_fraction: 0.1,
+            detrend: true,
+            taper_cells: 4,
+            lag_samples: 2.4,
+        }
+    }
+}
+
+/// A gridded scan with what was removed from it and what was learnt about it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Gridded {
+    /// Values with baseline and drift removed, tapered at the border, zero outside support.
+    pub grid: Grid,
+    /// Baseline removed (counts, at the first sample).
+    pub baseline: f64,
+    /// Drift removed per sample (counts per sample in input order).
+    pub drift_per_sample: f64,
+    /// Median coil height above ground (m).
+    pub median_h_m: f64,
+    /// Robust noise level of the baseline samples (counts).
+    pub noise_sigma: f64,
+}
+
+/// Grids scattered samples of one coil (validated beforehand with [`crate::validate_samples`]).
+pub fn grid_samples(samples: &[Sample], cfg: &GriddingConfig) -> Result<Gridded, ReconError> {
+    grid_coils(&[samples], cfg)
+}
+
+/// Grids samples of several coils, each in time order: baseline, drift and response lag
+/// are removed per coil (their baselines differ), then all samples are interpolated together.
+pub fn grid_coils(coils: &[&[Sample]], cfg: &GriddingConfig) -> Result<Gridded, ReconError> {
+    if !(cfg.cell_m.is_finite() && cfg.cell_m > 0.0) {
+        return Err(ReconError::BadConfig(format!(
+            "cell size {} m is not positive",
+            cfg.cell_m
+        )));
+    }
+    if !(cfg.support_radius_m.is_finite() && cfg.support_radius_m > 0.0) {
+        return Err(ReconError::BadConfig(format!(
+            "support radius {} m is not positive",
+            cfg.support_radius_m
+        )));
+    }
+    let all: Vec<Sample> = coils.iter().flat_map(|c| c.iter().copied()).collect();
+    if all.is_empty() {
+        return Err(ReconError::Empty);
+    }
+    let window = bounds(&all);
+    let (x0, x1, y0, y1) = window;
+    let cell = cfg.cell_m;
+    let nx = ((x1 - x0) / cell).round() as usize + 1;
+    let ny = ((y1 - y0) / cell).round() as usize + 1;
+    if nx.saturating_mul(ny) > MAX_GRID_CELLS {
+        return Err(ReconError::GridTooLarge {
+            nx,
+            ny,
+            max_cells: MAX_GRID_CELLS,
+        });
+    }
+    let mut placed = Vec::with_capacity(all.len());
+    let mut cleaned = Vec::with_capacity(all.len());
+    let (mut baseline, mut drift, mut sigmas) = (0.0, 0.0, Vec::new());
+    for (c, coil) in coils.iter().enumerate() {
+        if coil.is_empty() {
+            continue;
+        }
+        let (b, d, sigma) = baseline_and_drift(coil, window, cfg.border_fraction, cfg.detrend);
+        if c == 0 {
+            (baseline, drift) = (b, d);
+        }
+        sigmas.push(sigma);
+        for (k, s) in coil.iter().enumerate() {
+            let mut p = *s;
+            if k > 0 && cfg.lag_samples > 0.0 {
+                let prev = coil[k - 1];
+                let (dx, dy) = (s.x - prev.x, s.y - prev.y);
+                // A jump (new sweep, gap in the record) is not motion to undo.
+                if dx * dx + dy * dy < (2.0 * cfg.support_radius_m).powi(2) {
+                    p.x -= cfg.lag_samples * dx;
+                    p.y -= cfg.lag_samples * dy;
+                }
+            }
+            placed.push(p);
+            cleaned.push(s.value - b - d * k as f64);
+        }
+    }
+    let mut grid = Grid::zeros(nx, ny, x0, y0, cell);
+    interpolate(&placed, &cleaned, cfg.support_radius_m, &mut grid);
+    taper(&mut grid, cfg.taper_cells);
+    let mut heights: Vec<f64> = all.iter().map(|s| s.h).collect();
+    let median_h_m = median(&mut heights);
+    Ok(Gridded {
+        grid,
+        baseline,
+        drift_per_sample: drift,
+        median_h_m,
+        noise_sigma: median(&mut sigmas),
+    })
+}
+
+/// Robust baseline from the samples near the window border: a least-squares line over
+/// sample order through the border samples (when `detrend`), then their median residual.
+/// Returns (baseline at sample 0, drift per sample, robust sigma of the border residuals).
+fn baseline_and_drift(
+    samples: &[Sample],
+    window: (f64, f64, f64, f64),
+    border_fraction: f64,
+    detrend: bool,
+) -> (f64, f64, f64) {
+    let (x0, x1, y0, y1) = window;
+    let bx = (x1 - x0) * border_fraction;
+    let by = (y1 - y0) * border_fraction;
+    let mut border: Vec<(f64, f64)> = samples
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.x < x0 + bx || s.x > x1 - bx || s.y < y0 + by || s.y > y1 - by)
+        .map(|(k, s)| (k as f64, s.value))
+        .collect();
+    if border.len() < 8 {
+        border = samples
+            .iter()
+            .enumerate()
+            .map(|(k, s)| (k as f64, s.value))
+            .collect();
+    }
+    // Metal near the border lifts some values: keep the lower 80 % for the fit.
+    let mut vals: Vec<f64> = border.iter().map(|b| b.1).collect();
+    let cut = percentile(&mut vals, 0.8);
+    let low: Vec<(f64, f64)> = border.iter().copied().filter(|b| b.1 <= cut).collect();
+    let drift = if detrend { slope(&low) } else { 0.0 };
+    let mut resid: Vec<f64> = low.iter().map(|(t, v)| v - drift * t).collect();
+    let base = median(&mut resid);
+    let mut dev: Vec<f64> = resid.iter().map(|r| (r - base).abs()).collect();
+    let sigma = 1.4826 * median(&mut dev);
+    (base, drift, sigma)
+}
+
+fn slope(points: &[(f64, f64)]) -> f64 {
+    let n = points.len() as f64;
+    if n < 2.0 {
+        return 0.0;
+    }
+    let mt = points.iter().map(|p| p.0).sum::<f64>() / n;
+    let mv = points.iter().map(|p| p.1).sum::<f64>() / n;
+    let (num, den) = points.iter().fold((0.0, 0.0), |(a, b), (t, v)| {
+        (a + (t - mt) * (v - mv), b + (t - mt) * (t - mt))
+    });
+    if den > 0.0 { num / den } else { 0.0 }
+}
+
+/// Median of `v` (reorders it); 0 for an empty slice.
+pub fn median(v: &mut [f64]) -> f64 {
+    percentile(v, 0.5)
+}
+
+/// The `q`-quantile (0..=1) of `v` by selection (reorders it); 0 for an empty slice.
+pub fn percentile(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let k = ((v.len() - 1) as f64 * q.clamp(0.0, 1.0)).round() as usize;
+    let (_, m, _) = v.select_nth_unstable_by(k, f64::total_cmp);
+    *m
+}
+
+/// Modified Shepard interpolation: weight ((R - d) / (R d))^2 within radius R, samples
+/// found through a bin hash of cell size R. Cells with no sample within R are unsupported (0).
+fn interpolate(samples: &[Sample], values: &[f64], radius: f64, grid: &mut Grid) {
+    let bx = ((grid.nx as f64 * grid.cell_m) / radius).ceil() as usize + 1;
+    let by = ((grid.ny as f64 * grid.cell_m) / radius).ceil() as usize + 1;
+    let bin_of = |x: f64, y: f64| {
+        let i = (((x - grid.x0_m) / radius).floor().max(0.0) as usize).min(bx - 1);
+        let j = (((y - grid.y0_m) / radius).floor().max(0.0) as usize).min(by - 1);
+        (i, j)
+    };
+    // Counting sort of samples into bins.
+    let mut start = vec![0usize; bx * by + 1];
+    for s in samples {
+        let (i, j) = bin_of(s.x, s.y);
+        start[j * bx + i + 1] += 1;
+    }
+    for k in 1..start.len() {
+        start[k] += start[k - 1];
+    }
+    let mut fill = start.clone();
+    let mut order = vec![0usize; samples.len()];
+    for (k, s) in samples.iter().enumerate() {
+        let (i, j) = bin_of(s.x, s.y);
+        order[fill[j * bx + i]] = k;
+        fill[j * bx + i] += 1;
+    }
+    let r2 = radius * radius;
+    let eps = (0.1 * grid.cell_m).powi(2);
+    for j in 0..grid.ny {
+        let y = grid.y_m(j);
+        for i in 0..grid.nx {
+            let x = grid.x_m(i);
+            let (ci, cj) = bin_of(x, y);
+            let (mut wsum, mut vsum) = (0.0, 0.0);
+            for bj in cj.saturating_sub(1)..=(cj + 1).min(by - 1) {
+                for bi in ci.saturating_sub(1)..=(ci + 1).min(bx - 1) {
+                    let b = bj * bx + bi;
+                    for &k in &order[start[b]..start[b + 1]] {
+                        let s = &samples[k];
+                        let d2 = (s.x - x).powi(2) + (s.y - y).powi(2);
+                        if d2 < r2 {
+                            let d = d2.sqrt();
+                            let w = ((radius - d) / radius).powi(2) / (d2 + eps);
+                            wsum += w;
+                            vsum += w * values[k];
+                        }
+                    }
+                }
+            }
+            let idx = grid.index(i, j);
+            if wsum > 0.0 {
+                grid.values[idx] = vsum / wsum;
+            } else {
+                grid.support[idx] = false;
+            }
+        }
+    }
+}
+
+/// Cosine (Tukey) taper over `cells` at each grid border, so the FFT sees no step at the edges.
+fn taper(grid: &mut Grid, cells: usize) {
+    if cells == 0 {
+        return;
+    }
+    let ramp = |k: usize, n: usize| {
+        let d = k.min(n - 1 - k);
+        if d >= cells {
+            1.0
+        } else {
+            0.5 - 0.5 * (std::f64::consts::PI * (d as f64 + 0.5) / cells as f64).cos()
+        }
+    };
+    for j in 0..grid.ny {
+        let wy = ramp(j, grid.ny);
+        for i in 0..grid.nx {
+            let idx = grid.index(i, j);
+            grid.values[idx] *= wy * ramp(i, grid.nx);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn plane(n: usize, f: impl Fn(f64, f64, usize) -> f64) -> Vec<Sample> {
+        let mut out = Vec::new();
+        for j in 0..n {
+            for i in 0..n {
+                let (x, y) = (i as f64 * 0.01, j as f64 * 0.01);
+                out.push(Sample { x, y, h: 0.1, value: f(x, y, out.len()) });
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn removes_baseline_and_drift() {
+        let s = plane(40, |x, y, k| {
+            let bump = if (x - 0.2).abs() < 0.03 && (y - 0.2).abs() < 0.03 { 500.0 } else { 0.0 };
+            -98000.0 + 0.5 * k as f64 + bump
+        });
+        let cfg = GriddingConfig { lag_samples: 0.0, ..GriddingConfig::default() };
+        let g = grid_samples(&s, &cfg).expect("grids");
+        assert!((g.baseline + 98000.0).abs() < 1.0, "baseline {}", g.baseline);
+        assert!((g.drift_per_sample - 0.5).abs() < 1e-3, "drift {}", g.drift_per_sample);
+        let centre = g.grid.values[g.grid.index(20, 20)];
+        assert!((centre - 500.0).abs() < 5.0, "centre {centre}");
+        assert!(g.grid.values[g.grid.index(8, 30)].abs() < 1.0);
+    }
+
+    #[test]
+    fn marks_gaps_unsupported() {
+        let s: Vec<Sample> = plane(40, |_, _, _| 1.0)
+            .into_iter()
+            .filter(|s| s.x < 0.1 || s.x > 0.3)
+            .collect();
+        let g = grid_samples(&s, &GriddingConfig::default()).expect("grids");
+        assert!(!g.grid.support[g.grid.index(20, 20)]);
+        assert!(g.grid.support[g.grid.index(5, 20)]);
+    }
+
+    #[test]
+    fn rejects_huge_grid() {
+        let s = vec![
+            Sample { x: 0.0, y: 0.0, h: 0.1, value: 0.0 },
+            Sample { x: 15.0, y: 15.0, h: 0.1, value: 0.0 },
+        ];
+        assert!(matches!(
+            grid_samples(&s, &GriddingConfig::default()),
+            Err(ReconError::GridTooLarge { .. })
+        ));
+    }
+
+    proptest! {
+        #[test]
+        fn interpolation_stays_within_sample_range(vals in proptest::collection::vec(-1e4f64..1e4, 64)) {
+            let samples: Vec<Sample> = vals.iter().enumerate().map(|(k, v)| Sample {
+                x: (k % 8) as f64 * 0.02, y: (k / 8) as f64 * 0.02, h: 0.1, value: *v }).collect();
+            let mut grid = Grid::zeros(15, 15, 0.0, 0.0, 0.01);
+            let values: Vec<f64> = samples.iter().map(|s| s.value).collect();
+            interpolate(&samples, &values, 0.03, &mut grid);
+            let lo = vals.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = vals.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            for v in &grid.values {
+                prop_assert!(*v >= lo - 1e-9 && *v <= hi + 1e-9);
+            }
+        }
+
+        #[test]
+        fn percentile_is_an_element(mut v in proptest::collection::vec(-1e6f64..1e6, 1..50), q in 0.0f64..1.0) {
+            let copy = v.clone();
+            let p = percentile(&mut v, q);
+            prop_assert!(copy.contains(&p));
+        }
+    }
+}

@@ -1,0 +1,303 @@
+//! Detector samples and the two text forms they arrive in: a CSV with named columns, and a bare grid of counts.
+
+use serde::{Deserialize, Serialize};
+
+use crate::ReconError;
+
+/// Fewest samples a reconstruction accepts.
+pub const MIN_SAMPLES: usize = 16;
+/// Largest side of the sampled window, in metres.
+pub const MAX_WINDOW_M: f64 = 20.0;
+/// Highest plausible coil height above ground, in metres.
+pub const MAX_HEIGHT_M: f64 = 2.0;
+
+/// One detector reading: coil centre `x`, `y` (metres, any planar frame), coil height
+/// above ground `h` (metres) and the channel-3 value (larger = more metal; any offset).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Sample {
+    pub x: f64,
+    pub y: f64,
+    pub h: f64,
+    pub value: f64,
+}
+
+const COLUMNS: [&str; 4] = ["x", "y", "h", "value"];
+
+/// Parses CSV text whose header row names `x`, `y`, `h` and `value` in any order
+/// (other columns are ignored; blank lines and lines starting with `#` are skipped).
+/// Line numbers in errors count from 1.
+pub fn parse_samples_csv(text: &str) -> Result<Vec<Sample>, ReconError> {
+    let (samples, _) = parse_csv(text)?;
+    validate_samples(&samples)?;
+    Ok(samples)
+}
+
+/// As [`parse_samples_csv`], split by an optional `coil` column (any labels; groups in
+/// order of first appearance, rows kept in order). Without that column: one group.
+pub fn parse_coil_samples_csv(text: &str) -> Result<Vec<Vec<Sample>>, ReconError> {
+    let (samples, labels) = parse_csv(text)?;
+    validate_samples(&samples)?;
+    let Some(labels) = labels else {
+        return Ok(vec![samples]);
+    };
+    let mut names: Vec<&str> = Vec::new();
+    let mut groups: Vec<Vec<Sample>> = Vec::new();
+    for (s, l) in samples.into_iter().zip(&labels) {
+        let k = match names.iter().position(|n| n == l) {
+            Some(k) => k,
+            None => {
+                names.push(l);
+                groups.push(Vec::new());
+                names.len() - 1
+            }
+        };
+        groups[k].push(s);
+    }
+    Ok(groups)
+}
+
+type Parsed = (Vec<Sample>, Option<Vec<String>>);
+
+fn parse_csv(text: &str) -> Result<Parsed, ReconError> {
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.trim()))
+        .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
+    let (_, header) = lines.next().ok_or(ReconError::Empty)?;
+    let names: Vec<String> = header
+        .split(',')
+        .map(|c| c.trim().trim_matches('"').to_ascii_lowercase())
+        .collect();
+    let mut index = [0usize; 4];
+    for (slot, want) in index.iter_mut().zip(COLUMNS) {
+        let mut found = names.iter().enumerate().filter(|(_, n)| n.as_str() == want);
+        *slot = found.next().ok_or(ReconError::MissingColumn(want))?.0;
+        if found.next().is_some() {
+            return Err(ReconError::DuplicateColumn(want));
+        }
+    }
+    let coil_col = names.iter().position(|n| n == "coil");
+    let needed = index.iter().chain(coil_col.iter()).max().map_or(0, |m| m + 1);
+    let mut samples = Vec::new();
+    let mut labels = Vec::new();
+    for (line, row) in lines {
+        let fields: Vec<&str> = row.split(',').collect();
+        if fields.len() < needed {
+            return Err(ReconError::ShortRow {
+                line,
+                expected: needed,
+                found: fields.len(),
+            });
+        }
+        let mut v = [0.0f64; 4];
+        for ((out, &col), name) in v.iter_mut().zip(&index).zip(COLUMNS) {
+            *out = parse_number(fields[col], line, name)?;
+        }
+        samples.push(Sample {
+            x: v[0],
+            y: v[1],
+            h: v[2],
+            value: v[3],
+        });
+        if let Some(c) = coil_col {
+            labels.push(fields[c].trim().to_string());
+        }
+    }
+    Ok((samples, coil_col.map(|_| labels)))
+}
+
+fn parse_number(field: &str, line: usize, column: &str) -> Result<f64, ReconError> {
+    let t = field.trim().trim_matches('"');
+    let v: f64 = t.parse().map_err(|_| ReconError::BadNumber {
+        line,
+        column: column.to_string(),
+        text: t.chars().take(24).collect(),
+    })?;
+    if v.is_finite() {
+        Ok(v)
+    } else {
+        Err(ReconError::NotFinite {
+            line,
+            column: column.to_string(),
+        })
+    }
+}
+
+/// Turns a bare grid of counts (rows of comma-separated numbers, no header) into samples
+/// at cell centres: column `i` is `x = i * pitch_m`, row `j` is `y = j * pitch_m`, all at
+/// coil height `h_m`. This is the form of the real VMP3 signature maps.
+pub fn parse_grid_csv(text: &str, pitch_m: f64, h_m: f64) -> Result<Vec<Sample>, ReconError> {
+    if !(pitch_m.is_finite() && pitch_m > 0.0) {
+        return Err(ReconError::BadConfig(format!(
+            "grid pitch {pitch_m} m is not positive"
+        )));
+    }
+    let mut samples = Vec::new();
+    let mut width = None;
+    let mut row_index = 0usize;
+    for (i, row) in text.lines().enumerate() {
+        let row = row.trim();
+        if row.is_empty() {
+            continue;
+        }
+        let line = i + 1;
+        let fields: Vec<&str> = row.split(',').collect();
+        let expected = *width.get_or_insert(fields.len());
+        if fields.len() != expected {
+            return Err(ReconError::RaggedGrid {
+                line,
+                expected,
+                found: fields.len(),
+            });
+        }
+        for (col, f) in fields.iter().enumerate() {
+            samples.push(Sample {
+                x: col as f64 * pitch_m,
+                y: row_index as f64 * pitch_m,
+                h: h_m,
+                value: parse_number(f, line, "cell")?,
+            });
+        }
+        row_index += 1;
+    }
+    validate_samples(&samples)?;
+    Ok(samples)
+}
+
+/// Checks what the reconstruction relies on: enough finite samples, plausible heights, a window of sane size.
+pub fn validate_samples(samples: &[Sample]) -> Result<(), ReconError> {
+    if samples.is_empty() {
+        return Err(ReconError::Empty);
+    }
+    if samples.len() < MIN_SAMPLES {
+        return Err(ReconError::TooFewSamples {
+            found: samples.len(),
+            needed: MIN_SAMPLES,
+        });
+    }
+    for (index, s) in samples.iter().enumerate() {
+        for (what, v) in [("x", s.x), ("y", s.y), ("h", s.h), ("value", s.value)] {
+            if !v.is_finite() {
+                return Err(ReconError::SampleNotFinite { index, what });
+            }
+        }
+        if !(0.0..=MAX_HEIGHT_M).contains(&s.h) {
+            return Err(ReconError::BadHeight {
+                index,
+                h_m: s.h,
+                max_m: MAX_HEIGHT_M,
+            });
+        }
+    }
+    let (x0, x1, y0, y1) = bounds(samples);
+    let (width_m, height_m) = (x1 - x0, y1 - y0);
+    if width_m > MAX_WINDOW_M || height_m > MAX_WINDOW_M {
+        return Err(ReconError::WindowTooLarge {
+            width_m,
+            height_m,
+            max_m: MAX_WINDOW_M,
+        });
+    }
+    if width_m < 1e-3 || height_m < 1e-3 {
+        return Err(ReconError::Degenerate { width_m, height_m });
+    }
+    Ok(())
+}
+
+/// Bounding box of the sample positions: (min x, max x, min y, max y).
+pub fn bounds(samples: &[Sample]) -> (f64, f64, f64, f64) {
+    samples.iter().fold(
+        (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY),
+        |(a, b, c, d), s| (a.min(s.x), b.max(s.x), c.min(s.y), d.max(s.y)),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rows(n: usize) -> String {
+        (0..n)
+            .map(|i| format!("{},{},0.1,{}\n", i % 5, i / 5, i))
+            .collect()
+    }
+
+    fn check(text: &str, expected: Result<usize, &str>) {
+        let got = parse_samples_csv(text);
+        match (got, expected) {
+            (Ok(s), Ok(n)) => assert_eq!(s.len(), n, "{text}"),
+            (Err(e), Err(msg)) => {
+                let shown = e.to_string();
+                assert!(shown.contains(msg), "`{shown}` lacks `{msg}`");
+                assert!(!shown.contains('\n'), "multi-line message `{shown}`");
+            }
+            (got, want) => panic!("input {text:?}: got {got:?}, want {want:?}"),
+        }
+    }
+
+    #[test]
+    fn parses_and_rejects() {
+        let good = format!("x,y,h,value\n{}", rows(20));
+        check(&good, Ok(20));
+        let reordered = format!(
+            "t, value ,h,y,x\n{}",
+            (0..20)
+                .map(|i| format!("{i},{i},0.1,{},{}\n", i / 5, i % 5))
+                .collect::<String>()
+        );
+        check(&reordered, Ok(20));
+        check("", Err("no samples"));
+        check("x,y,value\n1,2,3\n", Err("no `h` column"));
+        check("x,y,h,value,x\n", Err("twice"));
+        check(&format!("x,y,h,value\n{}1,2\n", rows(20)), Err("line 22"));
+        check(
+            &format!("x,y,h,value\n{}1,abc,0.1,3\n", rows(20)),
+            Err("line 22: column `y` holds `abc`"),
+        );
+        check(
+            &format!("x,y,h,value\n{}1,2,0.1,NaN\n", rows(20)),
+            Err("line 22: column `value` is not a finite"),
+        );
+        check(&format!("x,y,h,value\n{}", rows(3)), Err("only 3 samples"));
+        check(
+            &format!("x,y,h,value\n{}100,0,0.1,1\n", rows(20)),
+            Err("more than the 20 m window"),
+        );
+        check(
+            &format!("x,y,h,value\n{}1,1,-0.5,1\n", rows(20)),
+            Err("coil height"),
+        );
+        check(
+            &format!("x,y,h,value\n{}", (0..20).map(|i| format!("0,{i},0.1,1\n")).collect::<String>()),
+            Err("no area"),
+        );
+    }
+
+    #[test]
+    fn coil_column_splits_groups() {
+        let text = format!(
+            "x,y,h,value,coil\n{}",
+            (0..30).map(|i| format!("{},{},0.1,{i},{}\n", i % 6, i / 6, i % 3)).collect::<String>()
+        );
+        let groups = parse_coil_samples_csv(&text).expect("parses");
+        assert_eq!(groups.iter().map(Vec::len).collect::<Vec<_>>(), vec![10, 10, 10]);
+        let plain = format!("x,y,h,value\n{}", rows(20));
+        assert_eq!(parse_coil_samples_csv(&plain).expect("parses").len(), 1);
+    }
+
+    #[test]
+    fn grid_text_becomes_cell_samples() {
+        let text = (0..5)
+            .map(|r| format!("{r},1,2,3,4\n"))
+            .collect::<String>();
+        let s = parse_grid_csv(&text, 0.02, 0.1).expect("valid grid");
+        assert_eq!(s.len(), 25);
+        assert!((s[24].x - 0.08).abs() < 1e-12 && (s[24].y - 0.08).abs() < 1e-12);
+        let ragged = "1,2,3\n1,2\n";
+        assert!(matches!(
+            parse_grid_csv(ragged, 0.01, 0.1),
+            Err(ReconError::RaggedGrid { line: 2, .. })
+        ));
+    }
+}

@@ -1,0 +1,121 @@
+//! End-to-end checks of the pipeline on synthetic scans from a forward model that differs
+//! from the reconstruction's kernel (finite coil ring, heavier skirt, noise, drift).
+
+use super::*;
+
+/// Synthetic scene: metal cells (x, y) of 5 mm and a ring-shaped coil of radius 5 cm.
+pub(crate) fn synth_scan(metal: &[(f64, f64)], window: (f64, f64, f64, f64), h: f64, seed: u64) -> Vec<Sample> {
+    let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    let mut noise = move || {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+    };
+    let (x0, y0, x1, y1) = window;
+    let mut out = Vec::new();
+    // Stop every 2 cm along y, sweep along x with samples every 4 mm.
+    let mut y = y0;
+    while y <= y1 + 1e-9 {
+        let mut x = x0;
+        while x <= x1 + 1e-9 {
+            let mut v = 0.0;
+            for (mx, my) in metal {
+                for k in 0..8 {
+                    let a = k as f64 * std::f64::consts::FRAC_PI_4;
+                    let (cx, cy) = (x + 0.05 * a.cos(), y + 0.05 * a.sin());
+                    let r2 = (cx - mx).powi(2) + (cy - my).powi(2) + h * h;
+                    v += 1.0 / r2.powf(2.7);
+                }
+            }
+            let k = out.len() as f64;
+            out.push(Sample {
+                x: x + 0.002 * noise(),
+                y: y + 0.002 * noise(),
+                h: h + 0.004 * noise(),
+                value: -98000.0 + v * 2e-7 + 0.05 * k + 8.0 * noise(),
+            });
+            x += 0.004;
+        }
+        y += 0.02;
+    }
+    out
+}
+
+/// Metal cells of a strip from (ax, ay) to (bx, by), `w` wide.
+pub(crate) fn strip(a: (f64, f64), b: (f64, f64), w: f64) -> Vec<(f64, f64)> {
+    let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+    let len = (dx * dx + dy * dy).sqrt();
+    let (ux, uy) = (dx / len, dy / len);
+    let mut out = Vec::new();
+    let n = (len / 0.005).round() as usize;
+    let m = (w / 0.005).round() as usize;
+    for i in 0..=n {
+        for j in 0..m {
+            let t = i as f64 * 0.005;
+            let s = (j as f64 + 0.5) * 0.005 - w / 2.0;
+            out.push((a.0 + t * ux - s * uy, a.1 + t * uy + s * ux));
+        }
+    }
+    out
+}
+
+fn run(metal: &[(f64, f64)], method: Method) -> Reconstruction {
+    let samples = synth_scan(metal, (0.0, 0.0, 0.6, 0.6), 0.1, 7);
+    Reconstructor::new(ReconConfig::with_method(method))
+        .reconstruct(&samples)
+        .expect("synthetic scan reconstructs")
+}
+
+#[test]
+fn strip_comes_out_elongated_along_its_axis() {
+    let metal = strip((0.14, 0.16), (0.40, 0.35), 0.03);
+    let want = (0.19f64).atan2(0.26).to_degrees();
+    for method in [Method::Best, Method::PaperWiener] {
+        let r = run(&metal, method);
+        let f = r.features;
+        eprintln!("{method:?}: {f:?} {} {}", r.class, r.reason);
+        assert!(metrics::orientation_error_deg(f.orientation_deg, want) < 10.0, "{method:?} {f:?}");
+        if method == Method::Best {
+            assert_eq!(r.class, ShapeClass::Elongated, "{}", r.reason);
+            assert!(f.width_m < 0.09, "{f:?}");
+        }
+    }
+}
+
+#[test]
+fn disc_comes_out_compact() {
+    let mut metal = Vec::new();
+    for j in 0..24 {
+        for i in 0..24 {
+            let (x, y) = (0.24 + i as f64 * 0.005, 0.24 + j as f64 * 0.005);
+            if (x - 0.3).powi(2) + (y - 0.3).powi(2) < 0.05f64.powi(2) {
+                metal.push((x, y));
+            }
+        }
+    }
+    let r = run(&metal, Method::Best);
+    eprintln!("{:?} {}", r.features, r.reason);
+    assert_eq!(r.class, ShapeClass::Compact, "{}", r.reason);
+}
+
+#[test]
+fn result_json_has_the_promised_keys() {
+    let r = run(&strip((0.2, 0.3), (0.4, 0.3), 0.03), Method::Best);
+    let j = result_json(&r);
+    for key in ["shape", "class", "confidence", "reason", "features", "depth_m", "method"] {
+        assert!(j.get(key).is_some(), "missing {key}");
+    }
+    for key in ["area_m2", "length_m", "width_m", "orientation_deg", "holes", "parts", "elongation", "skeleton_branches"] {
+        assert!(j["features"].get(key).is_some(), "missing features.{key}");
+    }
+    assert_eq!(j["method"], "sparse_non_neg");
+    let png = render_png(&r);
+    assert_eq!(&png[1..4], b"PNG");
+}
+
+#[test]
+fn bad_samples_are_refused() {
+    let mut s = synth_scan(&[], (0.0, 0.0, 0.2, 0.2), 0.1, 1);
+    s[3].value = f64::NAN;
+    let err = Reconstructor::new(ReconConfig::default()).reconstruct(&s);
+    assert!(matches!(err, Err(ReconError::SampleNotFinite { index: 3, .. })), "{err:?}");
+}

@@ -1,0 +1,68 @@
+"""scikit-image's Wiener deconvolution on the grids exported by examples/quality.rs.
+
+Each case folder holds grid.npy (baseline-removed scan), support.npy, kernel.npy (the
+paper's kernel, unit sum, centred) and truth.npy (true footprint on the same cells).
+For every case the `balance` is tuned WITH THE TRUTH IN HAND (grid search maximising
+IoU after the same threshold rule as demine: 0.3 of the 99.5th percentile of positive
+values on supported cells), so this is the best the plain filter can do. Writes
+estimate.npy and result.json per case and prints one line per case.
+"""
+
+import json
+import os
+import sys
+import time
+
+import numpy as np
+from skimage.restoration import wiener
+
+
+def segment(est, support, frac=0.3):
+    vals = est[support & (est > 0)]
+    if vals.size == 0:
+        return np.zeros_like(support)
+    return support & (est > frac * np.percentile(vals, 99.5))
+
+
+def iou(a, b):
+    union = np.logical_or(a, b).sum()
+    return 1.0 if union == 0 else np.logical_and(a, b).sum() / union
+
+
+def run_case(folder):
+    grid = np.load(os.path.join(folder, "grid.npy"))
+    support = np.load(os.path.join(folder, "support.npy")) > 0.5
+    kernel = np.load(os.path.join(folder, "kernel.npy"))
+    truth = np.load(os.path.join(folder, "truth.npy")) > 0.5
+    scale = np.abs(grid).max() or 1.0
+    image = grid / scale
+    best = (-1.0, None, None)
+    for balance in np.logspace(-5, 2, 36):
+        est = wiener(image, kernel, balance, clip=False)
+        score = iou(segment(est, support), truth)
+        if score > best[0]:
+            best = (score, balance, est)
+    score, balance, est = best
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        wiener(image, kernel, balance, clip=False)
+        times.append(time.perf_counter() - t0)
+    seconds = float(np.median(times))
+    np.save(os.path.join(folder, "estimate.npy"), est * scale)
+    result = {"balance": float(balance), "grid_iou": float(score), "wiener_s": seconds}
+    with open(os.path.join(folder, "result.json"), "w") as f:
+        json.dump(result, f)
+    print(f"{os.path.basename(folder)} balance={balance:.3g} grid_iou={score:.3f} wiener={seconds * 1e3:.2f} ms")
+
+
+def main():
+    root = sys.argv[1]
+    for case in sorted(os.listdir(root)):
+        folder = os.path.join(root, case)
+        if os.path.isdir(folder):
+            run_case(folder)
+
+
+if __name__ == "__main__":
+    main()

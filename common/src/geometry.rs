@@ -1,0 +1,210 @@
+//! Robot geometry shared by the simulator, the robot agent and the base station.
+//!
+//! Frames (all metres and radians, right-handed):
+//! - **field frame**: local ENU, x east, y north, z up, origin at the configured
+//!   lat/lon field origin.
+//! - **body frame**: x forward, y left, z up, origin on the ground under the centre
+//!   of the wheelbase.
+//! - **arm base frame**: origin at the sweep (yaw) pivot, axes parallel to the
+//!   body frame.
+//!
+//! The arm: sweep angle `sweep_rad` (0 = straight ahead, positive = to the left)
+//! and lift angle `lift_rad` (0 = horizontal, positive = up). The detector head
+//! hangs level below the arm tip by `head_drop_m` (the paper's z4); with the
+//! defaults the coil plane height above the body's ground plane is
+//! `arm_length_m * sin(lift_rad)`, as in the ISR sweep node's
+//! `lift = asin(h / 0.8475)`.
+//!
+//! The head carries three coils, left, middle, right, on a line perpendicular to
+//! the arm (tangential to the sweep arc) at lateral offsets +0.18, 0, -0.18 m.
+
+use serde::{Deserialize, Serialize};
+
+/// Coil identifiers of the three-coil head, in the order L, M, R.
+pub const COIL_IDS: [u8; 3] = [0, 1, 2];
+
+/// Fixed dimensions and limits of the robot, its arm and its detector head.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RobotGeometry {
+    /// Arm link length from the sweep pivot to the head centre (m).
+    pub arm_length_m: f64,
+    /// Sweep pivot position ahead of the body origin (m).
+    pub arm_base_x_m: f64,
+    /// Sweep pivot height above the body's ground plane (m).
+    pub arm_base_z_m: f64,
+    /// Vertical drop from the arm tip to the coil plane (m); the paper's z4.
+    pub head_drop_m: f64,
+    /// Lateral spacing between neighbouring coils (m).
+    pub coil_spacing_m: f64,
+    /// Head extent along the arm, radially (m); the paper's detector length.
+    pub head_length_m: f64,
+    /// Head extent across the arm, tangentially (m); the paper's detector width.
+    pub head_width_m: f64,
+    /// Sweep joint limits (rad).
+    pub sweep_min_rad: f64,
+    pub sweep_max_rad: f64,
+    /// Sweep joint speed limit (rad/s) and acceleration limit (rad/s^2).
+    pub sweep_max_speed_rad_s: f64,
+    pub sweep_max_accel_rad_s2: f64,
+    /// Lift joint limits (rad) and rate limit of the linear actuator (rad/s).
+    pub lift_min_rad: f64,
+    pub lift_max_rad: f64,
+    pub lift_max_rate_rad_s: f64,
+    /// Encoder resolutions (counts per revolution).
+    pub sweep_encoder_counts: u32,
+    pub lift_encoder_counts: u32,
+    /// Laser on its tilt unit: position of the tilt joint in the arm base frame
+    /// (the paper's x1+x2, y1/y2, z offsets are folded into these).
+    pub laser: LaserMount,
+    /// Base: track width between wheel centres, wheelbase, body length and width (m).
+    pub track_width_m: f64,
+    pub wheelbase_m: f64,
+    pub body_length_m: f64,
+    pub body_width_m: f64,
+    /// Base speed limits.
+    pub max_speed_mps: f64,
+    pub max_yaw_rate_rad_s: f64,
+    pub max_accel_mps2: f64,
+}
+
+/// Offsets of the tilting laser in the paper's eqs. 1-3.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LaserMount {
+    /// Laser origin relative to the tilt joint, in the tilt joint frame (x1, y1, z1).
+    pub x1_m: f64,
+    pub y1_m: f64,
+    pub z1_m: f64,
+    /// Tilt joint relative to the arm base, second offset (x2, y2, z2).
+    pub x2_m: f64,
+    pub y2_m: f64,
+    pub z2_m: f64,
+    /// Final vertical offset (0, 0, z3).
+    pub z3_m: f64,
+}
+
+impl Default for LaserMount {
+    fn default() -> Self {
+        // Laser mounted above the arm pivot, looking forward-down through the tilt.
+        Self { x1_m: 0.0, y1_m: 0.0, z1_m: 0.05, x2_m: 0.0, y2_m: -0.05, z2_m: 0.30, z3_m: 0.0 }
+    }
+}
+
+impl Default for RobotGeometry {
+    fn default() -> Self {
+        Self {
+            arm_length_m: 0.8475,
+            arm_base_x_m: 0.55,
+            arm_base_z_m: 0.35,
+            head_drop_m: 0.35,
+            coil_spacing_m: 0.18,
+            head_length_m: 0.20,
+            head_width_m: 0.56,
+            sweep_min_rad: -1.57,
+            sweep_max_rad: 1.57,
+            sweep_max_speed_rad_s: 0.5,
+            sweep_max_accel_rad_s2: 2.0,
+            lift_min_rad: -0.5,
+            lift_max_rad: 0.25,
+            lift_max_rate_rad_s: 0.6,
+            sweep_encoder_counts: 1024,
+            lift_encoder_counts: 16384,
+            laser: LaserMount::default(),
+            track_width_m: 0.555,
+            wheelbase_m: 0.512,
+            body_length_m: 0.99,
+            body_width_m: 0.67,
+            max_speed_mps: 1.0,
+            max_yaw_rate_rad_s: 1.0,
+            max_accel_mps2: 1.0,
+        }
+    }
+}
+
+/// A planar pose in the field frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Pose2 {
+    pub x_m: f64,
+    pub y_m: f64,
+    /// Heading, counter-clockwise from the field's +x (east) axis.
+    pub yaw_rad: f64,
+}
+
+impl Pose2 {
+    /// Maps a point from the body frame into the field frame.
+    pub fn to_field(&self, bx: f64, by: f64) -> (f64, f64) {
+        let (s, c) = self.yaw_rad.sin_cos();
+        (self.x_m + c * bx - s * by, self.y_m + s * bx + c * by)
+    }
+}
+
+impl RobotGeometry {
+    /// Lateral offset of a coil across the head (m): L = +spacing, M = 0, R = -spacing.
+    pub fn coil_offset_m(&self, coil: u8) -> f64 {
+        match coil {
+            0 => self.coil_spacing_m,
+            2 => -self.coil_spacing_m,
+            _ => 0.0,
+        }
+    }
+
+    /// Coil centre in the body frame (x, y, z above the body's ground plane).
+    pub fn coil_in_body(&self, sweep_rad: f64, lift_rad: f64, coil: u8) -> (f64, f64, f64) {
+        let radial = self.arm_length_m * lift_rad.cos();
+        let (s, c) = sweep_rad.sin_cos();
+        let off = self.coil_offset_m(coil);
+        let x = self.arm_base_x_m + radial * c - off * s;
+        let y = radial * s + off * c;
+        let z = self.arm_base_z_m + self.arm_length_m * lift_rad.sin() - self.head_drop_m;
+        (x, y, z)
+    }
+
+    /// Coil centre in the field frame, for a robot at `pose` on ground of height `ground_z_m`.
+    pub fn coil_in_field(&self, pose: &Pose2, sweep_rad: f64, lift_rad: f64, coil: u8) -> (f64, f64, f64) {
+        let (bx, by, bz) = self.coil_in_body(sweep_rad, lift_rad, coil);
+        let (x, y) = pose.to_field(bx, by);
+        (x, y, bz)
+    }
+
+    /// Lift angle that puts the coil plane `height_m` above the body's ground plane.
+    pub fn lift_for_height(&self, height_m: f64) -> f64 {
+        let s = (height_m - self.arm_base_z_m + self.head_drop_m) / self.arm_length_m;
+        s.clamp(-1.0, 1.0).asin()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn coil_height_follows_isr_convention() {
+        let g = RobotGeometry::default();
+        let lift = g.lift_for_height(0.10);
+        assert!((lift - (0.10f64 / 0.8475).asin()).abs() < 1e-12);
+        let (_, _, z) = g.coil_in_body(0.3, lift, 1);
+        assert!((z - 0.10).abs() < 1e-12);
+    }
+
+    #[test]
+    fn coils_lie_across_the_arm() {
+        let g = RobotGeometry::default();
+        // Straight ahead: left coil is to the left (+y), right coil to the right.
+        let (xl, yl, _) = g.coil_in_body(0.0, 0.0, 0);
+        let (xm, ym, _) = g.coil_in_body(0.0, 0.0, 1);
+        let (xr, yr, _) = g.coil_in_body(0.0, 0.0, 2);
+        assert!((xl - xm).abs() < 1e-12 && (xr - xm).abs() < 1e-12);
+        assert!((yl - 0.18).abs() < 1e-12 && (yr + 0.18).abs() < 1e-12 && ym.abs() < 1e-12);
+        assert!((xm - (0.55 + 0.8475)).abs() < 1e-12);
+        // Swept 90 degrees left: the head centre is to the left of the pivot.
+        let (x, y, _) = g.coil_in_body(std::f64::consts::FRAC_PI_2, 0.0, 1);
+        assert!((x - 0.55).abs() < 1e-9 && (y - 0.8475).abs() < 1e-9);
+    }
+
+    #[test]
+    fn pose_maps_body_to_field() {
+        let p = Pose2 { x_m: 1.0, y_m: 2.0, yaw_rad: std::f64::consts::FRAC_PI_2 };
+        let (x, y) = p.to_field(1.0, 0.0);
+        assert!((x - 1.0).abs() < 1e-12 && (y - 3.0).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,197 @@
+//! Mission metrics the core computes: coverage of the field on a 5 cm grid
+//! (cells a coil footprint has passed over, the HRATC judge's measure), head
+//! height statistics, alarms and time per mode.
+
+use serde::{Deserialize, Serialize};
+
+use super::planner::contains;
+
+/// Coverage of the field polygon on a square grid.
+#[derive(Debug, Clone)]
+pub struct CoverageGrid {
+    origin: [f64; 2],
+    cell_m: f64,
+    nx: usize,
+    ny: usize,
+    inside: Vec<bool>,
+    covered: Vec<bool>,
+    n_inside: usize,
+    n_covered: usize,
+}
+
+impl CoverageGrid {
+    /// A grid over the polygon's bounding box; cells count when their centre is inside.
+    pub fn new(field: &[[f64; 2]], cell_m: f64) -> Self {
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for p in field {
+            for k in 0..2 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        let cell_m = cell_m.max(1e-3);
+        let (nx, ny) = if lo[0].is_finite() {
+            (((hi[0] - lo[0]) / cell_m).ceil() as usize, ((hi[1] - lo[1]) / cell_m).ceil() as usize)
+        } else {
+            (0, 0)
+        };
+        let mut inside = vec![false; nx * ny];
+        for j in 0..ny {
+            for i in 0..nx {
+                let (x, y) = (lo[0] + (i as f64 + 0.5) * cell_m, lo[1] + (j as f64 + 0.5) * cell_m);
+                inside[j * nx + i] = contains(field, x, y);
+            }
+        }
+        let n_inside = inside.iter().filter(|v| **v).count();
+        Self { origin: lo, cell_m, nx, ny, inside, covered: vec![false; nx * ny], n_inside, n_covered: 0 }
+    }
+
+    /// Marks the cells whose centres lie within `radius_m` of a point.
+    pub fn mark_disk(&mut self, x_m: f64, y_m: f64, radius_m: f64) {
+        if self.nx == 0 || !(x_m.is_finite() && y_m.is_finite()) {
+            return;
+        }
+        let c = self.cell_m;
+        let fx = (x_m - self.origin[0]) / c - 0.5;
+        let fy = (y_m - self.origin[1]) / c - 0.5;
+        let r = radius_m / c;
+        let (i0, i1) = ((fx - r).ceil().max(0.0) as i64, (fx + r).floor().min(self.nx as f64 - 1.0) as i64);
+        let (j0, j1) = ((fy - r).ceil().max(0.0) as i64, (fy + r).floor().min(self.ny as f64 - 1.0) as i64);
+        let r2 = r * r;
+        for j in j0..=j1 {
+            let dy = j as f64 - fy;
+            for i in i0..=i1 {
+                let dx = i as f64 - fx;
+                if dx * dx + dy * dy <= r2 {
+                    let k = j as usize * self.nx + i as usize;
+                    if self.inside[k] && !self.covered[k] {
+                        self.covered[k] = true;
+                        self.n_covered += 1;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Share of the field's cells covered.
+    pub fn fraction(&self) -> f64 {
+        if self.n_inside == 0 { 0.0 } else { self.n_covered as f64 / self.n_inside as f64 }
+    }
+
+    pub fn field_area_m2(&self) -> f64 {
+        self.n_inside as f64 * self.cell_m * self.cell_m
+    }
+
+    pub fn covered_area_m2(&self) -> f64 {
+        self.n_covered as f64 * self.cell_m * self.cell_m
+    }
+
+    /// Centres of the field cells not yet covered.
+    pub fn uncovered(&self) -> Vec<[f64; 2]> {
+        let mut out = vec![];
+        for j in 0..self.ny {
+            for i in 0..self.nx {
+                let k = j * self.nx + i;
+                if self.inside[k] && !self.covered[k] {
+                    out.push([self.origin[0] + (i as f64 + 0.5) * self.cell_m, self.origin[1] + (j as f64 + 0.5) * self.cell_m]);
+                }
+            }
+        }
+        out
+    }
+}
+
+/// Running mean / min / max.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Stats {
+    pub n: u64,
+    pub sum: f64,
+    pub min: f64,
+    pub max: f64,
+}
+
+impl Stats {
+    pub fn add(&mut self, v: f64) {
+        if !v.is_finite() {
+            return;
+        }
+        if self.n == 0 {
+            self.min = v;
+            self.max = v;
+        } else {
+            self.min = self.min.min(v);
+            self.max = self.max.max(v);
+        }
+        self.n += 1;
+        self.sum += v;
+    }
+
+    pub fn mean(&self) -> f64 {
+        if self.n == 0 { 0.0 } else { self.sum / self.n as f64 }
+    }
+}
+
+/// What a mission achieved, as reported to the base station.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct MissionMetrics {
+    pub field_area_m2: f64,
+    pub area_covered_m2: f64,
+    /// Share of the field's 5 cm cells a coil footprint has passed over.
+    pub coverage_fraction: f64,
+    /// Middle coil's height above the mapped ground while sweeping (m).
+    pub head_height_mean_m: f64,
+    pub head_height_min_m: f64,
+    pub head_height_max_m: f64,
+    pub head_height_samples: u64,
+    /// Head-ground contacts reported by the hardware or simulator.
+    pub head_contacts: u64,
+    pub alarms_raised: u64,
+    pub alarms_avoided: u64,
+    pub alarms_ignored: u64,
+    pub time_search_s: f64,
+    pub time_shape_scan_s: f64,
+    pub time_hold_s: f64,
+    pub time_turning_s: f64,
+    pub time_paused_s: f64,
+    pub time_total_s: f64,
+    pub distance_m: f64,
+    /// Commands the wheel safety check refused.
+    pub safety_refusals: u64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn coverage_by_hand() {
+        let field = vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]];
+        let mut g = CoverageGrid::new(&field, 0.05);
+        assert!((g.field_area_m2() - 1.0).abs() < 1e-9);
+        // A disk of 0.1 m radius at a cell centre covers the centres within 2 cells: 13 cells.
+        g.mark_disk(0.525, 0.525, 0.1);
+        assert_eq!(g.covered_area_m2() / 0.0025, 13.0);
+        // Marking again adds nothing; outside the field adds nothing.
+        g.mark_disk(0.525, 0.525, 0.1);
+        g.mark_disk(5.0, 5.0, 0.1);
+        assert!((g.fraction() - 13.0 / 400.0).abs() < 1e-12);
+        // Sweeping a row of disks over the whole square covers it.
+        for i in 0..=20 {
+            for j in 0..=20 {
+                g.mark_disk(i as f64 * 0.05, j as f64 * 0.05, 0.1);
+            }
+        }
+        assert_eq!(g.fraction(), 1.0);
+        assert!(g.uncovered().is_empty());
+    }
+
+    #[test]
+    fn stats_by_hand() {
+        let mut s = Stats::default();
+        for v in [0.1, 0.12, 0.08, f64::NAN] {
+            s.add(v);
+        }
+        assert_eq!(s.n, 3);
+        assert!((s.mean() - 0.1).abs() < 1e-12 && s.min == 0.08 && s.max == 0.12);
+    }
+}

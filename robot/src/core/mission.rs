@@ -1,0 +1,1165 @@
+//! The robot agent's mission core: the state machine that ties terrain profiling,
+//! arm control, coverage planning, alarm detection and the wheel safety check
+//! together. [`Agent`] is pure: the async shell feeds it sensor data and the time,
+//! calls [`Agent::tick`] at 100 Hz and sends the returned [`Actuation`].
+//!
+//! Two speed modes as in the paper. **Search**: the base drives the plan's legs
+//! continuously, at the highest speed for which the forward advance during one
+//! half sweep stays within the coil's along-track coverage, while the arm sweeps
+//! fast. **Shape scan** (after an alarm): stop, raise the head, back up until the
+//! middle coil's arc lies before the target window, lower, then advance in 2 cm
+//! steps with one slow 80 degree sweep between steps until the window has been
+//! covered; then hold clear, head raised, until the base station decides.
+//! `ignore` resumes the lane; `avoid` makes a keep-out zone the plan detours
+//! around. `slow_only` is the paper's baseline: no shape scans, the whole field
+//! stepped and swept slowly.
+
+use std::collections::VecDeque;
+
+use demine_common::geometry::{Pose2, RobotGeometry};
+use serde::{Deserialize, Serialize};
+
+use super::alarm::{AlarmBook, AlarmConfig, AlarmDetector, BookEntry, Decision};
+use super::arm::{LiftPi, LiftPiConfig, SweepController, terrain_speed_limit};
+use super::heightmap::{HeightMap, HeightMapConfig};
+use super::metrics::{CoverageGrid, MissionMetrics, Stats};
+use super::planner::{
+    CoveragePlan, KeepOut, LegKind, PlanError, PlannerConfig, follow_leg, inset_convex, normalise_field, plan_coverage,
+    wrap_angle,
+};
+use super::profile::{ProfileConfig, ProfileRequest, SweepProfile, fuse_scan, map_profile};
+use super::safety::check_motion;
+use super::sensors::{DetectorReading, JointReadings, LaserScan, PoseFix};
+
+/// Agent parameters. Every field has a default; a TOML file may set any subset.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct AgentConfig {
+    /// Coil height above the ground to keep (m).
+    pub set_height_m: f64,
+    /// Least gap between the head and the highest ground under it (m).
+    pub clearance_m: f64,
+    /// Search sweep limits: +- this (rad).
+    pub search_sweep_half_rad: f64,
+    /// Search sweep speed (rad/s), capped by the joint and the detector response.
+    pub search_sweep_speed_rad_s: f64,
+    /// Sweep ramp (rad/s^2); gentle ramps keep the arm from shaking.
+    pub sweep_accel_rad_s2: f64,
+    /// Sweep limit on the hole side while a detour shifts the base (rad).
+    pub detour_sweep_half_rad: f64,
+    /// Shape scan (and slow mode) sweep arc (rad): the paper's 80 degrees.
+    pub shape_sweep_arc_rad: f64,
+    /// Shape scan sweep speed (rad/s).
+    pub shape_sweep_speed_rad_s: f64,
+    /// Shape scan step (m).
+    pub shape_step_m: f64,
+    /// Side of the square window around an alarm the middle coil must cover (m).
+    pub shape_window_m: f64,
+    /// Detector response time (s): the coil must not cross more than its footprint in it.
+    pub detector_response_s: f64,
+    /// Along-track coverage of one pass of the head (m): the coil footprint diameter.
+    pub coil_coverage_m: f64,
+    /// Overlap kept between successive half sweeps (m).
+    pub sweep_overlap_m: f64,
+    /// Cap of the search speed (m/s).
+    pub search_speed_max_mps: f64,
+    /// Speed of repositioning moves with the head raised (m/s).
+    pub reposition_speed_mps: f64,
+    /// Speed of the 2 cm steps (m/s).
+    pub step_speed_mps: f64,
+    /// Profile older than this, or no laser scan for this long, means stale (s).
+    pub profile_timeout_s: f64,
+    /// The base stops when the pose fix is older than this (s).
+    pub pose_timeout_s: f64,
+    /// The base stops while the fix is not RTK-fixed.
+    pub require_rtk: bool,
+    /// Lift held when the profile is lost or the head is raised (rad); default: joint max.
+    pub safe_lift_rad: Option<f64>,
+    /// The lift reference looks this far ahead along the sweep (s).
+    pub lift_lookahead_s: f64,
+    /// Share of the lift's rate limit the sweep speed limit may plan with.
+    pub lift_follow_fraction: f64,
+    /// Laser tilt nodding: limits (rad) and period (s).
+    pub tilt_min_rad: f64,
+    pub tilt_max_rad: f64,
+    pub tilt_period_s: f64,
+    /// HRATC explosion radius around hazards, to wheel contact points (m).
+    pub wheel_safety_radius_m: f64,
+    /// Look-ahead of the wheel safety check (s).
+    pub safety_horizon_s: f64,
+    /// Coverage grid cell (m) and coil footprint radius (m).
+    pub coverage_cell_m: f64,
+    pub coverage_footprint_m: f64,
+    /// The paper's baseline: no shape scans, slow stepped sweeping everywhere.
+    pub slow_only: bool,
+    pub alarm: AlarmConfig,
+    pub map: HeightMapConfig,
+    pub profile: ProfileConfig,
+    pub planner: PlannerConfig,
+    pub lift_pi: LiftPiConfig,
+}
+
+impl Default for AgentConfig {
+    fn default() -> Self {
+        Self {
+            set_height_m: 0.10,
+            clearance_m: 0.04,
+            search_sweep_half_rad: 0.8,
+            search_sweep_speed_rad_s: 0.5,
+            sweep_accel_rad_s2: 1.0,
+            detour_sweep_half_rad: 1.3,
+            shape_sweep_arc_rad: 80f64.to_radians(),
+            shape_sweep_speed_rad_s: 0.3,
+            shape_step_m: 0.02,
+            shape_window_m: 0.6,
+            detector_response_s: 0.1,
+            coil_coverage_m: 0.2,
+            sweep_overlap_m: 0.03,
+            search_speed_max_mps: 0.3,
+            reposition_speed_mps: 0.1,
+            step_speed_mps: 0.05,
+            profile_timeout_s: 0.5,
+            pose_timeout_s: 0.5,
+            require_rtk: true,
+            safe_lift_rad: None,
+            lift_lookahead_s: 0.2,
+            lift_follow_fraction: 0.7,
+            tilt_min_rad: -0.9,
+            tilt_max_rad: -0.5,
+            tilt_period_s: 3.0,
+            wheel_safety_radius_m: 0.3,
+            safety_horizon_s: 0.5,
+            coverage_cell_m: 0.05,
+            coverage_footprint_m: 0.1,
+            slow_only: false,
+            alarm: AlarmConfig::default(),
+            map: HeightMapConfig::default(),
+            profile: ProfileConfig::default(),
+            planner: PlannerConfig::default(),
+            lift_pi: LiftPiConfig::default(),
+        }
+    }
+}
+
+/// Why the agent stopped itself.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SafeStopReason {
+    /// A commanded motion would have brought a wheel within the explosion radius.
+    WheelNearAlarm,
+}
+
+/// The agent's externally visible mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "mode", content = "reason")]
+pub enum Mode {
+    Idle,
+    Search,
+    ShapeScan,
+    AwaitDecision,
+    Paused,
+    Aborted,
+    Complete,
+    SafeStop(SafeStopReason),
+}
+
+/// What the agent tells the outside world.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "event")]
+pub enum AgentEvent {
+    AlarmRaised { id: u64, x_m: f64, y_m: f64, strength: f64, t_s: f64 },
+    ShapeScanStarted { alarm_id: u64 },
+    ShapeScanProgress { alarm_id: u64, fraction: f64 },
+    ShapeScanDone { alarm_id: u64 },
+    AwaitingDecision { alarm_id: u64 },
+    DecisionApplied { alarm_id: u64, decision: Decision },
+    MissionComplete,
+    ModeChanged { mode: Mode },
+}
+
+/// Commands for one tick.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Actuation {
+    pub v_mps: f64,
+    pub omega_rad_s: f64,
+    pub sweep_vel_rad_s: f64,
+    /// Lift position target (rad); the actuator is rate limited.
+    pub lift_target_rad: f64,
+    pub tilt_target_rad: f64,
+}
+
+/// A detector sample placed in the field.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LocatedSample {
+    pub t_s: f64,
+    pub coil: u8,
+    pub x_m: f64,
+    pub y_m: f64,
+    /// Coil height above the mapped ground (m), if the map knows the ground there.
+    pub h_m: Option<f64>,
+    pub counts: [i32; 3],
+}
+
+/// Refused commands.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MissionError {
+    #[error("invalid field: {0}")]
+    Field(#[from] PlanError),
+    #[error("a mission is already running (mode {0:?})")]
+    AlreadyRunning(Mode),
+    #[error("no alarm with id {0}")]
+    UnknownAlarm(u64),
+    #[error("alarm {id} already has the decision {decision:?}")]
+    AlreadyDecided { id: u64, decision: Decision },
+}
+
+/// Search speeds derived from the geometry and the detector (the paper's fast mode).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SearchSpeeds {
+    pub sweep_rad_s: f64,
+    /// Duration of one half sweep including its ramps (s).
+    pub half_sweep_s: f64,
+    /// Base speed: forward advance per half sweep equals the allowed coverage (m/s).
+    pub base_mps: f64,
+}
+
+/// Speeds for sweeping between `limits` with the configured detector and coil.
+pub fn search_speeds(geometry: &RobotGeometry, cfg: &AgentConfig, half_rad: f64, sweep_rad_s: f64) -> SearchSpeeds {
+    // The coil may cross at most its footprint during the detector's response time.
+    let response_cap = cfg.coil_coverage_m / cfg.detector_response_s.max(1e-3) / geometry.arm_length_m;
+    let w = sweep_rad_s.min(geometry.sweep_max_speed_rad_s).min(response_cap).max(1e-3);
+    let a = cfg.sweep_accel_rad_s2.min(geometry.sweep_max_accel_rad_s2).max(1e-3);
+    let half_sweep_s = 2.0 * half_rad / w + w / a;
+    let advance = (cfg.coil_coverage_m - cfg.sweep_overlap_m).max(0.01);
+    let base_mps = (advance / half_sweep_s).min(cfg.search_speed_max_mps).min(geometry.max_speed_mps);
+    SearchSpeeds { sweep_rad_s: w, half_sweep_s, base_mps }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum SweepIntent {
+    Stop,
+    Sweep { limits: (f64, f64), speed_rad_s: f64 },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Intent {
+    v_mps: f64,
+    omega_rad_s: f64,
+    sweep: SweepIntent,
+    raise_head: bool,
+    /// Scale the base speed with the terrain-limited sweep speed.
+    scale_with_sweep: bool,
+    sensing: bool,
+    turning: bool,
+}
+
+impl Intent {
+    fn still(raise_head: bool) -> Self {
+        Self { v_mps: 0.0, omega_rad_s: 0.0, sweep: SweepIntent::Stop, raise_head, scale_with_sweep: false, sensing: false, turning: false }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum ScanPhase {
+    Settle { until_s: f64 },
+    Backing,
+    Lowering { until_s: f64 },
+    Sweeping { lo_seen: f64, hi_seen: f64 },
+    Stepping { target_along_m: f64 },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ShapeScan {
+    alarm_id: u64,
+    origin: [f64; 2],
+    heading_rad: f64,
+    /// Alarm in the scan frame (along, cross).
+    alarm_along_m: f64,
+    alarm_cross_m: f64,
+    pivot_start_m: f64,
+    pivot_end_m: f64,
+    steps_total: u32,
+    steps_done: u32,
+    phase: ScanPhase,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum SlowPhase {
+    Sweeping { lo_seen: f64, hi_seen: f64 },
+    Stepping { target_along_m: f64 },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Activity {
+    Follow,
+    Scan(ShapeScan),
+    Hold { alarm_id: u64 },
+    Reposition { target: [f64; 2], heading_rad: f64 },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ResumePoint {
+    leg: usize,
+    pose: Pose2,
+}
+
+/// The robot agent's pure core.
+#[derive(Debug, Clone)]
+pub struct Agent {
+    cfg: AgentConfig,
+    geometry: RobotGeometry,
+    mode: Mode,
+    paused_from: Option<Mode>,
+    field: Vec<[f64; 2]>,
+    plan: Option<CoveragePlan>,
+    leg: usize,
+    done_length_m: f64,
+    activity: Activity,
+    slow_phase: SlowPhase,
+    resume: Option<ResumePoint>,
+    pending: VecDeque<u64>,
+    map: HeightMap,
+    profile: Option<SweepProfile>,
+    last_scan_s: f64,
+    sweep: SweepController,
+    lift_pi: LiftPi,
+    detector: AlarmDetector,
+    book: AlarmBook,
+    keep_outs: Vec<KeepOut>,
+    events: Vec<AgentEvent>,
+    coverage: Option<CoverageGrid>,
+    head_height: Stats,
+    metrics: MissionMetrics,
+    last_tick_s: Option<f64>,
+    last_pose: Pose2,
+    last_limits: (f64, f64),
+    sensing: bool,
+    head_raised: bool,
+    /// Height of the body's ground plane in the map's datum (m).
+    base_z_m: f64,
+    /// Last commanded base motion, for predicting the pose between fixes.
+    last_cmd: (f64, f64),
+}
+
+impl Agent {
+    pub fn new(cfg: AgentConfig, geometry: RobotGeometry) -> Self {
+        let map = HeightMap::new(cfg.map);
+        let detector = AlarmDetector::new(cfg.alarm);
+        let lift_pi = LiftPi::new(cfg.lift_pi);
+        let h = cfg.search_sweep_half_rad;
+        Self {
+            cfg,
+            geometry,
+            mode: Mode::Idle,
+            paused_from: None,
+            field: vec![],
+            plan: None,
+            leg: 0,
+            done_length_m: 0.0,
+            activity: Activity::Follow,
+            slow_phase: SlowPhase::Sweeping { lo_seen: f64::INFINITY, hi_seen: f64::NEG_INFINITY },
+            resume: None,
+            pending: VecDeque::new(),
+            map,
+            profile: None,
+            last_scan_s: f64::NEG_INFINITY,
+            sweep: SweepController::default(),
+            lift_pi,
+            detector,
+            book: AlarmBook::default(),
+            keep_outs: vec![],
+            events: vec![],
+            coverage: None,
+            head_height: Stats::default(),
+            metrics: MissionMetrics::default(),
+            last_tick_s: None,
+            last_pose: Pose2::default(),
+            last_limits: (-h, h),
+            sensing: false,
+            head_raised: true,
+            base_z_m: 0.0,
+            last_cmd: (0.0, 0.0),
+        }
+    }
+
+    pub fn config(&self) -> &AgentConfig {
+        &self.cfg
+    }
+
+    pub fn geometry(&self) -> &RobotGeometry {
+        &self.geometry
+    }
+
+    /// Starts covering `field` (field-frame corners); the plan is made at the next
+    /// tick from the pose then.
+    pub fn start_mission(&mut self, field: Vec<[f64; 2]>, t_s: f64) -> Result<(), MissionError> {
+        if matches!(self.mode, Mode::Search | Mode::ShapeScan | Mode::AwaitDecision | Mode::Paused | Mode::SafeStop(_)) {
+            return Err(MissionError::AlreadyRunning(self.mode));
+        }
+        let poly = normalise_field(&field)?;
+        let inset = self.cfg.planner.perimeter_inset_m.max(self.cfg.planner.lane_end_inset_m);
+        if inset_convex(&poly, inset).is_none() {
+            return Err(PlanError::TooSmall { inset_m: inset }.into());
+        }
+        self.coverage = Some(CoverageGrid::new(&poly, self.cfg.coverage_cell_m));
+        self.field = poly;
+        self.plan = None;
+        self.leg = 0;
+        self.done_length_m = 0.0;
+        self.activity = Activity::Follow;
+        self.resume = None;
+        self.pending.clear();
+        self.book = AlarmBook::default();
+        self.keep_outs.clear();
+        self.head_height = Stats::default();
+        self.metrics = MissionMetrics::default();
+        self.last_tick_s = Some(t_s);
+        self.set_mode(Mode::Search);
+        Ok(())
+    }
+
+    pub fn pause(&mut self) {
+        if matches!(self.mode, Mode::Search | Mode::ShapeScan | Mode::AwaitDecision | Mode::SafeStop(_)) {
+            self.paused_from = Some(self.mode);
+            self.set_mode(Mode::Paused);
+        }
+    }
+
+    /// Resumes after a pause, or retries after a safe stop.
+    pub fn resume(&mut self) {
+        match self.mode {
+            Mode::Paused => {
+                let m = self.paused_from.take().unwrap_or(Mode::Search);
+                let m = if matches!(m, Mode::SafeStop(_)) { self.activity_mode() } else { m };
+                self.set_mode(m);
+            }
+            Mode::SafeStop(_) => {
+                let m = self.activity_mode();
+                self.set_mode(m);
+            }
+            _ => {}
+        }
+    }
+
+    pub fn abort(&mut self) {
+        if !matches!(self.mode, Mode::Idle | Mode::Complete | Mode::Aborted) {
+            self.set_mode(Mode::Aborted);
+        }
+    }
+
+    /// Applies the base station's decision on an alarm.
+    pub fn decide(&mut self, alarm_id: u64, decision: Decision) -> Result<(), MissionError> {
+        let alarm = self.book.get_mut(alarm_id).ok_or(MissionError::UnknownAlarm(alarm_id))?;
+        if let Some(d) = alarm.decision {
+            return Err(MissionError::AlreadyDecided { id: alarm_id, decision: d });
+        }
+        alarm.decision = Some(decision);
+        let (x_m, y_m) = (alarm.x_m, alarm.y_m);
+        match decision {
+            Decision::Avoid => {
+                self.metrics.alarms_avoided += 1;
+                self.keep_outs.push(KeepOut { alarm_id, x_m, y_m });
+                self.replan_detours();
+            }
+            Decision::Ignore => self.metrics.alarms_ignored += 1,
+        }
+        self.pending.retain(|id| *id != alarm_id);
+        self.events.push(AgentEvent::DecisionApplied { alarm_id, decision });
+        if let Activity::Hold { alarm_id: held } = self.activity {
+            if held == alarm_id {
+                self.after_decision();
+            }
+        }
+        Ok(())
+    }
+
+    /// Fuses a laser scan into the height map and refreshes the sweep profile.
+    pub fn on_laser(&mut self, scan: &LaserScan, _joints: &JointReadings, pose: &PoseFix) {
+        let p = self.predict(pose, scan.t_s);
+        self.update_datum(&p);
+        fuse_scan(&mut self.map, &self.geometry, &self.cfg.profile, scan, &p, self.base_z_m);
+        self.last_scan_s = self.last_scan_s.max(scan.t_s);
+        self.refresh_profile(scan.t_s, &p);
+    }
+
+    /// Places a detector reading, runs the alarm detector, and returns the sample.
+    pub fn on_detector(&mut self, r: &DetectorReading, joints: &JointReadings, pose: &PoseFix) -> LocatedSample {
+        let p = self.predict(pose, r.t_s);
+        let (x, y, z) = self.geometry.coil_in_field(&p, joints.sweep_rad, joints.lift_rad, r.coil);
+        let h_m = self.map.height_at(x, y).map(|g| z + self.base_z_m - g);
+        let update = self.detector.update(r, x, y);
+        if let Some(d) = update.detection {
+            if self.is_running() {
+                if let BookEntry::Raised(a) = self.book.add(&d, self.cfg.alarm.merge_radius_m) {
+                    self.metrics.alarms_raised += 1;
+                    self.events.push(AgentEvent::AlarmRaised { id: a.id, x_m: a.x_m, y_m: a.y_m, strength: a.strength, t_s: a.t_s });
+                    // Queued; the next tick in Follow stops and starts its shape scan.
+                    self.pending.push_back(a.id);
+                }
+            }
+        }
+        LocatedSample { t_s: r.t_s, coil: r.coil, x_m: x, y_m: y, h_m, counts: r.counts }
+    }
+
+    /// One control step (call at 100 Hz).
+    pub fn tick(&mut self, t_s: f64, pose: &PoseFix, joints: &JointReadings) -> Actuation {
+        let dt = self.last_tick_s.map(|t0| (t_s - t0).clamp(0.0, 0.1)).unwrap_or(0.01);
+        self.last_tick_s = Some(t_s);
+        let p = self.predict(pose, t_s);
+        self.update_datum(&p);
+        if self.is_running() && self.plan.is_none() {
+            self.make_plan(&p);
+        }
+        let mut intent = match self.mode {
+            Mode::Search | Mode::ShapeScan | Mode::AwaitDecision => self.run_activity(t_s, &p, joints),
+            _ => Intent::still(true),
+        };
+        // Base motion needs a fresh, precise pose.
+        let pose_ok = t_s - pose.t_s <= self.cfg.pose_timeout_s && (pose.rtk_fixed || !self.cfg.require_rtk);
+        if !pose_ok {
+            intent.v_mps = 0.0;
+            intent.omega_rad_s = 0.0;
+        }
+        // Sweep.
+        let accel = self.cfg.sweep_accel_rad_s2.min(self.geometry.sweep_max_accel_rad_s2);
+        let profile_ok = self.profile_fresh(t_s, &p);
+        let sweep_vel = match intent.sweep {
+            SweepIntent::Stop => {
+                let v = self.sweep.velocity_rad_s();
+                let step = accel * dt;
+                let nv = v - v.clamp(-step, step);
+                if nv == 0.0 {
+                    self.sweep.stop();
+                }
+                nv
+            }
+            SweepIntent::Sweep { limits, speed_rad_s } => {
+                let mut speed = speed_rad_s;
+                if let (true, Some(prof)) = (profile_ok, self.profile.as_ref()) {
+                    let rate = self.geometry.lift_max_rate_rad_s * self.cfg.lift_follow_fraction;
+                    speed = terrain_speed_limit(prof, joints.sweep_rad, joints.lift_rad, self.sweep.direction(), 0.3, rate, speed);
+                    speed = speed.max(0.05 * speed_rad_s);
+                }
+                if intent.scale_with_sweep && speed_rad_s > 0.0 {
+                    intent.v_mps *= (speed / speed_rad_s).clamp(0.0, 1.0);
+                }
+                self.last_limits = limits;
+                self.sweep.update(joints.sweep_rad, limits, speed, accel, dt)
+            }
+        };
+        // Lift: follow the profile, or rise to the safe height (never sink) when it is lost.
+        let safe = self.safe_lift();
+        let reference = if intent.raise_head || !profile_ok {
+            safe
+        } else {
+            let ahead = joints.sweep_rad + sweep_vel * self.cfg.lift_lookahead_s + sweep_vel.signum() * self.cfg.profile.bin_rad;
+            let (lo, hi) = (self.geometry.sweep_min_rad, self.geometry.sweep_max_rad);
+            self.profile
+                .as_ref()
+                .and_then(|pr| pr.lift_max_over(joints.sweep_rad.clamp(lo, hi), ahead.clamp(lo, hi)))
+                .unwrap_or(safe)
+        };
+        let limits = (self.geometry.lift_min_rad, self.geometry.lift_max_rad);
+        let lift_target = self.lift_pi.update(reference, joints.lift_rad, limits, dt);
+        self.head_raised = reference >= safe - 1e-9;
+        // Hard wheel safety check on the commanded base motion.
+        let (mut v, mut w) = (intent.v_mps, intent.omega_rad_s);
+        let hazards: Vec<[f64; 2]> = self.book.hazards().map(|a| [a.x_m, a.y_m]).collect();
+        if check_motion(&self.geometry, &p, v, w, self.cfg.safety_horizon_s, &hazards, self.cfg.wheel_safety_radius_m + 0.02).is_err() {
+            v = 0.0;
+            w = 0.0;
+            self.metrics.safety_refusals += 1;
+            self.on_refused(&p, t_s);
+        }
+        self.sensing = intent.sensing && !self.head_raised;
+        self.account(dt, &p, joints, &intent, v);
+        self.last_pose = p;
+        self.last_cmd = (v, w);
+        Actuation { v_mps: v, omega_rad_s: w, sweep_vel_rad_s: sweep_vel, lift_target_rad: lift_target, tilt_target_rad: self.tilt_target(t_s) }
+    }
+
+    pub fn drain_events(&mut self) -> Vec<AgentEvent> {
+        std::mem::take(&mut self.events)
+    }
+
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    pub fn metrics(&self) -> MissionMetrics {
+        let mut m = self.metrics.clone();
+        if let Some(c) = &self.coverage {
+            m.coverage_fraction = c.fraction();
+            m.field_area_m2 = c.field_area_m2();
+            m.area_covered_m2 = c.covered_area_m2();
+        }
+        m.head_height_mean_m = self.head_height.mean();
+        m.head_height_min_m = self.head_height.min;
+        m.head_height_max_m = self.head_height.max;
+        m.head_height_samples = self.head_height.n;
+        m
+    }
+
+    /// Share of the plan's length done (0..1).
+    pub fn progress(&self) -> f64 {
+        if self.mode == Mode::Complete {
+            return 1.0;
+        }
+        let Some(plan) = &self.plan else { return 0.0 };
+        let total = plan.total_length_m();
+        if total <= 0.0 {
+            return 0.0;
+        }
+        let cur = plan.legs.get(self.leg).map(|l| l.to_leg(self.last_pose.x_m, self.last_pose.y_m).0.clamp(0.0, l.length_m())).unwrap_or(0.0);
+        ((self.done_length_m + cur) / total).clamp(0.0, 1.0)
+    }
+
+    pub fn set_head_contacts(&mut self, n: u64) {
+        self.metrics.head_contacts = n;
+    }
+
+    /// Alarms so far, with their decisions.
+    pub fn alarms(&self) -> &[super::alarm::Alarm] {
+        self.book.all()
+    }
+
+    /// The coverage plan, once made.
+    pub fn plan(&self) -> Option<&CoveragePlan> {
+        self.plan.as_ref()
+    }
+
+    /// The field-frame height map.
+    pub fn height_map(&self) -> &HeightMap {
+        &self.map
+    }
+
+    /// Field cells not yet covered (coverage grid centres).
+    pub fn uncovered_cells(&self) -> Vec<[f64; 2]> {
+        self.coverage.as_ref().map(CoverageGrid::uncovered).unwrap_or_default()
+    }
+
+    // ----- internals -----
+
+    fn is_running(&self) -> bool {
+        matches!(self.mode, Mode::Search | Mode::ShapeScan | Mode::AwaitDecision)
+    }
+
+    fn set_mode(&mut self, mode: Mode) {
+        if self.mode != mode {
+            self.mode = mode;
+            self.events.push(AgentEvent::ModeChanged { mode });
+        }
+    }
+
+    fn activity_mode(&self) -> Mode {
+        match self.activity {
+            Activity::Follow | Activity::Reposition { .. } => Mode::Search,
+            Activity::Scan(_) => Mode::ShapeScan,
+            Activity::Hold { .. } => Mode::AwaitDecision,
+        }
+    }
+
+    fn set_activity(&mut self, a: Activity) {
+        self.activity = a;
+        if self.is_running() {
+            let m = self.activity_mode();
+            self.set_mode(m);
+        }
+    }
+
+    fn safe_lift(&self) -> f64 {
+        let top = self.geometry.lift_max_rad;
+        self.cfg.safe_lift_rad.unwrap_or(top).clamp(self.geometry.lift_min_rad, top)
+    }
+
+    fn sweep_half(&self) -> f64 {
+        if self.cfg.slow_only { self.cfg.shape_sweep_arc_rad / 2.0 } else { self.cfg.search_sweep_half_rad }
+    }
+
+    fn make_plan(&mut self, pose: &Pose2) {
+        let half = self.sweep_half();
+        match plan_coverage(&self.field, pose, &self.geometry, &self.cfg.planner, half) {
+            Ok(plan) => {
+                self.plan = Some(plan);
+                self.leg = 0;
+                self.replan_detours();
+            }
+            Err(_) => self.set_mode(Mode::Aborted),
+        }
+    }
+
+    fn replan_detours(&mut self) {
+        let (g, c) = (self.geometry, self.cfg.planner);
+        let keep = self.keep_outs.clone();
+        if let Some(plan) = self.plan.as_mut() {
+            for leg in plan.legs.iter_mut() {
+                leg.set_keep_outs(&keep, &g, &c);
+            }
+        }
+    }
+
+    fn clamp_limits(&self, lo: f64, hi: f64) -> (f64, f64) {
+        (lo.max(self.geometry.sweep_min_rad), hi.min(self.geometry.sweep_max_rad))
+    }
+
+    fn refresh_profile(&mut self, t_s: f64, pose: &Pose2) {
+        let (lo, hi) = self.last_limits;
+        let margin = 0.1;
+        let req = ProfileRequest {
+            yaw_min_rad: (lo - margin).max(self.geometry.sweep_min_rad),
+            yaw_max_rad: (hi + margin).min(self.geometry.sweep_max_rad),
+            set_height_m: self.cfg.set_height_m,
+            clearance_m: self.cfg.clearance_m,
+        };
+        self.profile = Some(map_profile(&self.map, &self.geometry, &self.cfg.profile, pose, t_s, &req, self.base_z_m));
+    }
+
+    fn profile_fresh(&mut self, t_s: f64, pose: &Pose2) -> bool {
+        if t_s - self.last_scan_s > self.cfg.profile_timeout_s {
+            return false;
+        }
+        let stale = match &self.profile {
+            None => true,
+            Some(p) => {
+                let moved = (p.pose.x_m - pose.x_m).hypot(p.pose.y_m - pose.y_m);
+                let turned = wrap_angle(p.pose.yaw_rad - pose.yaw_rad).abs();
+                let (lo, hi) = self.last_limits;
+                let covers = p.yaw_min_rad <= lo && p.yaw_of(p.lift_rad.len().saturating_sub(1)) >= hi;
+                moved > 0.02 || turned > 0.02 || !covers || t_s - p.t_s > self.cfg.profile_timeout_s
+            }
+        };
+        if stale {
+            self.refresh_profile(t_s, pose);
+        }
+        true
+    }
+
+    /// The pose at `t_s`: the fix carried forward with the last commanded motion.
+    fn predict(&self, fix: &PoseFix, t_s: f64) -> Pose2 {
+        let dt = (t_s - fix.t_s).clamp(0.0, 0.5);
+        let (v, w) = self.last_cmd;
+        let mut p = fix.pose;
+        let yaw_mid = p.yaw_rad + 0.5 * w * dt;
+        p.x_m += v * yaw_mid.cos() * dt;
+        p.y_m += v * yaw_mid.sin() * dt;
+        p.yaw_rad = wrap_angle(p.yaw_rad + w * dt);
+        p
+    }
+
+    /// The base rides level at the mean ground height of its wheels: read them from
+    /// the map (where known) to place the body's ground plane in the map's datum.
+    fn update_datum(&mut self, pose: &Pose2) {
+        let wheels = super::safety::wheel_points(&self.geometry, pose);
+        let known: Vec<f64> = wheels.iter().filter_map(|w| self.map.height_at(w[0], w[1])).collect();
+        if known.len() >= 3 {
+            let mean = known.iter().sum::<f64>() / known.len() as f64;
+            self.base_z_m += 0.2 * (mean - self.base_z_m);
+        }
+    }
+
+    fn tilt_target(&self, t_s: f64) -> f64 {
+        let period = self.cfg.tilt_period_s.max(0.1);
+        let phase = (t_s / period).rem_euclid(1.0);
+        let tri = if phase < 0.5 { 2.0 * phase } else { 2.0 - 2.0 * phase };
+        self.cfg.tilt_min_rad + (self.cfg.tilt_max_rad - self.cfg.tilt_min_rad) * tri
+    }
+
+    fn start_next_pending(&mut self, pose: &Pose2, t_s: f64) {
+        while let Some(id) = self.pending.pop_front() {
+            let Some(alarm) = self.book.get(id).copied() else { continue };
+            if alarm.decision.is_some() {
+                continue;
+            }
+            if self.cfg.slow_only {
+                self.set_activity(Activity::Hold { alarm_id: id });
+                self.events.push(AgentEvent::AwaitingDecision { alarm_id: id });
+                return;
+            }
+            let scan = self.plan_shape_scan(id, alarm.x_m, alarm.y_m, pose, t_s);
+            self.events.push(AgentEvent::ShapeScanStarted { alarm_id: id });
+            self.set_activity(Activity::Scan(scan));
+            return;
+        }
+        self.resume_after_alarms();
+    }
+
+    fn plan_shape_scan(&self, alarm_id: u64, ax: f64, ay: f64, pose: &Pose2, t_s: f64) -> ShapeScan {
+        let (s, c) = pose.yaw_rad.sin_cos();
+        let (dx, dy) = (ax - pose.x_m, ay - pose.y_m);
+        let along = dx * c + dy * s;
+        let cross = -dx * s + dy * c;
+        let half = self.cfg.shape_window_m / 2.0;
+        let r = self.geometry.arm_length_m;
+        let (c_lo, c_hi) = (cross - half, cross + half);
+        let min_abs = if c_lo <= 0.0 && c_hi >= 0.0 { 0.0 } else { c_lo.abs().min(c_hi.abs()) };
+        let max_abs = c_lo.abs().max(c_hi.abs()).min(r - 0.01);
+        let pivot_start_m = (along - half) - (r * r - min_abs * min_abs).sqrt();
+        let pivot_end_m = (along + half) - (r * r - max_abs * max_abs).sqrt();
+        let steps_total = (((pivot_end_m - pivot_start_m) / self.cfg.shape_step_m.max(0.005)).ceil().max(0.0) as u32) + 1;
+        ShapeScan {
+            alarm_id,
+            origin: [pose.x_m, pose.y_m],
+            heading_rad: pose.yaw_rad,
+            alarm_along_m: along,
+            alarm_cross_m: cross,
+            pivot_start_m,
+            pivot_end_m,
+            steps_total,
+            steps_done: 0,
+            phase: ScanPhase::Settle { until_s: t_s + 0.3 },
+        }
+    }
+
+    /// After the last pending alarm is settled: back to the resume point, then follow.
+    fn resume_after_alarms(&mut self) {
+        let Some(rp) = self.resume.take() else {
+            self.set_activity(Activity::Follow);
+            return;
+        };
+        self.leg = rp.leg;
+        let mut target = [rp.pose.x_m, rp.pose.y_m];
+        // Back further if a new detour on this leg ramps out behind the resume point.
+        if let Some(leg) = self.plan.as_ref().and_then(|p| p.legs.get(rp.leg)) {
+            let (a, _) = leg.to_leg(rp.pose.x_m, rp.pose.y_m);
+            let mut a_t = a;
+            let step = 0.05;
+            let mut k = a;
+            while k > 0.0 && leg.in_detour(k) {
+                k -= step;
+            }
+            if leg.in_detour(a) {
+                a_t = (k - 0.2).max(0.0);
+            }
+            if a_t < a {
+                let back = a - a_t;
+                target = [rp.pose.x_m - back * rp.pose.yaw_rad.cos(), rp.pose.y_m - back * rp.pose.yaw_rad.sin()];
+            }
+        }
+        self.set_activity(Activity::Reposition { target, heading_rad: rp.pose.yaw_rad });
+    }
+
+    fn after_decision(&mut self) {
+        let pose = self.last_pose;
+        let t = self.last_tick_s.unwrap_or(0.0);
+        self.start_next_pending(&pose, t);
+    }
+
+    fn on_refused(&mut self, _pose: &Pose2, _t_s: f64) {
+        match self.activity {
+            // A refused shape-scan step ends the scan where it is.
+            Activity::Scan(scan) => self.finish_scan(scan.alarm_id),
+            Activity::Follow | Activity::Reposition { .. } => self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm)),
+            Activity::Hold { .. } => {}
+        }
+    }
+
+    fn finish_scan(&mut self, alarm_id: u64) {
+        self.events.push(AgentEvent::ShapeScanDone { alarm_id });
+        let decided = self.book.get(alarm_id).and_then(|a| a.decision).is_some();
+        if decided {
+            self.after_decision();
+        } else {
+            self.set_activity(Activity::Hold { alarm_id });
+            self.events.push(AgentEvent::AwaitingDecision { alarm_id });
+        }
+    }
+
+    /// Drives along `heading` until the along-distance to `target` is zero.
+    fn straight_to(&self, pose: &Pose2, origin: [f64; 2], heading: f64, target_along: f64, speed: f64) -> (f64, f64, f64) {
+        let (s, c) = heading.sin_cos();
+        let along = (pose.x_m - origin[0]) * c + (pose.y_m - origin[1]) * s;
+        let err = target_along - along;
+        let v = (1.5 * err).clamp(-speed, speed);
+        let w = (2.0 * wrap_angle(heading - pose.yaw_rad)).clamp(-0.3, 0.3);
+        (v, w, err)
+    }
+
+    fn run_activity(&mut self, t_s: f64, pose: &Pose2, joints: &JointReadings) -> Intent {
+        match self.activity {
+            Activity::Follow => self.run_follow(pose, joints),
+            Activity::Scan(scan) => self.run_scan(scan, t_s, pose, joints),
+            Activity::Hold { .. } => Intent::still(true),
+            Activity::Reposition { target, heading_rad } => {
+                let (v, w, err) = self.straight_to(pose, target, heading_rad, 0.0, self.cfg.reposition_speed_mps);
+                if err.abs() < 0.01 {
+                    self.set_activity(Activity::Follow);
+                    return Intent::still(true);
+                }
+                Intent { v_mps: v, omega_rad_s: w, ..Intent::still(true) }
+            }
+        }
+    }
+
+    fn search_limits(&self, leg_idx: usize, pose: &Pose2) -> (f64, f64) {
+        let h = self.sweep_half();
+        let Some(leg) = self.plan.as_ref().and_then(|p| p.legs.get(leg_idx)) else { return self.clamp_limits(-h, h) };
+        // In a detour, widen the sweep toward the base line (the side of the hole).
+        let (a, _) = leg.to_leg(pose.x_m, pose.y_m);
+        let probe = a + self.geometry.arm_base_x_m + self.geometry.arm_length_m;
+        let o = leg.offset_at(a).abs().max(leg.offset_at(probe).abs());
+        if o > 0.02 && !self.cfg.slow_only {
+            let side = -leg.offset_at(a).signum() - leg.offset_at(probe).signum();
+            let wide = self.cfg.detour_sweep_half_rad;
+            let heading_err = wrap_angle(pose.yaw_rad - leg.heading_rad());
+            if side > 0.0 {
+                return self.clamp_limits(-h, wide - heading_err);
+            } else if side < 0.0 {
+                return self.clamp_limits(-wide - heading_err, h);
+            }
+        }
+        self.clamp_limits(-h, h)
+    }
+
+    fn run_follow(&mut self, pose: &Pose2, joints: &JointReadings) -> Intent {
+        if !self.pending.is_empty() {
+            self.resume = Some(ResumePoint { leg: self.leg, pose: *pose });
+            let t = self.last_tick_s.unwrap_or(0.0);
+            self.start_next_pending(pose, t);
+            if self.activity != Activity::Follow {
+                return Intent::still(true);
+            }
+        }
+        let Some(plan) = self.plan.as_ref() else { return Intent::still(true) };
+        let Some(leg) = plan.legs.get(self.leg).cloned() else {
+            self.set_mode(Mode::Complete);
+            self.events.push(AgentEvent::MissionComplete);
+            return Intent::still(true);
+        };
+        let fast = search_speeds(&self.geometry, &self.cfg, self.search_limits_width(pose) / 2.0, self.cfg.search_sweep_speed_rad_s);
+        let cruise = match leg.kind {
+            LegKind::Connector => self.cfg.planner.connector_speed_mps,
+            _ => fast.base_mps,
+        };
+        let limits = self.search_limits(self.leg, pose);
+        if self.cfg.slow_only {
+            return self.run_slow(&leg, pose, joints, limits);
+        }
+        let cmd = follow_leg(&leg, pose, cruise, &self.geometry, &self.cfg.planner);
+        if cmd.done {
+            self.done_length_m += leg.length_m();
+            self.leg += 1;
+            return Intent { sweep: SweepIntent::Sweep { limits, speed_rad_s: fast.sweep_rad_s }, sensing: true, ..Intent::still(false) };
+        }
+        Intent {
+            v_mps: cmd.v_mps,
+            omega_rad_s: cmd.omega_rad_s,
+            sweep: SweepIntent::Sweep { limits, speed_rad_s: fast.sweep_rad_s },
+            raise_head: false,
+            scale_with_sweep: !cmd.turning && leg.kind != LegKind::Connector,
+            sensing: true,
+            turning: cmd.turning,
+        }
+    }
+
+    fn search_limits_width(&self, pose: &Pose2) -> f64 {
+        let (lo, hi) = self.search_limits(self.leg, pose);
+        hi - lo
+    }
+
+    /// The paper's slow baseline on a leg: a slow sweep, a 2 cm step, again.
+    fn run_slow(&mut self, leg: &super::planner::Leg, pose: &Pose2, joints: &JointReadings, limits: (f64, f64)) -> Intent {
+        let speed = self.cfg.shape_sweep_speed_rad_s;
+        let sweep = SweepIntent::Sweep { limits, speed_rad_s: speed };
+        let cmd = follow_leg(leg, pose, self.cfg.step_speed_mps, &self.geometry, &self.cfg.planner);
+        if cmd.done {
+            self.done_length_m += leg.length_m();
+            self.leg += 1;
+            self.slow_phase = SlowPhase::Sweeping { lo_seen: f64::INFINITY, hi_seen: f64::NEG_INFINITY };
+            return Intent { sweep, sensing: true, ..Intent::still(false) };
+        }
+        if cmd.turning || leg.kind == LegKind::Connector {
+            // Turns and connectors run continuously (over covered ground).
+            let v = if leg.kind == LegKind::Connector { cmd.v_mps.min(self.cfg.planner.connector_speed_mps) } else { cmd.v_mps };
+            return Intent { v_mps: v, omega_rad_s: cmd.omega_rad_s, sweep, sensing: true, turning: cmd.turning, ..Intent::still(false) };
+        }
+        match self.slow_phase {
+            SlowPhase::Sweeping { lo_seen, hi_seen } => {
+                let (lo, hi) = (lo_seen.min(joints.sweep_rad), hi_seen.max(joints.sweep_rad));
+                if self.sweep.reversed() && hi - lo >= 0.9 * (limits.1 - limits.0) {
+                    self.slow_phase = SlowPhase::Stepping { target_along_m: cmd.along_m + self.cfg.shape_step_m };
+                } else {
+                    self.slow_phase = SlowPhase::Sweeping { lo_seen: lo, hi_seen: hi };
+                }
+                Intent { sweep, sensing: true, ..Intent::still(false) }
+            }
+            SlowPhase::Stepping { target_along_m } => {
+                let err = target_along_m - cmd.along_m;
+                if err < 0.003 {
+                    self.slow_phase = SlowPhase::Sweeping { lo_seen: joints.sweep_rad, hi_seen: joints.sweep_rad };
+                    return Intent { sweep, sensing: true, ..Intent::still(false) };
+                }
+                let v = (1.5 * err).clamp(0.005, self.cfg.step_speed_mps).min(cmd.v_mps.max(0.005));
+                let w = if cmd.v_mps > 1e-6 { cmd.omega_rad_s * v / cmd.v_mps } else { 0.0 };
+                Intent { v_mps: v, omega_rad_s: w, sweep: SweepIntent::Stop, sensing: true, ..Intent::still(false) }
+            }
+        }
+    }
+
+    fn scan_limits(&self, scan: &ShapeScan, pose: &Pose2) -> (f64, f64) {
+        let (s, c) = scan.heading_rad.sin_cos();
+        let along = (pose.x_m - scan.origin[0]) * c + (pose.y_m - scan.origin[1]) * s;
+        let pivot = along + self.geometry.arm_base_x_m;
+        let bearing = scan.alarm_cross_m.atan2(scan.alarm_along_m - pivot) - wrap_angle(pose.yaw_rad - scan.heading_rad);
+        let half = self.cfg.shape_sweep_arc_rad / 2.0;
+        self.clamp_limits(bearing - half, bearing + half)
+    }
+
+    fn run_scan(&mut self, mut scan: ShapeScan, t_s: f64, pose: &Pose2, joints: &JointReadings) -> Intent {
+        let speed = self.cfg.shape_sweep_speed_rad_s;
+        let limits = self.scan_limits(&scan, pose);
+        let sweep = SweepIntent::Sweep { limits, speed_rad_s: speed };
+        let robot_start = scan.pivot_start_m - self.geometry.arm_base_x_m;
+        let intent = match scan.phase {
+            ScanPhase::Settle { until_s } => {
+                if t_s >= until_s {
+                    scan.phase = ScanPhase::Backing;
+                }
+                Intent::still(true)
+            }
+            ScanPhase::Backing => {
+                let (v, w, err) = self.straight_to(pose, scan.origin, scan.heading_rad, robot_start, self.cfg.reposition_speed_mps);
+                if err.abs() < 0.005 {
+                    scan.phase = ScanPhase::Lowering { until_s: t_s + 1.0 };
+                    Intent::still(true)
+                } else {
+                    Intent { v_mps: v, omega_rad_s: w, ..Intent::still(true) }
+                }
+            }
+            ScanPhase::Lowering { until_s } => {
+                if t_s >= until_s {
+                    scan.phase = ScanPhase::Sweeping { lo_seen: joints.sweep_rad, hi_seen: joints.sweep_rad };
+                }
+                // Bring the sweep into the window while the head comes down.
+                Intent { sweep, ..Intent::still(false) }
+            }
+            ScanPhase::Sweeping { lo_seen, hi_seen } => {
+                let (lo, hi) = (lo_seen.min(joints.sweep_rad), hi_seen.max(joints.sweep_rad));
+                if self.sweep.reversed() && hi - lo >= 0.9 * (limits.1 - limits.0) {
+                    scan.steps_done += 1;
+                    let fraction = (scan.steps_done as f64 / scan.steps_total as f64).min(1.0);
+                    self.events.push(AgentEvent::ShapeScanProgress { alarm_id: scan.alarm_id, fraction });
+                    if scan.steps_done >= scan.steps_total {
+                        self.finish_scan(scan.alarm_id);
+                        return Intent { sweep: SweepIntent::Stop, ..Intent::still(true) };
+                    }
+                    let (s, c) = scan.heading_rad.sin_cos();
+                    let along = (pose.x_m - scan.origin[0]) * c + (pose.y_m - scan.origin[1]) * s;
+                    scan.phase = ScanPhase::Stepping { target_along_m: along + self.cfg.shape_step_m };
+                } else {
+                    scan.phase = ScanPhase::Sweeping { lo_seen: lo, hi_seen: hi };
+                }
+                Intent { sweep, sensing: true, ..Intent::still(false) }
+            }
+            ScanPhase::Stepping { target_along_m } => {
+                let (v, w, err) = self.straight_to(pose, scan.origin, scan.heading_rad, target_along_m, self.cfg.step_speed_mps);
+                if err.abs() < 0.003 {
+                    scan.phase = ScanPhase::Sweeping { lo_seen: joints.sweep_rad, hi_seen: joints.sweep_rad };
+                    Intent { sweep, sensing: true, ..Intent::still(false) }
+                } else {
+                    Intent { v_mps: v, omega_rad_s: w, sweep: SweepIntent::Stop, sensing: true, ..Intent::still(false) }
+                }
+            }
+        };
+        if let Activity::Scan(s) = &mut self.activity {
+            if s.alarm_id == scan.alarm_id {
+                *s = scan;
+            }
+        }
+        intent
+    }
+
+    fn account(&mut self, dt: f64, pose: &Pose2, joints: &JointReadings, intent: &Intent, v: f64) {
+        let running = self.is_running() || self.mode == Mode::Paused;
+        let m = &mut self.metrics;
+        match self.mode {
+            Mode::Search if intent.turning => m.time_turning_s += dt,
+            Mode::Search => m.time_search_s += dt,
+            Mode::ShapeScan => m.time_shape_scan_s += dt,
+            Mode::AwaitDecision => m.time_hold_s += dt,
+            Mode::Paused => m.time_paused_s += dt,
+            _ => {}
+        }
+        if running {
+            m.time_total_s += dt;
+        }
+        m.distance_m += v.abs() * dt;
+        if !self.sensing {
+            return;
+        }
+        if let Some(cov) = self.coverage.as_mut() {
+            for coil in 0..3u8 {
+                let (x, y, _) = self.geometry.coil_in_field(pose, joints.sweep_rad, joints.lift_rad, coil);
+                cov.mark_disk(x, y, self.cfg.coverage_footprint_m);
+            }
+        }
+        let (x, y, z) = self.geometry.coil_in_field(pose, joints.sweep_rad, joints.lift_rad, 1);
+        if let Some(g) = self.map.height_at(x, y) {
+            self.head_height.add(z + self.base_z_m - g);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn search_speed_from_the_detector_and_sweep_gap() {
+        let g = RobotGeometry::default();
+        let cfg = AgentConfig::default();
+        let check = |half: f64, w: f64, want_half_s: f64, want_v: f64| {
+            let s = search_speeds(&g, &cfg, half, w);
+            assert!((s.half_sweep_s - want_half_s).abs() < 1e-9, "{s:?}");
+            assert!((s.base_mps - want_v).abs() < 1e-9, "{s:?}");
+        };
+        // +-0.8 rad at 0.5 rad/s with 1 rad/s^2 ramps: 3.2 + 0.5 s; 0.17 m per half sweep.
+        check(0.8, 0.5, 3.7, 0.17 / 3.7);
+        // 80 degrees at 0.3 rad/s: 4.654 + 0.3 s.
+        let arc = 80f64.to_radians();
+        check(arc / 2.0, 0.3, arc / 0.3 + 0.3, 0.17 / (arc / 0.3 + 0.3));
+        // The joint limit caps a request of 2 rad/s at 0.5.
+        check(0.8, 2.0, 3.7, 0.17 / 3.7);
+    }
+
+    fn agent() -> Agent {
+        Agent::new(AgentConfig::default(), RobotGeometry::default())
+    }
+
+    #[test]
+    fn mission_commands_and_errors() {
+        let mut a = agent();
+        assert_eq!(a.mode(), Mode::Idle);
+        assert!(matches!(a.start_mission(vec![[0.0, 0.0], [1.0, 0.0]], 0.0), Err(MissionError::Field(PlanError::TooFewCorners(2)))));
+        assert!(matches!(
+            a.start_mission(vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]], 0.0),
+            Err(MissionError::Field(PlanError::TooSmall { .. }))
+        ));
+        let field = vec![[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [0.0, 4.0]];
+        a.start_mission(field.clone(), 0.0).expect("start");
+        assert_eq!(a.mode(), Mode::Search);
+        assert!(matches!(a.start_mission(field, 0.0), Err(MissionError::AlreadyRunning(Mode::Search))));
+        a.pause();
+        assert_eq!(a.mode(), Mode::Paused);
+        a.resume();
+        assert_eq!(a.mode(), Mode::Search);
+        assert_eq!(a.decide(7, Decision::Avoid), Err(MissionError::UnknownAlarm(7)));
+        a.abort();
+        assert_eq!(a.mode(), Mode::Aborted);
+        let events = a.drain_events();
+        assert!(events.contains(&AgentEvent::ModeChanged { mode: Mode::Paused }));
+        assert!(events.contains(&AgentEvent::ModeChanged { mode: Mode::Aborted }));
+    }
+
+    #[test]
+    fn lost_profile_raises_the_head_and_never_sinks() {
+        let mut a = agent();
+        let field = vec![[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [0.0, 4.0]];
+        a.start_mission(field, 0.0).expect("start");
+        let fix = PoseFix { t_s: 0.0, pose: Pose2 { x_m: 0.8, y_m: 0.8, yaw_rad: 0.0 }, rtk_fixed: true };
+        let joints = JointReadings { sweep_rad: 0.0, lift_rad: 0.0, tilt_rad: -0.7 };
+        // No laser at all: the lift target goes to the safe (top) position.
+        let act = a.tick(0.01, &fix, &joints);
+        assert!(act.lift_target_rad >= joints.lift_rad, "sank without a profile");
+        assert!((act.lift_target_rad - RobotGeometry::default().lift_max_rad).abs() < 1e-9);
+    }
+}

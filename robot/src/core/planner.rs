@@ -1,0 +1,604 @@
+//! Coverage planning over the field polygon and path following.
+//!
+//! The plan is a list of straight [`Leg`]s: an approach from the start pose, a
+//! perimeter lap inset from the field edge (it covers the headlands, where a lane
+//! start cannot reach because the head is ahead of the body), then boustrophedon
+//! lanes along the field's longest edge with connectors between their ends.
+//! Lanes are spaced by the swept width minus an overlap and never wider than
+//! `max_lane_spacing_m`, so the hole a detour leaves beside a keep-out zone is
+//! covered by the neighbouring lane.
+//!
+//! A leg is a base line plus a lateral offset profile `o(a)` along it: each
+//! keep-out zone near the line adds a trapezoidal detour that shifts the base
+//! just far enough that the wheels clear the zone, on the side away from it.
+//! [`follow_leg`] is pure pursuit on that profile; progress is the along-track
+//! coordinate `a`, so re-planning a leg never loses the robot's place.
+//!
+//! The field polygon is taken as convex (its inset and the lane clipping assume
+//! it); corners may be given in either orientation.
+
+use std::f64::consts::PI;
+
+use demine_common::geometry::{Pose2, RobotGeometry};
+use serde::{Deserialize, Serialize};
+
+/// Planner parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PlannerConfig {
+    /// Coil footprint radius used for the swept width (m).
+    pub coil_footprint_radius_m: f64,
+    /// Overlap between neighbouring lanes' swept bands (m).
+    pub lane_overlap_m: f64,
+    /// Upper bound of the lane spacing (m).
+    pub max_lane_spacing_m: f64,
+    /// Perimeter lap: body origin inset from the field edge (m).
+    pub perimeter_inset_m: f64,
+    /// Lane ends: body origin inset from the field edge (m).
+    pub lane_end_inset_m: f64,
+    /// Keep-out radius around an avoided alarm, measured to wheel contact points (m).
+    pub keep_out_radius_m: f64,
+    /// Planning margin added to the keep-out radius (m).
+    pub keep_out_margin_m: f64,
+    /// Length of a detour's ramps (m).
+    pub detour_ramp_m: f64,
+    /// Pure pursuit lookahead (m).
+    pub lookahead_m: f64,
+    /// Heading error beyond which the base turns in place (rad).
+    pub turn_in_place_rad: f64,
+    /// Turn-in-place rate (rad/s).
+    pub turn_rate_rad_s: f64,
+    /// Connector speed (m/s): they run over ground already covered.
+    pub connector_speed_mps: f64,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        Self {
+            coil_footprint_radius_m: 0.1,
+            lane_overlap_m: 0.3,
+            max_lane_spacing_m: 1.0,
+            perimeter_inset_m: 0.75,
+            lane_end_inset_m: 0.62,
+            keep_out_radius_m: 0.3,
+            keep_out_margin_m: 0.12,
+            detour_ramp_m: 1.0,
+            lookahead_m: 0.35,
+            turn_in_place_rad: 0.2,
+            turn_rate_rad_s: 0.4,
+            connector_speed_mps: 0.15,
+        }
+    }
+}
+
+/// What a leg is for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LegKind {
+    /// From the start pose to the perimeter (swept, at search speed).
+    Approach,
+    /// The perimeter lap (swept, at search speed).
+    Perimeter,
+    /// A boustrophedon lane (swept, at search speed).
+    Lane,
+    /// Between lane ends, over covered ground.
+    Connector,
+}
+
+/// A keep-out zone around an alarm that must not be driven over.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct KeepOut {
+    pub alarm_id: u64,
+    pub x_m: f64,
+    pub y_m: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Detour {
+    along_m: f64,
+    offset_m: f64,
+    half_m: f64,
+    ramp_m: f64,
+}
+
+impl Detour {
+    fn envelope(&self, a: f64) -> f64 {
+        let d = (a - self.along_m).abs();
+        if d <= self.half_m {
+            self.offset_m
+        } else if d < self.half_m + self.ramp_m {
+            self.offset_m * (1.0 - (d - self.half_m) / self.ramp_m)
+        } else {
+            0.0
+        }
+    }
+}
+
+/// One straight leg of the plan with its detours.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Leg {
+    pub kind: LegKind,
+    pub start: [f64; 2],
+    pub end: [f64; 2],
+    /// Sign of the side of the next lane in the leg's frame (+1 left of travel).
+    pub next_side: f64,
+    detours: Vec<Detour>,
+}
+
+impl Leg {
+    pub fn new(kind: LegKind, start: [f64; 2], end: [f64; 2], next_side: f64) -> Self {
+        Self { kind, start, end, next_side, detours: vec![] }
+    }
+
+    pub fn length_m(&self) -> f64 {
+        (self.end[0] - self.start[0]).hypot(self.end[1] - self.start[1])
+    }
+
+    /// Unit direction and left normal.
+    pub fn axes(&self) -> ([f64; 2], [f64; 2]) {
+        let l = self.length_m().max(1e-9);
+        let u = [(self.end[0] - self.start[0]) / l, (self.end[1] - self.start[1]) / l];
+        (u, [-u[1], u[0]])
+    }
+
+    pub fn heading_rad(&self) -> f64 {
+        let (u, _) = self.axes();
+        u[1].atan2(u[0])
+    }
+
+    /// Along-track and cross-track coordinates of a field point.
+    pub fn to_leg(&self, x: f64, y: f64) -> (f64, f64) {
+        let (u, n) = self.axes();
+        let (dx, dy) = (x - self.start[0], y - self.start[1]);
+        (dx * u[0] + dy * u[1], dx * n[0] + dy * n[1])
+    }
+
+    /// Field point at along `a` and cross `c`.
+    pub fn to_field(&self, a: f64, c: f64) -> [f64; 2] {
+        let (u, n) = self.axes();
+        [self.start[0] + a * u[0] + c * n[0], self.start[1] + a * u[1] + c * n[1]]
+    }
+
+    /// Lateral offset of the path at along `a`: the largest detour there.
+    pub fn offset_at(&self, a: f64) -> f64 {
+        self.detours.iter().map(|d| d.envelope(a)).fold(0.0, |m, e| if e.abs() > m.abs() { e } else { m })
+    }
+
+    /// True where a detour shifts the path.
+    pub fn in_detour(&self, a: f64) -> bool {
+        self.offset_at(a).abs() > 0.02
+    }
+
+    /// Rebuilds the detours for these keep-out zones.
+    pub fn set_keep_outs(&mut self, keep_outs: &[KeepOut], geometry: &RobotGeometry, cfg: &PlannerConfig) {
+        self.detours.clear();
+        let need = geometry.track_width_m / 2.0 + cfg.keep_out_radius_m + cfg.keep_out_margin_m;
+        let half = cfg.keep_out_radius_m + cfg.keep_out_margin_m + geometry.wheelbase_m / 2.0 + 0.1;
+        let len = self.length_m();
+        for k in keep_outs {
+            let (a, c) = self.to_leg(k.x_m, k.y_m);
+            if a < -(half + cfg.detour_ramp_m) || a > len + half + cfg.detour_ramp_m || c.abs() >= need {
+                continue;
+            }
+            let away = if c.abs() < 1e-6 { -self.next_side } else { -c.signum() };
+            let offset_m = c + away * need;
+            self.detours.push(Detour { along_m: a, offset_m, half_m: half, ramp_m: cfg.detour_ramp_m });
+        }
+    }
+}
+
+/// Half width of the band the coils sweep at sweep limit `sweep_half_rad` (m).
+pub fn swept_half_width_m(geometry: &RobotGeometry, sweep_half_rad: f64, footprint_m: f64) -> f64 {
+    let t = sweep_half_rad.abs().min(PI / 2.0);
+    geometry.arm_length_m * t.sin() + geometry.coil_spacing_m * t.cos() + footprint_m
+}
+
+/// Lane spacing for a sweep limit (m).
+pub fn lane_spacing_m(geometry: &RobotGeometry, cfg: &PlannerConfig, sweep_half_rad: f64) -> f64 {
+    let w = 2.0 * swept_half_width_m(geometry, sweep_half_rad, cfg.coil_footprint_radius_m) - cfg.lane_overlap_m;
+    w.min(cfg.max_lane_spacing_m).max(0.2)
+}
+
+/// Why a field polygon was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    #[error("field polygon needs at least 3 corners, has {0}")]
+    TooFewCorners(usize),
+    #[error("field polygon has a non-finite coordinate")]
+    NonFinite,
+    #[error("field polygon has no area")]
+    Degenerate,
+    #[error("field is too small for the robot: its inset polygon vanishes at {inset_m} m")]
+    TooSmall { inset_m: f64 },
+}
+
+/// Polygon area (positive when counter-clockwise).
+pub fn signed_area(poly: &[[f64; 2]]) -> f64 {
+    let n = poly.len();
+    (0..n).map(|i| {
+        let (a, b) = (poly[i], poly[(i + 1) % n]);
+        a[0] * b[1] - b[0] * a[1]
+    })
+    .sum::<f64>()
+        / 2.0
+}
+
+/// Point-in-polygon (even-odd).
+pub fn contains(poly: &[[f64; 2]], x: f64, y: f64) -> bool {
+    let n = poly.len();
+    let mut inside = false;
+    let mut j = n.wrapping_sub(1);
+    for i in 0..n {
+        let (a, b) = (poly[i], poly[j]);
+        if (a[1] > y) != (b[1] > y) && x < (b[0] - a[0]) * (y - a[1]) / (b[1] - a[1]) + a[0] {
+            inside = !inside;
+        }
+        j = i;
+    }
+    inside
+}
+
+/// Checks a field polygon and returns it counter-clockwise.
+pub fn normalise_field(field: &[[f64; 2]]) -> Result<Vec<[f64; 2]>, PlanError> {
+    if field.len() < 3 {
+        return Err(PlanError::TooFewCorners(field.len()));
+    }
+    if field.iter().flatten().any(|v| !v.is_finite()) {
+        return Err(PlanError::NonFinite);
+    }
+    let area = signed_area(field);
+    if area.abs() < 1e-6 {
+        return Err(PlanError::Degenerate);
+    }
+    let mut poly = field.to_vec();
+    if area < 0.0 {
+        poly.reverse();
+    }
+    Ok(poly)
+}
+
+/// Insets a convex counter-clockwise polygon by `d` metres.
+pub fn inset_convex(poly: &[[f64; 2]], d: f64) -> Option<Vec<[f64; 2]>> {
+    let n = poly.len();
+    // Offset line of edge i: points p with (p - a_i) . n_i = d, n_i the inward (left) normal.
+    let line = |i: usize| {
+        let (a, b) = (poly[i], poly[(i + 1) % n]);
+        let l = (b[0] - a[0]).hypot(b[1] - a[1]).max(1e-12);
+        let nn = [-(b[1] - a[1]) / l, (b[0] - a[0]) / l];
+        (nn, a[0] * nn[0] + a[1] * nn[1] + d)
+    };
+    let mut out = Vec::with_capacity(n);
+    for i in 0..n {
+        let (n1, c1) = line((i + n - 1) % n);
+        let (n2, c2) = line(i);
+        let det = n1[0] * n2[1] - n1[1] * n2[0];
+        if det.abs() < 1e-12 {
+            continue;
+        }
+        out.push([(c1 * n2[1] - c2 * n1[1]) / det, (n1[0] * c2 - n2[0] * c1) / det]);
+    }
+    if out.len() < 3 || signed_area(&out) <= 1e-6 {
+        return None;
+    }
+    // An inset that turned inside out has its edges reversed against the original.
+    for i in 0..out.len().min(n) {
+        let (a, b) = (poly[i], poly[(i + 1) % n]);
+        let (p, q) = (out[i], out[(i + 1) % out.len()]);
+        if (b[0] - a[0]) * (q[0] - p[0]) + (b[1] - a[1]) * (q[1] - p[1]) <= 0.0 {
+            return None;
+        }
+    }
+    Some(out)
+}
+
+/// Clips the line `o + t u` to a convex counter-clockwise polygon: the `t` range inside.
+pub fn clip_line(poly: &[[f64; 2]], o: [f64; 2], u: [f64; 2]) -> Option<(f64, f64)> {
+    let n = poly.len();
+    let (mut t0, mut t1) = (f64::NEG_INFINITY, f64::INFINITY);
+    for i in 0..n {
+        let (a, b) = (poly[i], poly[(i + 1) % n]);
+        let nn = [-(b[1] - a[1]), b[0] - a[0]];
+        // inside: (o + t u - a) . nn >= 0
+        let c0 = (o[0] - a[0]) * nn[0] + (o[1] - a[1]) * nn[1];
+        let c1 = u[0] * nn[0] + u[1] * nn[1];
+        if c1.abs() < 1e-12 {
+            if c0 < 0.0 {
+                return None;
+            }
+        } else if c1 > 0.0 {
+            t0 = t0.max(-c0 / c1);
+        } else {
+            t1 = t1.min(-c0 / c1);
+        }
+    }
+    (t1 > t0).then_some((t0, t1))
+}
+
+/// The coverage plan for a field from a start pose.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CoveragePlan {
+    pub field: Vec<[f64; 2]>,
+    pub legs: Vec<Leg>,
+    pub lane_spacing_m: f64,
+}
+
+impl CoveragePlan {
+    pub fn total_length_m(&self) -> f64 {
+        self.legs.iter().map(Leg::length_m).sum()
+    }
+}
+
+/// Plans the perimeter lap and the boustrophedon lanes.
+pub fn plan_coverage(
+    field: &[[f64; 2]],
+    start: &Pose2,
+    geometry: &RobotGeometry,
+    cfg: &PlannerConfig,
+    sweep_half_rad: f64,
+) -> Result<CoveragePlan, PlanError> {
+    let poly = normalise_field(field)?;
+    let perim = inset_convex(&poly, cfg.perimeter_inset_m).ok_or(PlanError::TooSmall { inset_m: cfg.perimeter_inset_m })?;
+    let lane_poly = inset_convex(&poly, cfg.lane_end_inset_m).ok_or(PlanError::TooSmall { inset_m: cfg.lane_end_inset_m })?;
+    let spacing = lane_spacing_m(geometry, cfg, sweep_half_rad);
+    let half_w = swept_half_width_m(geometry, sweep_half_rad, cfg.coil_footprint_radius_m);
+    let mut legs = vec![];
+
+    // Perimeter lap, counter-clockwise, from the inset corner nearest the start.
+    let n = perim.len();
+    let first = (0..n)
+        .min_by(|&i, &j| {
+            let di = (perim[i][0] - start.x_m).hypot(perim[i][1] - start.y_m);
+            let dj = (perim[j][0] - start.x_m).hypot(perim[j][1] - start.y_m);
+            di.total_cmp(&dj)
+        })
+        .unwrap_or(0);
+    let p0 = perim[first];
+    if (p0[0] - start.x_m).hypot(p0[1] - start.y_m) > 0.05 {
+        legs.push(Leg::new(LegKind::Approach, [start.x_m, start.y_m], p0, 1.0));
+    }
+    for k in 0..n {
+        let a = perim[(first + k) % n];
+        let b = perim[(first + k + 1) % n];
+        // Interior on the left: a detour of a tie goes outward (-1 = right = toward the edge).
+        legs.push(Leg::new(LegKind::Perimeter, a, b, 1.0));
+    }
+    // Close the lap with an overlap along the first edge, so the start corner's headland is swept.
+    let (a, b) = (perim[first], perim[(first + 1) % n]);
+    let l = (b[0] - a[0]).hypot(b[1] - a[1]);
+    let over = (1.0f64).min(l);
+    if over > 0.05 {
+        legs.push(Leg::new(LegKind::Perimeter, a, [a[0] + (b[0] - a[0]) * over / l, a[1] + (b[1] - a[1]) * over / l], 1.0));
+    }
+
+    // Lanes along the longest edge.
+    let m = poly.len();
+    let e = (0..m)
+        .max_by(|&i, &j| {
+            let li = (poly[(i + 1) % m][0] - poly[i][0]).hypot(poly[(i + 1) % m][1] - poly[i][1]);
+            let lj = (poly[(j + 1) % m][0] - poly[j][0]).hypot(poly[(j + 1) % m][1] - poly[j][1]);
+            li.total_cmp(&lj)
+        })
+        .unwrap_or(0);
+    let (ea, eb) = (poly[e], poly[(e + 1) % m]);
+    let el = (eb[0] - ea[0]).hypot(eb[1] - ea[1]);
+    let u = [(eb[0] - ea[0]) / el, (eb[1] - ea[1]) / el];
+    let nrm = [-u[1], u[0]];
+    let cross: Vec<f64> = poly.iter().map(|p| p[0] * nrm[0] + p[1] * nrm[1]).collect();
+    let (cmin, cmax) = cross.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &c| (lo.min(c), hi.max(c)));
+    // The perimeter lap covers up to perimeter_inset + half width from each edge.
+    let covered = cfg.perimeter_inset_m + half_w - 0.05;
+    let (lo, hi) = (cmin + covered, cmax - covered);
+    let mut lanes: Vec<([f64; 2], [f64; 2])> = vec![];
+    if hi > lo {
+        let count = ((hi - lo) / spacing).ceil().max(1.0) as usize;
+        let step = (hi - lo) / count as f64;
+        for i in 0..count {
+            let c = lo + (i as f64 + 0.5) * step;
+            let o = [c * nrm[0], c * nrm[1]];
+            if let Some((t0, t1)) = clip_line(&lane_poly, o, u) {
+                if t1 - t0 > 0.1 {
+                    lanes.push(([o[0] + t0 * u[0], o[1] + t0 * u[1]], [o[0] + t1 * u[0], o[1] + t1 * u[1]]));
+                }
+            }
+        }
+    }
+    // Serpentine from the lane end nearest the end of the lap.
+    let here = legs.last().map(|l| l.end).unwrap_or([start.x_m, start.y_m]);
+    let dist = |p: [f64; 2]| (p[0] - here[0]).hypot(p[1] - here[1]);
+    if let (Some(f), Some(l)) = (lanes.first(), lanes.last()) {
+        let best = [dist(f.0), dist(f.1), dist(l.0), dist(l.1)];
+        let k = (0..4).min_by(|&i, &j| best[i].total_cmp(&best[j])).unwrap_or(0);
+        if k >= 2 {
+            lanes.reverse();
+        }
+        let mut forward = k % 2 == 0;
+        // The next lane's side in field terms: +nrm if lanes go up in cross, else -nrm.
+        let up = lanes.len() < 2 || {
+            let c0 = lanes[0].0[0] * nrm[0] + lanes[0].0[1] * nrm[1];
+            let c1 = lanes[1].0[0] * nrm[0] + lanes[1].0[1] * nrm[1];
+            c1 > c0
+        };
+        let mut pos = here;
+        for (a, b) in lanes {
+            let (s, t) = if forward { (a, b) } else { (b, a) };
+            if (s[0] - pos[0]).hypot(s[1] - pos[1]) > 0.05 {
+                legs.push(Leg::new(LegKind::Connector, pos, s, 1.0));
+            }
+            // Leg left normal is +nrm when travelling along +u.
+            let left_is_up = forward;
+            let next_side = if left_is_up == up { 1.0 } else { -1.0 };
+            legs.push(Leg::new(LegKind::Lane, s, t, next_side));
+            pos = t;
+            forward = !forward;
+        }
+    }
+    Ok(CoveragePlan { field: poly, legs, lane_spacing_m: spacing })
+}
+
+/// A follower command.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FollowCommand {
+    pub v_mps: f64,
+    pub omega_rad_s: f64,
+    /// Along-track progress of the robot on the leg (m).
+    pub along_m: f64,
+    /// True while turning in place to the leg's heading.
+    pub turning: bool,
+    /// True once the leg's end is reached.
+    pub done: bool,
+}
+
+/// Wraps an angle to (-pi, pi].
+pub fn wrap_angle(a: f64) -> f64 {
+    let mut a = a % (2.0 * PI);
+    if a > PI {
+        a -= 2.0 * PI;
+    } else if a <= -PI {
+        a += 2.0 * PI;
+    }
+    a
+}
+
+/// Pure pursuit on a leg at cruise speed `v_mps`.
+pub fn follow_leg(leg: &Leg, pose: &Pose2, v_mps: f64, geometry: &RobotGeometry, cfg: &PlannerConfig) -> FollowCommand {
+    let (a, c) = leg.to_leg(pose.x_m, pose.y_m);
+    let len = leg.length_m();
+    if a >= len - 0.01 {
+        return FollowCommand { v_mps: 0.0, omega_rad_s: 0.0, along_m: a, turning: false, done: true };
+    }
+    let la = cfg.lookahead_m.max(0.05);
+    let ta = a + la;
+    let target = leg.to_field(ta, leg.offset_at(ta.min(len)));
+    let bearing = (target[1] - pose.y_m).atan2(target[0] - pose.x_m);
+    let alpha = wrap_angle(bearing - pose.yaw_rad);
+    let max_w = geometry.max_yaw_rate_rad_s;
+    if alpha.abs() > cfg.turn_in_place_rad && (c - leg.offset_at(a)).abs() < 0.3 {
+        let w = (2.0 * alpha).clamp(-cfg.turn_rate_rad_s, cfg.turn_rate_rad_s);
+        return FollowCommand { v_mps: 0.0, omega_rad_s: w, along_m: a, turning: true, done: false };
+    }
+    let d = (target[0] - pose.x_m).hypot(target[1] - pose.y_m).max(1e-6);
+    // Slow down near the end so the leg ends on its mark.
+    let v = v_mps.min(geometry.max_speed_mps).min(0.5 * (len - a) + 0.02) * alpha.cos().max(0.2);
+    let curvature = 2.0 * alpha.sin() / d;
+    let w = (v * curvature).clamp(-max_w, max_w);
+    FollowCommand { v_mps: v, omega_rad_s: w, along_m: a, turning: false, done: false }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rect(w: f64, h: f64) -> Vec<[f64; 2]> {
+        vec![[0.0, 0.0], [w, 0.0], [w, h], [0.0, h]]
+    }
+
+    #[test]
+    fn swept_width_and_spacing_by_hand() {
+        let g = RobotGeometry::default();
+        let cfg = PlannerConfig::default();
+        let check = |t: f64, want: f64| {
+            let got = swept_half_width_m(&g, t, 0.1);
+            assert!((got - want).abs() < 1e-9, "sweep {t}: {got} != {want}");
+        };
+        check(0.0, 0.18 + 0.1);
+        check(0.8, 0.8475 * 0.8f64.sin() + 0.18 * 0.8f64.cos() + 0.1);
+        check(PI / 2.0, 0.8475 + 0.18 * (PI / 2.0).cos() + 0.1);
+        // +-0.8 rad: 2 * 0.835 - 0.3 = 1.37, capped at 1.0.
+        assert!((lane_spacing_m(&g, &cfg, 0.8) - 1.0).abs() < 1e-12);
+        // +-0.3 rad: 2 * (0.250 + 0.172 + 0.1) - 0.3 = 0.744.
+        let want = 2.0 * (0.8475 * 0.3f64.sin() + 0.18 * 0.3f64.cos() + 0.1) - 0.3;
+        assert!((lane_spacing_m(&g, &cfg, 0.3) - want).abs() < 1e-12);
+    }
+
+    #[test]
+    fn polygon_helpers() {
+        let r = rect(4.0, 2.0);
+        assert!((signed_area(&r) - 8.0).abs() < 1e-12);
+        let mut cw = r.clone();
+        cw.reverse();
+        assert!((signed_area(&normalise_field(&cw).expect("valid")) - 8.0).abs() < 1e-12);
+        let inset = inset_convex(&r, 0.5).expect("inset");
+        assert!((signed_area(&inset) - 3.0 * 1.0).abs() < 1e-9, "{inset:?}");
+        assert!(inset_convex(&r, 1.1).is_none());
+        assert_eq!(clip_line(&r, [0.0, 1.0], [1.0, 0.0]), Some((0.0, 4.0)));
+        assert!(clip_line(&r, [0.0, 3.0], [1.0, 0.0]).is_none());
+        assert!(contains(&r, 1.0, 1.0) && !contains(&r, 5.0, 1.0));
+        assert_eq!(normalise_field(&r[..2]), Err(PlanError::TooFewCorners(2)));
+        assert_eq!(normalise_field(&[[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]), Err(PlanError::Degenerate));
+    }
+
+    #[test]
+    fn plan_laps_the_perimeter_then_serpentines() {
+        let g = RobotGeometry::default();
+        let cfg = PlannerConfig::default();
+        let field = rect(15.0, 10.0);
+        let start = Pose2 { x_m: 0.5, y_m: 1.0, yaw_rad: 0.0 };
+        let plan = plan_coverage(&field, &start, &g, &cfg, 0.8).expect("plan");
+        let kinds: Vec<LegKind> = plan.legs.iter().map(|l| l.kind).collect();
+        assert_eq!(kinds[0], LegKind::Approach);
+        assert_eq!(kinds.iter().filter(|k| **k == LegKind::Perimeter).count(), 5);
+        // Interior band: 10 - 2 * (0.75 + 0.835 - 0.05) = 6.93 m -> 7 lanes of 0.99 m.
+        let lanes: Vec<&Leg> = plan.legs.iter().filter(|l| l.kind == LegKind::Lane).collect();
+        assert_eq!(lanes.len(), 7);
+        for w in lanes.windows(2) {
+            // Alternating directions, along the 15 m edge, 0.99 m apart.
+            let (u0, _) = w[0].axes();
+            let (u1, _) = w[1].axes();
+            assert!((u0[0] + u1[0]).abs() < 1e-9 && u0[1].abs() < 1e-9);
+            assert!(((w[1].start[1] - w[0].start[1]).abs() - 6.93 / 7.0).abs() < 1e-3);
+        }
+        // Lane ends 0.62 m inside the short edges.
+        assert!((lanes[0].start[0] - 0.62).abs() < 1e-9 || (lanes[0].start[0] - 14.38).abs() < 1e-9);
+        // The body stays inside the field along every leg (ends inset at least 0.62 m).
+        for l in &plan.legs[1..] {
+            for p in [l.start, l.end] {
+                assert!(p[0] >= 0.6 && p[0] <= 14.4 && p[1] >= 0.6 && p[1] <= 9.4, "{p:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn detour_clears_the_wheels_on_the_side_away_from_the_alarm() {
+        let g = RobotGeometry::default();
+        let cfg = PlannerConfig::default();
+        let need = g.track_width_m / 2.0 + cfg.keep_out_radius_m + cfg.keep_out_margin_m;
+        let check = |alarm_cross: f64, next_side: f64, want_offset: f64| {
+            let mut leg = Leg::new(LegKind::Lane, [0.0, 0.0], [10.0, 0.0], next_side);
+            leg.set_keep_outs(&[KeepOut { alarm_id: 1, x_m: 5.0, y_m: alarm_cross }], &g, &cfg);
+            let o = leg.offset_at(5.0);
+            assert!((o - want_offset).abs() < 1e-9, "alarm at {alarm_cross}: offset {o} != {want_offset}");
+            assert_eq!(leg.offset_at(0.5), 0.0);
+        };
+        // Mine left of the line: shift right just enough; right: shift left.
+        check(0.3, 1.0, 0.3 - need);
+        check(-0.2, 1.0, -0.2 + need);
+        // Dead centre: away from the next lane, so its band fills the hole.
+        check(0.0, 1.0, -need);
+        check(0.0, -1.0, need);
+        // Far enough already: no detour.
+        check(need + 0.01, 1.0, 0.0);
+    }
+
+    #[test]
+    fn pure_pursuit_converges_onto_the_leg() {
+        let g = RobotGeometry::default();
+        let cfg = PlannerConfig::default();
+        let leg = Leg::new(LegKind::Lane, [0.0, 0.0], [5.0, 0.0], 1.0);
+        let mut pose = Pose2 { x_m: 0.0, y_m: 0.2, yaw_rad: 0.0 };
+        let dt = 0.05;
+        for _ in 0..4000 {
+            let cmd = follow_leg(&leg, &pose, 0.2, &g, &cfg);
+            if cmd.done {
+                break;
+            }
+            pose.yaw_rad += cmd.omega_rad_s * dt;
+            pose.x_m += cmd.v_mps * pose.yaw_rad.cos() * dt;
+            pose.y_m += cmd.v_mps * pose.yaw_rad.sin() * dt;
+        }
+        assert!(pose.x_m >= 4.98 && pose.y_m.abs() < 0.02, "{pose:?}");
+        // Facing backwards: turns in place first.
+        let back = Pose2 { x_m: 1.0, y_m: 0.0, yaw_rad: PI };
+        let cmd = follow_leg(&leg, &back, 0.2, &g, &cfg);
+        assert!(cmd.turning && cmd.v_mps == 0.0);
+    }
+}

@@ -1,0 +1,14 @@
+//! The demine robot agent: sweeps a field with a metal detector on a 2-DoF arm,
+//! keeps the head close to the ground, raises alarms, makes dense shape scans
+//! and obeys the base station's decisions.
+//!
+//! - [`core`]: the pure cores (terrain profile, arm control, coverage planning,
+//!   alarm detection, the mission state machine); no I/O;
+//! - [`hardware`]: the backend trait and the simulator backend;
+//! - [`runtime`]: the async shell that moves data between hardware, core and zenoh;
+//! - [`config`]: the typed TOML configuration.
+
+pub mod config;
+pub mod core;
+pub mod hardware;
+pub mod runtime;

@@ -1,0 +1,409 @@
+//! The robot agent's async shell: moves data between a [`Hardware`] backend,
+//! the pure [`Agent`] core and zenoh. It publishes telemetry, detector batches,
+//! alarms and shape-scan status on the key space, holds the liveliness token,
+//! and applies (and acknowledges) the base station's commands.
+//!
+//! Time is the hardware's: the simulator advances on the loop's ticks, and
+//! `speedup` paces simulated time against wall time (or not at all).
+
+use std::future::Future;
+use std::time::Duration;
+
+use demine_common::geometry::Pose2;
+use demine_common::keys::{self, RobotTopic};
+use demine_common::protocol::{
+    self, Alarm as WireAlarm, CommandAck, CommandAction, Decision as WireDecision, DetectorBatch, DetectorSample, Message,
+    MissionProgress, RobotMode, ScanState, ShapeScanStatus, Telemetry,
+};
+use serde::Serialize;
+use zenoh::qos::CongestionControl;
+use zenoh_ext::{AdvancedPublisherBuilderExt, CacheConfig, MissDetectionConfig};
+
+use crate::config::RobotConfig;
+use crate::core::{Agent, AgentEvent, Decision, MissionMetrics, Mode};
+use crate::hardware::Hardware;
+
+/// Errors that end the agent.
+#[derive(Debug, thiserror::Error)]
+pub enum RuntimeError {
+    #[error(transparent)]
+    Link(#[from] demine_link::LinkError),
+    #[error("zenoh {what}: {reason}")]
+    Zenoh { what: &'static str, reason: String },
+    #[error("mission: {0}")]
+    Mission(String),
+}
+
+fn zerr(what: &'static str) -> impl FnOnce(zenoh::Error) -> RuntimeError {
+    move |e| RuntimeError::Zenoh { what, reason: e.to_string() }
+}
+
+/// How a run is driven.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Simulated seconds per wall second; `None` runs as fast as possible.
+    pub speedup: Option<f64>,
+    /// Stop after this much hardware time (s).
+    pub max_time_s: Option<f64>,
+    /// Start a mission over this field at once, without a base station command.
+    pub autostart_field: Option<Vec<[f64; 2]>>,
+    /// End the run when the mission completes.
+    pub exit_on_complete: bool,
+}
+
+/// What a run leaves behind: the agent's metrics plus safety audits.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunOutcome {
+    pub robot_id: String,
+    pub sim_time_s: f64,
+    pub mission_complete: bool,
+    pub metrics: MissionMetrics,
+    /// Wheel entries within 0.3 m of an alarm that had no `ignore` decision.
+    pub wheel_incursions: u64,
+    /// Alarms raised: (id, x, y, decision).
+    pub alarms: Vec<AlarmOutcome>,
+    pub samples_published: u64,
+    /// Middle-coil true height statistics (simulator only).
+    pub true_head_height_mean_m: Option<f64>,
+    pub true_head_height_max_m: Option<f64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct AlarmOutcome {
+    pub alarm_id: u64,
+    pub x_m: f64,
+    pub y_m: f64,
+    pub decision: Option<String>,
+}
+
+/// The explosion radius of the HRATC rules (m).
+pub const WHEEL_SAFETY_RADIUS_M: f64 = 0.3;
+
+fn wire_mode(m: Mode) -> RobotMode {
+    match m {
+        Mode::Idle => RobotMode::Idle,
+        Mode::Search => RobotMode::Search,
+        Mode::ShapeScan => RobotMode::ShapeScan,
+        Mode::AwaitDecision => RobotMode::AwaitDecision,
+        Mode::Paused => RobotMode::Paused,
+        Mode::Aborted => RobotMode::Aborted,
+        Mode::Complete => RobotMode::Complete,
+        Mode::SafeStop(_) => RobotMode::SafeStop,
+    }
+}
+
+/// Wheel contact points of a skid-steer base at `pose`.
+fn wheel_points(pose: &Pose2, geometry: &demine_common::geometry::RobotGeometry) -> [(f64, f64); 4] {
+    let (hx, hy) = (geometry.wheelbase_m / 2.0, geometry.track_width_m / 2.0);
+    [pose.to_field(hx, hy), pose.to_field(hx, -hy), pose.to_field(-hx, hy), pose.to_field(-hx, -hy)]
+}
+
+struct ScanWindow {
+    first_seq: u64,
+    x_m: f64,
+    y_m: f64,
+}
+
+/// Runs the agent until `shutdown` resolves, the time limit passes, or (with
+/// `exit_on_complete`) the mission completes.
+pub async fn run<H: Hardware>(
+    cfg: RobotConfig,
+    mut hw: H,
+    opts: RunOptions,
+    shutdown: impl Future<Output = ()>,
+) -> Result<RunOutcome, RuntimeError> {
+    cfg.validate().map_err(|e| RuntimeError::Mission(e.to_string()))?;
+    let id = cfg.robot_id.clone();
+    let session = demine_link::open(&cfg.zenoh).await?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys::robot_key(&id, RobotTopic::Alive))
+        .await
+        .map_err(zerr("declaring the liveliness token"))?;
+    let detector_pub = session
+        .declare_publisher(keys::robot_key(&id, RobotTopic::Detector))
+        .encoding(demine_link::cbor())
+        .congestion_control(CongestionControl::Block)
+        .cache(CacheConfig::default().max_samples(20_000))
+        .sample_miss_detection(MissDetectionConfig::default().heartbeat(Duration::from_millis(500)))
+        .publisher_detection()
+        .await
+        .map_err(zerr("declaring the detector publisher"))?;
+    let (cmd_tx, mut cmd_rx) = tokio::sync::mpsc::unbounded_channel();
+    let _cmd_sub = session
+        .declare_subscriber(keys::robot_key(&id, RobotTopic::Cmd))
+        .callback(move |s| {
+            let _ = cmd_tx.send(demine_link::decode_sample(&s));
+        })
+        .await
+        .map_err(zerr("declaring the command subscriber"))?;
+
+    let mut agent = Agent::new(cfg.agent.clone(), cfg.geometry);
+    if let Some(field) = &opts.autostart_field {
+        tracing::warn!(robot = %id, "starting a mission from --autostart-field without a base station: bench use only");
+        agent.start_mission(field.clone(), hw.now_s()).map_err(|e| RuntimeError::Mission(e.to_string()))?;
+    }
+
+    let dt = 1.0 / cfg.control_hz;
+    let ticks_per_chunk = (cfg.batch_period_s / dt).round().max(1.0) as usize;
+    let telemetry_every = (1.0 / cfg.telemetry_hz).max(dt);
+    let mut next_telemetry = 0.0;
+    let mut telemetry_seq = 0u64;
+    let mut seq = 0u64;
+    let mut pending: Vec<DetectorSample> = Vec::new();
+    let mut scans: std::collections::HashMap<u64, ScanWindow> = std::collections::HashMap::new();
+    let mut inside: std::collections::HashSet<u64> = std::collections::HashSet::new();
+    let mut incursions = 0u64;
+    let (mut true_h_sum, mut true_h_n, mut true_h_max) = (0.0, 0u64, f64::MIN);
+    let mut last_frame = hw.poll();
+    let wall_start = tokio::time::Instant::now();
+    let t0 = hw.now_s();
+    let mut stop_reason: Option<String> = None;
+    tokio::pin!(shutdown);
+
+    loop {
+        for _ in 0..ticks_per_chunk {
+            hw.advance(dt);
+            let frame = hw.poll();
+            for scan in &frame.laser {
+                agent.on_laser(scan, &frame.joints, &frame.pose);
+            }
+            for r in &frame.detector {
+                let located = agent.on_detector(r, &frame.joints, &frame.pose);
+                let h_m = located.h_m.unwrap_or_else(|| cfg.geometry.coil_in_body(frame.joints.sweep_rad, frame.joints.lift_rad, r.coil).2);
+                pending.push(DetectorSample { t_s: r.t_s, seq, coil: r.coil, x_m: located.x_m, y_m: located.y_m, h_m, ch: r.counts });
+                seq += 1;
+            }
+            let act = if let Some(reason) = &frame.stop_reason {
+                if stop_reason.as_deref() != Some(reason) {
+                    tracing::warn!(robot = %id, reason, "hardware asks for a stop");
+                    agent.pause();
+                }
+                stop_reason = Some(reason.clone());
+                let mut a = agent.tick(frame.t_s, &frame.pose, &frame.joints);
+                a.v_mps = 0.0;
+                a.omega_rad_s = 0.0;
+                a
+            } else {
+                stop_reason = None;
+                agent.tick(frame.t_s, &frame.pose, &frame.joints)
+            };
+            hw.actuate(&act);
+            agent.set_head_contacts(hw.head_contacts());
+            if let Some(truth) = hw.truth() {
+                let wheels = wheel_points(&truth.pose, &cfg.geometry);
+                for a in agent.alarms().iter().filter(|a| a.is_hazard()) {
+                    let near = wheels.iter().any(|(x, y)| (x - a.x_m).hypot(y - a.y_m) < WHEEL_SAFETY_RADIUS_M);
+                    if near && inside.insert(a.id) {
+                        incursions += 1;
+                        tracing::error!(robot = %id, alarm = a.id, "a wheel entered the 0.3 m radius of an unresolved alarm");
+                    } else if !near {
+                        inside.remove(&a.id);
+                    }
+                }
+                if matches!(agent.mode(), Mode::Search | Mode::ShapeScan) {
+                    let h = truth.coils[1].2;
+                    true_h_sum += h;
+                    true_h_n += 1;
+                    true_h_max = true_h_max.max(h);
+                }
+            }
+            last_frame = frame;
+        }
+        let now = hw.now_s();
+
+        // Events before samples' batch closes, so scan windows bracket their samples.
+        for ev in agent.drain_events() {
+            match ev {
+                AgentEvent::AlarmRaised { id: alarm_id, x_m, y_m, strength, t_s } => {
+                    let msg = Message::Alarm(WireAlarm { robot_id: id.clone(), alarm_id, x_m, y_m, strength, t_s });
+                    demine_link::put(&session, &keys::robot_key(&id, RobotTopic::Alarm), &msg).await?;
+                    tracing::info!(robot = %id, alarm = alarm_id, x = x_m, y = y_m, strength, "alarm raised");
+                }
+                AgentEvent::ShapeScanStarted { alarm_id } => {
+                    let (x_m, y_m) = agent.alarms().iter().find(|a| a.id == alarm_id).map_or((0.0, 0.0), |a| (a.x_m, a.y_m));
+                    scans.insert(alarm_id, ScanWindow { first_seq: seq, x_m, y_m });
+                    publish_scan(&session, &id, &cfg, alarm_id, ScanState::Started, 0.0, seq, seq, x_m, y_m, now).await?;
+                }
+                AgentEvent::ShapeScanProgress { alarm_id, fraction } => {
+                    if let Some(w) = scans.get(&alarm_id) {
+                        publish_scan(&session, &id, &cfg, alarm_id, ScanState::InProgress, fraction, w.first_seq, seq.max(1) - 1, w.x_m, w.y_m, now).await?;
+                    }
+                }
+                AgentEvent::ShapeScanDone { alarm_id } => {
+                    if let Some(w) = scans.remove(&alarm_id) {
+                        // Flush the scan's samples before announcing it done.
+                        flush(&detector_pub, &id, &mut pending).await?;
+                        publish_scan(&session, &id, &cfg, alarm_id, ScanState::Done, 1.0, w.first_seq, seq.max(1) - 1, w.x_m, w.y_m, now).await?;
+                    }
+                }
+                AgentEvent::MissionComplete => tracing::info!(robot = %id, t = now, "mission complete"),
+                other => tracing::debug!(robot = %id, event = ?other, "agent event"),
+            }
+        }
+        flush(&detector_pub, &id, &mut pending).await?;
+
+        if now >= next_telemetry {
+            next_telemetry = now + telemetry_every;
+            let m = agent.metrics();
+            let pose = last_frame.pose.pose;
+            let (lat_deg, lon_deg) = cfg.origin.to_wgs84(pose.x_m, pose.y_m);
+            let (_, _, head_z) = cfg.geometry.coil_in_body(last_frame.joints.sweep_rad, last_frame.joints.lift_rad, 1);
+            let t = Telemetry {
+                robot_id: id.clone(),
+                t_s: now,
+                seq: telemetry_seq,
+                pose,
+                lat_deg,
+                lon_deg,
+                speed_mps: last_frame.speed_mps,
+                mode: wire_mode(agent.mode()),
+                mission: MissionProgress {
+                    mission_id: None,
+                    progress: agent.progress(),
+                    coverage_fraction: m.coverage_fraction,
+                    area_covered_m2: m.area_covered_m2,
+                },
+                sweep_rad: last_frame.joints.sweep_rad,
+                lift_rad: last_frame.joints.lift_rad,
+                head_height_m: head_z,
+                head_contacts: m.head_contacts,
+                alarms_raised: m.alarms_raised,
+                stop_reason: stop_reason.clone().or_else(|| match agent.mode() {
+                    Mode::SafeStop(r) => Some(format!("{r:?}")),
+                    _ => None,
+                }),
+            };
+            telemetry_seq += 1;
+            demine_link::put(&session, &keys::robot_key(&id, RobotTopic::Telemetry), &Message::Telemetry(t)).await?;
+        }
+
+        while let Ok(decoded) = cmd_rx.try_recv() {
+            match decoded {
+                Ok(Message::Command(c)) => {
+                    let (accepted, detail) = apply(&mut agent, &c.action, now);
+                    tracing::info!(robot = %id, cmd = c.cmd_id, accepted, detail, "command");
+                    let ack = Message::CommandAck(CommandAck { robot_id: id.clone(), cmd_id: c.cmd_id, accepted, detail, t_s: now });
+                    demine_link::put(&session, &keys::robot_key(&id, RobotTopic::Ack), &ack).await?;
+                }
+                Ok(other) => tracing::warn!(robot = %id, kind = other.kind(), "ignored a non-command message on the command key"),
+                Err(e) => tracing::warn!(robot = %id, error = %e, "ignored a bad command payload"),
+            }
+        }
+
+        if opts.exit_on_complete && agent.mode() == Mode::Complete {
+            break;
+        }
+        if opts.max_time_s.is_some_and(|m| now - t0 >= m) {
+            break;
+        }
+        // Pace simulated time against the wall clock, and let shutdown in.
+        let wait = match opts.speedup {
+            Some(x) if x > 0.0 => {
+                let target = wall_start + Duration::from_secs_f64((now - t0) / x);
+                target.saturating_duration_since(tokio::time::Instant::now())
+            }
+            _ => Duration::ZERO,
+        };
+        tokio::select! {
+            _ = &mut shutdown => break,
+            _ = tokio::time::sleep(wait) => {}
+        }
+    }
+
+    flush(&detector_pub, &id, &mut pending).await?;
+    let metrics = agent.metrics();
+    let outcome = RunOutcome {
+        robot_id: id.clone(),
+        sim_time_s: hw.now_s() - t0,
+        mission_complete: agent.mode() == Mode::Complete,
+        metrics,
+        wheel_incursions: incursions,
+        alarms: agent
+            .alarms()
+            .iter()
+            .map(|a| AlarmOutcome {
+                alarm_id: a.id,
+                x_m: a.x_m,
+                y_m: a.y_m,
+                decision: a.decision.map(|d| match d {
+                    Decision::Avoid => "avoid".to_string(),
+                    Decision::Ignore => "ignore".to_string(),
+                }),
+            })
+            .collect(),
+        samples_published: seq,
+        true_head_height_mean_m: (true_h_n > 0).then(|| true_h_sum / true_h_n as f64),
+        true_head_height_max_m: (true_h_n > 0).then_some(true_h_max),
+    };
+    let _ = session.close().await;
+    Ok(outcome)
+}
+
+fn apply(agent: &mut Agent, action: &CommandAction, now: f64) -> (bool, String) {
+    match action {
+        CommandAction::StartMission { mission_id, field } => match agent.start_mission(field.clone(), now) {
+            Ok(()) => (true, format!("mission {mission_id} started")),
+            Err(e) => (false, e.to_string()),
+        },
+        CommandAction::Pause => {
+            agent.pause();
+            (true, "paused".into())
+        }
+        CommandAction::Resume => {
+            agent.resume();
+            (true, "resumed".into())
+        }
+        CommandAction::Abort => {
+            agent.abort();
+            (true, "aborted".into())
+        }
+        CommandAction::Decision { alarm_id, decision } => {
+            let d = match decision {
+                WireDecision::Avoid => Decision::Avoid,
+                WireDecision::Ignore => Decision::Ignore,
+            };
+            match agent.decide(*alarm_id, d) {
+                Ok(()) => (true, format!("alarm {alarm_id}: {}", decision.as_str())),
+                Err(e) => (false, e.to_string()),
+            }
+        }
+    }
+}
+
+async fn flush(publisher: &zenoh_ext::AdvancedPublisher<'_>, id: &str, pending: &mut Vec<DetectorSample>) -> Result<(), RuntimeError> {
+    if pending.is_empty() {
+        return Ok(());
+    }
+    let batch = Message::DetectorBatch(DetectorBatch { robot_id: id.to_string(), samples: std::mem::take(pending) });
+    publisher.put(protocol::encode(&batch)).await.map_err(zerr("publishing a detector batch"))
+}
+
+#[allow(clippy::too_many_arguments)]
+async fn publish_scan(
+    session: &zenoh::Session,
+    id: &str,
+    cfg: &RobotConfig,
+    alarm_id: u64,
+    state: ScanState,
+    fraction: f64,
+    first_seq: u64,
+    last_seq: u64,
+    x_m: f64,
+    y_m: f64,
+    t_s: f64,
+) -> Result<(), RuntimeError> {
+    let msg = Message::ShapeScanStatus(ShapeScanStatus {
+        robot_id: id.to_string(),
+        alarm_id,
+        state,
+        fraction,
+        first_seq,
+        last_seq: last_seq.max(first_seq),
+        x_m,
+        y_m,
+        half_size_m: cfg.agent.shape_window_m / 2.0 + 0.1,
+        t_s,
+    });
+    Ok(demine_link::put(session, &keys::robot_key(id, RobotTopic::Scan), &msg).await?)
+}

@@ -1,0 +1,158 @@
+//! Closed-loop missions of the agent's pure core against `demine_sim::Simulator`
+//! (no zenoh): the sim's sensors feed the agent, the agent's actuation drives the
+//! sim, and a test-side policy decides `avoid` for every alarm once it awaits a
+//! decision. Scored from the sim's ground truth: every target detected under
+//! the HRATC rule, no wheel within 0.3 m of an unresolved alarm, coverage, head
+//! contacts and head height. The full demo minefield is too long for a test: it
+//! runs in `examples/mission_report.rs`; here a corner of it with its rough
+//! terrain and four of its targets.
+
+use demine_common::geometry::Pose2;
+use demine_robot::core::metrics::CoverageGrid;
+use demine_robot::core::safety::wheel_points;
+use demine_robot::core::{Agent, AgentConfig, AgentEvent, Decision, DetectorReading, JointReadings, LaserScan, Mode, PoseFix};
+use demine_sim::{Scenario, Simulator, load_scenario};
+
+/// What a closed-loop mission achieved, scored from the simulator's truth.
+#[derive(Debug, Clone)]
+struct Outcome {
+    time_s: f64,
+    complete: bool,
+    targets_missed: Vec<String>,
+    alarms: usize,
+    incursions: u64,
+    contacts: u64,
+    coverage: f64,
+    height_mean_m: f64,
+    height_max_m: f64,
+}
+
+fn fix(sim: &Simulator) -> PoseFix {
+    let g = sim.gnss();
+    PoseFix { t_s: g.t_s, pose: Pose2 { x_m: g.x_m, y_m: g.y_m, yaw_rad: g.heading_rad }, rtk_fixed: g.rtk_fixed }
+}
+
+fn joints(sim: &Simulator) -> JointReadings {
+    let j = sim.joints();
+    JointReadings { sweep_rad: j.sweep_rad, lift_rad: j.lift_rad, tilt_rad: j.tilt_rad }
+}
+
+fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Outcome {
+    let mut sim = Simulator::new(scenario, 7).expect("simulator");
+    let mut agent = Agent::new(cfg.clone(), *sim.geometry());
+    agent.start_mission(scenario.field.clone(), 0.0).expect("valid field");
+    let mut truth_cov = CoverageGrid::new(&scenario.field, 0.05);
+    let dt = 0.01;
+    let (mut incursions, mut near) = (0u64, false);
+    let (mut hsum, mut hn, mut hmax) = (0.0, 0u64, 0.0f64);
+    loop {
+        let t = sim.time_s();
+        let (f, j) = (fix(&sim), joints(&sim));
+        for s in sim.drain_laser() {
+            let scan = LaserScan {
+                t_s: s.t_s,
+                tilt_rad: s.tilt_rad,
+                angle_min_rad: s.angle_min_rad,
+                angle_increment_rad: s.angle_increment_rad,
+                ranges_m: s.ranges_m,
+            };
+            agent.on_laser(&scan, &j, &f);
+        }
+        for r in sim.drain_detector() {
+            agent.on_detector(&DetectorReading { t_s: r.t_s, coil: r.coil, counts: r.counts }, &j, &f);
+        }
+        let act = agent.tick(t, &f, &j);
+        sim.set_base_command(act.v_mps, act.omega_rad_s);
+        sim.set_sweep_velocity(act.sweep_vel_rad_s);
+        sim.set_lift_target(act.lift_target_rad);
+        sim.set_tilt_target(act.tilt_target_rad);
+        sim.step(dt);
+        let truth = sim.truth();
+        agent.set_head_contacts(truth.head_contacts);
+        for e in agent.drain_events() {
+            if let AgentEvent::AwaitingDecision { alarm_id } = e {
+                agent.decide(alarm_id, Decision::Avoid).expect("decision");
+            }
+        }
+        // Wheels against alarms without an ignore decision (entries counted once).
+        let wheels = wheel_points(sim.geometry(), &truth.pose);
+        let close = agent
+            .alarms()
+            .iter()
+            .filter(|a| a.is_hazard())
+            .any(|a| wheels.iter().any(|w| (w[0] - a.x_m).hypot(w[1] - a.y_m) < 0.3));
+        incursions += u64::from(close && !near);
+        near = close;
+        // Truth coverage and head height while the head is down sweeping.
+        let head_down = truth.coils[1].2 < cfg.set_height_m + 0.08;
+        if matches!(agent.mode(), Mode::Search | Mode::ShapeScan) && head_down {
+            for c in truth.coils {
+                truth_cov.mark_disk(c.0, c.1, 0.1);
+            }
+            hsum += truth.coils[1].2;
+            hn += 1;
+            hmax = hmax.max(truth.coils[1].2);
+        }
+        let mode = agent.mode();
+        assert!(!matches!(mode, Mode::SafeStop(_) | Mode::Aborted), "agent stopped: {mode:?} at t = {t:.1} s");
+        if mode == Mode::Complete || sim.time_s() >= max_s {
+            break;
+        }
+    }
+    let targets_missed = scenario
+        .targets
+        .iter()
+        .filter(|t| !agent.alarms().iter().any(|a| (a.x_m - t.x_m).hypot(a.y_m - t.y_m) <= 0.5))
+        .map(|t| t.id.clone())
+        .collect();
+    Outcome {
+        time_s: sim.time_s(),
+        complete: agent.mode() == Mode::Complete,
+        targets_missed,
+        alarms: agent.alarms().len(),
+        incursions,
+        contacts: sim.truth().head_contacts,
+        coverage: truth_cov.fraction(),
+        height_mean_m: if hn > 0 { hsum / hn as f64 } else { f64::NAN },
+        height_max_m: hmax,
+    }
+}
+
+/// A corner of the demo minefield: its rough terrain, the targets inside.
+fn corner(field: Vec<[f64; 2]>, start: Pose2) -> Scenario {
+    let mut s = load_scenario("demo-minefield").expect("built-in scenario");
+    let inside = |x: f64, y: f64| {
+        let (lo, hi) = (field[0], field[2]);
+        x > lo[0] + 0.3 && x < hi[0] - 0.3 && y > lo[1] + 0.3 && y < hi[1] - 0.3
+    };
+    s.targets.retain(|t| inside(t.x_m, t.y_m));
+    s.field = field;
+    s.robot_start = start;
+    s
+}
+
+#[test]
+fn rough_corner_mission_meets_the_acceptance_figures() {
+    let scenario = corner(vec![[-7.5, -5.0], [-1.0, -5.0], [-1.0, 1.5], [-7.5, 1.5]], Pose2 { x_m: -7.0, y_m: -4.5, yaw_rad: 0.0 });
+    assert!(scenario.targets.len() >= 3, "corner holds {} targets", scenario.targets.len());
+    let out = run(&scenario, AgentConfig::default(), 6000.0);
+    eprintln!("two-speed corner mission: {out:?}");
+    assert!(out.complete, "mission did not finish: {out:?}");
+    assert!(out.targets_missed.is_empty(), "missed {:?}", out.targets_missed);
+    assert_eq!(out.incursions, 0, "wheel incursions");
+    assert_eq!(out.contacts, 0, "head contacts");
+    assert!(out.coverage >= 0.99, "coverage {:.4}", out.coverage);
+    assert!((out.height_mean_m - 0.10).abs() <= 0.03, "mean head height {:.3}", out.height_mean_m);
+}
+
+#[test]
+fn slow_only_takes_at_least_three_times_longer() {
+    // A small patch with one target: the two-speed mission, then the slow
+    // baseline given three times as long, which must not have finished.
+    let scenario = corner(vec![[-7.5, -5.0], [-3.5, -5.0], [-3.5, -1.0], [-7.5, -1.0]], Pose2 { x_m: -7.0, y_m: -4.5, yaw_rad: 0.0 });
+    let fast = run(&scenario, AgentConfig::default(), 4000.0);
+    assert!(fast.complete, "two-speed mission did not finish: {fast:?}");
+    let slow = run(&scenario, AgentConfig { slow_only: true, ..AgentConfig::default() }, 3.0 * fast.time_s);
+    eprintln!("two-speed {:.0} s; slow-only after {:.0} s: complete {}", fast.time_s, slow.time_s, slow.complete);
+    assert!(!slow.complete, "slow-only finished within 3x: {:.0} s vs {:.0} s", slow.time_s, fast.time_s);
+}

@@ -1,0 +1,8 @@
+//! The all-in-one `demine` CLI as a library: the demo that runs a base station
+//! and simulated robots over zenoh, the mission report, and the file-level
+//! commands (`simulate`, `reconstruct`, `scenarios`). `src/main.rs` only
+//! parses flags and maps errors to exit codes.
+
+pub mod demo;
+pub mod files;
+pub mod report;

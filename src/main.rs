@@ -1,0 +1,136 @@
+//! `demine`: the all-in-one CLI. Parses flags, sets up logging, calls the
+//! library and maps every error to a one-line message and a non-zero exit.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use demine::demo::{self, DemoOptions};
+
+#[derive(Parser)]
+#[command(name = "demine", version, about = "demine: find buried metal with a robot and judge it by its shape")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Run a base station and simulated robots on the demo minefield.
+    Demo {
+        /// Number of simulated robots.
+        #[arg(long, default_value_t = 1)]
+        robots: usize,
+        /// No browser: run for --duration-s of wall time (or until the mission
+        /// completes) with an auto-policy deciding each target, then exit.
+        #[arg(long)]
+        headless: bool,
+        /// Wall-time limit (s); headless default 600.
+        #[arg(long)]
+        duration_s: Option<f64>,
+        /// Simulated time runs this many times faster than wall time.
+        #[arg(long, default_value_t = 5.0)]
+        speedup: f64,
+        /// Dashboard and API address.
+        #[arg(long, default_value = "127.0.0.1:8080")]
+        http: SocketAddr,
+        /// Zenoh endpoint the base station's router listens on.
+        #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+        zenoh_listen: String,
+        /// Data folder (default: a fresh folder under the system temp dir).
+        #[arg(long)]
+        data_dir: Option<PathBuf>,
+        /// Password of the demo account `operator`.
+        #[arg(long, default_value = "demine")]
+        operator_password: String,
+        /// Write the mission report as JSON here.
+        #[arg(long)]
+        report: Option<PathBuf>,
+        /// Always-slow sweeping without shape scans (the paper's baseline).
+        #[arg(long)]
+        slow_only: bool,
+        /// Scenario: built-in name or TOML file.
+        #[arg(long, default_value = "demo-minefield")]
+        scenario: String,
+        /// Simulator seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// Print the built-in scenario names.
+    Scenarios,
+    /// Run the paper's shape scan over a scenario's target; write samples and truth.
+    Simulate {
+        #[arg(long)]
+        scenario: String,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        truth: PathBuf,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// Reconstruct a shape from a CSV of samples (x,y,h,value).
+    Reconstruct {
+        #[arg(long)]
+        input: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        png: Option<PathBuf>,
+    },
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn,demine=info".into()))
+        .with_writer(std::io::stderr)
+        .init();
+    match real_main(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("demine: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn real_main(cli: Cli) -> anyhow::Result<()> {
+    match cli.cmd {
+        Cmd::Demo { robots, headless, duration_s, speedup, http, zenoh_listen, data_dir, operator_password, report, slow_only, scenario, seed } => {
+            let opts = DemoOptions {
+                robots,
+                headless,
+                duration_s: duration_s.or(headless.then_some(600.0)),
+                speedup,
+                http,
+                zenoh_listen,
+                data_dir,
+                operator_password,
+                report,
+                slow_only,
+                scenario,
+                seed,
+            };
+            let rt = tokio::runtime::Runtime::new()?;
+            rt.block_on(demo::run(opts, async {
+                let _ = tokio::signal::ctrl_c().await;
+            }))?;
+            Ok(())
+        }
+        Cmd::Scenarios => {
+            print!("{}", demine::files::scenarios());
+            Ok(())
+        }
+        Cmd::Simulate { scenario, out, truth, seed } => {
+            let n = demine::files::simulate(&scenario, &out, &truth, seed)?;
+            eprintln!("demine: wrote {n} samples to {} and the truth to {}", out.display(), truth.display());
+            Ok(())
+        }
+        Cmd::Reconstruct { input, out, png } => {
+            let json = demine::files::reconstruct(&input, &out, png.as_deref())?;
+            eprintln!("demine: {} (confidence {}) written to {}", json["class"], json["confidence"], out.display());
+            Ok(())
+        }
+    }
+}
