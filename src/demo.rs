@@ -58,13 +58,17 @@ impl Default for DemoOptions {
 
 /// Turns a listen endpoint into one a client on this machine can connect to.
 pub fn connect_endpoint(listen: &str) -> String {
-    listen.replace("0.0.0.0", "127.0.0.1").replace("[::]", "[::1]")
+    listen
+        .replace("0.0.0.0", "127.0.0.1")
+        .replace("[::]", "[::1]")
 }
 
 /// Splits a field polygon into `n` strips across x, each clipped to the field.
 pub fn split_field(field: &[[f64; 2]], n: usize) -> Vec<Vec<[f64; 2]>> {
     let n = n.max(1);
-    let (min_x, max_x) = field.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| (lo.min(p[0]), hi.max(p[0])));
+    let (min_x, max_x) = field.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
+        (lo.min(p[0]), hi.max(p[0]))
+    });
     let w = (max_x - min_x) / n as f64;
     (0..n)
         .map(|i| {
@@ -76,7 +80,13 @@ pub fn split_field(field: &[[f64; 2]], n: usize) -> Vec<Vec<[f64; 2]>> {
 
 /// Sutherland-Hodgman clip of a polygon against x >= c (keep_above) or x <= c.
 fn clip_x(poly: &[[f64; 2]], c: f64, keep_above: bool) -> Vec<[f64; 2]> {
-    let inside = |p: &[f64; 2]| if keep_above { p[0] >= c - 1e-12 } else { p[0] <= c + 1e-12 };
+    let inside = |p: &[f64; 2]| {
+        if keep_above {
+            p[0] >= c - 1e-12
+        } else {
+            p[0] <= c + 1e-12
+        }
+    };
     let mut out = Vec::new();
     for i in 0..poly.len() {
         let (p, q) = (poly[i], poly[(i + 1) % poly.len()]);
@@ -99,31 +109,57 @@ fn cross(p: [f64; 2], q: [f64; 2], c: f64) -> [f64; 2] {
 }
 
 /// Runs the demo; returns the mission report.
-pub async fn run(opts: DemoOptions, shutdown: impl std::future::Future<Output = ()>) -> anyhow::Result<Report> {
+pub async fn run(
+    opts: DemoOptions,
+    shutdown: impl std::future::Future<Output = ()>,
+) -> anyhow::Result<Report> {
     if opts.robots == 0 || opts.robots > 50 {
         bail!("--robots must be between 1 and 50, not {}", opts.robots);
     }
     if !(opts.speedup > 0.0 && opts.speedup <= 10_000.0) {
         bail!("--speedup must be in (0, 10000], not {}", opts.speedup);
     }
-    let scenario = demine_sim::load_scenario(&opts.scenario).with_context(|| format!("loading scenario {}", opts.scenario))?;
-    let data_dir = opts
-        .data_dir
-        .clone()
-        .unwrap_or_else(|| std::env::temp_dir().join(format!("demine-demo-{}-{}", std::process::id(), service::now_ms())));
+    let scenario = demine_sim::load_scenario(&opts.scenario)
+        .with_context(|| format!("loading scenario {}", opts.scenario))?;
+    let data_dir = opts.data_dir.clone().unwrap_or_else(|| {
+        std::env::temp_dir().join(format!(
+            "demine-demo-{}-{}",
+            std::process::id(),
+            service::now_ms()
+        ))
+    });
     let base_cfg = BaseConfig {
         http: opts.http,
         data_dir: data_dir.clone(),
-        zenoh: ZenohSettings { mode: Some("router".into()), listen: vec![opts.zenoh_listen.clone()], ..ZenohSettings::default() },
+        zenoh: ZenohSettings {
+            mode: Some("router".into()),
+            listen: vec![opts.zenoh_listen.clone()],
+            ..ZenohSettings::default()
+        },
         auto_decision: opts.headless.then_some(Decision::Avoid),
         ..BaseConfig::default()
     };
-    let operator = Account { username: "operator".into(), role: Role::Operator, password_hash: hash_password(&opts.operator_password)? };
-    let viewer = Account { username: "viewer".into(), role: Role::Viewer, password_hash: hash_password("viewer")? };
+    let operator = Account {
+        username: "operator".into(),
+        role: Role::Operator,
+        password_hash: hash_password(&opts.operator_password)?,
+    };
+    let viewer = Account {
+        username: "viewer".into(),
+        role: Role::Viewer,
+        password_hash: hash_password("viewer")?,
+    };
     let running = demine_basestation::start(base_cfg, vec![operator, viewer]).await?;
     let state = running.base.state.clone();
-    println!("demine demo: dashboard at http://{}/  (log in as operator / {})", running.http_addr, opts.operator_password);
-    println!("demine demo: zenoh router listening on {}; data in {}", opts.zenoh_listen, data_dir.display());
+    println!(
+        "demine demo: dashboard at http://{}/  (log in as operator / {})",
+        running.http_addr, opts.operator_password
+    );
+    println!(
+        "demine demo: zenoh router listening on {}; data in {}",
+        opts.zenoh_listen,
+        data_dir.display()
+    );
 
     let strips = split_field(&scenario.field, opts.robots);
     let (stop_tx, stop_rx) = watch::channel(false);
@@ -132,19 +168,33 @@ pub async fn run(opts: DemoOptions, shutdown: impl std::future::Future<Output = 
         let robot_id = format!("husky-{}", i + 1);
         let mut sc = scenario.clone();
         // Start each robot at the south-west corner of its strip, facing east.
-        let (sx, sy) = strip.iter().fold((f64::MAX, f64::MAX), |(x, y), p| (x.min(p[0]), y.min(p[1])));
-        sc.robot_start = demine_common::geometry::Pose2 { x_m: sx + 0.8, y_m: sy - 1.5, yaw_rad: 0.0 };
+        let (sx, sy) = strip
+            .iter()
+            .fold((f64::MAX, f64::MAX), |(x, y), p| (x.min(p[0]), y.min(p[1])));
+        sc.robot_start = demine_common::geometry::Pose2 {
+            x_m: sx + 0.8,
+            y_m: sy - 1.5,
+            yaw_rad: 0.0,
+        };
         if opts.robots == 1 {
             sc.robot_start = scenario.robot_start;
         }
         let sim = demine_sim::Simulator::new(&sc, opts.seed).context("starting a simulator")?;
         let mut cfg = RobotConfig {
             robot_id: robot_id.clone(),
-            zenoh: ZenohSettings { mode: Some("client".into()), connect: vec![connect_endpoint(&opts.zenoh_listen)], ..ZenohSettings::default() },
+            zenoh: ZenohSettings {
+                mode: Some("client".into()),
+                connect: vec![connect_endpoint(&opts.zenoh_listen)],
+                ..ZenohSettings::default()
+            },
             ..RobotConfig::default()
         };
         cfg.agent.slow_only = opts.slow_only;
-        let run_opts = RunOptions { speedup: Some(opts.speedup), exit_on_complete: opts.headless, ..RunOptions::default() };
+        let run_opts = RunOptions {
+            speedup: Some(opts.speedup),
+            exit_on_complete: opts.headless,
+            ..RunOptions::default()
+        };
         let mut rx = stop_rx.clone();
         robots.push((
             robot_id.clone(),
@@ -169,11 +219,23 @@ pub async fn run(opts: DemoOptions, shutdown: impl std::future::Future<Output = 
         }
         let mut acked = false;
         for _ in 0..10 {
-            let cmd_id = service::send_command(&state, robot_id, CommandAction::StartMission { mission_id: 1, field: strip.clone() }, "demo").await?;
+            let cmd_id = service::send_command(
+                &state,
+                robot_id,
+                CommandAction::StartMission {
+                    mission_id: 1,
+                    field: strip.clone(),
+                },
+                "demo",
+            )
+            .await?;
             for _ in 0..20 {
                 tokio::time::sleep(Duration::from_millis(50)).await;
                 let r = robot_id.clone();
-                if with_store(&state.store, move |s| s.command_ack(&r, cmd_id)).await?.is_some() {
+                if with_store(&state.store, move |s| s.command_ack(&r, cmd_id))
+                    .await?
+                    .is_some()
+                {
                     acked = true;
                     break;
                 }
@@ -188,7 +250,9 @@ pub async fn run(opts: DemoOptions, shutdown: impl std::future::Future<Output = 
     }
 
     let started = tokio::time::Instant::now();
-    let deadline = opts.duration_s.map(|s| started + Duration::from_secs_f64(s));
+    let deadline = opts
+        .duration_s
+        .map(|s| started + Duration::from_secs_f64(s));
     tokio::pin!(shutdown);
     let mut ticker = tokio::time::interval(Duration::from_secs(1));
     loop {
@@ -218,7 +282,8 @@ pub async fn run(opts: DemoOptions, shutdown: impl std::future::Future<Output = 
     let report = report::build(&scenario, &outcomes, &state).await?;
     println!("{}", report.table());
     if let Some(path) = &opts.report {
-        std::fs::write(path, serde_json::to_string_pretty(&report)?).with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(path, serde_json::to_string_pretty(&report)?)
+            .with_context(|| format!("writing {}", path.display()))?;
         println!("demine demo: report written to {}", path.display());
     }
     running.stop().await;
@@ -226,18 +291,31 @@ pub async fn run(opts: DemoOptions, shutdown: impl std::future::Future<Output = 
 }
 
 async fn print_progress(state: &std::sync::Arc<service::BaseState>) {
-    let Ok((robots, targets)) = with_store(&state.store, |s| Ok((s.robots()?, s.targets()?))).await else { return };
+    let Ok((robots, targets)) = with_store(&state.store, |s| Ok((s.robots()?, s.targets()?))).await
+    else {
+        return;
+    };
     let cov: Vec<String> = robots
         .iter()
         .map(|r| {
             let t = r.last_telemetry.as_ref();
-            let c = t.and_then(|t| t["coverage_fraction"].as_f64()).unwrap_or(0.0);
+            let c = t
+                .and_then(|t| t["coverage_fraction"].as_f64())
+                .unwrap_or(0.0);
             let mode = t.and_then(|t| t["mode"].as_str()).unwrap_or("?");
             format!("{} {:.1}% {}", r.robot_id, c * 100.0, mode)
         })
         .collect();
-    let pending = targets.iter().filter(|t| t.decision.is_none() && t.state == "reconstructed").count();
-    println!("[demo] {} | targets {} | decisions pending {}", cov.join(", "), targets.len(), pending);
+    let pending = targets
+        .iter()
+        .filter(|t| t.decision.is_none() && t.state == "reconstructed")
+        .count();
+    println!(
+        "[demo] {} | targets {} | decisions pending {}",
+        cov.join(", "),
+        targets.len(),
+        pending
+    );
 }
 
 #[cfg(test)]
@@ -250,7 +328,10 @@ mod tests {
         let strips = split_field(&field, 3);
         assert_eq!(strips.len(), 3);
         let area = |p: &Vec<[f64; 2]>| {
-            (0..p.len()).map(|i| p[i][0] * p[(i + 1) % p.len()][1] - p[(i + 1) % p.len()][0] * p[i][1]).sum::<f64>() / 2.0
+            (0..p.len())
+                .map(|i| p[i][0] * p[(i + 1) % p.len()][1] - p[(i + 1) % p.len()][0] * p[i][1])
+                .sum::<f64>()
+                / 2.0
         };
         for s in &strips {
             assert!((area(s) - 50.0).abs() < 1e-9, "{s:?}");

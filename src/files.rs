@@ -17,33 +17,54 @@ pub fn scenarios() -> String {
 /// Runs the paper's shape scan over a scenario's target and writes the coil
 /// samples as CSV (`x,y,h,value`) and the truth footprint as GeoJSON.
 pub fn simulate(scenario: &str, out: &Path, truth: &Path, seed: u64) -> anyhow::Result<usize> {
-    let sc = demine_sim::load_scenario(scenario).with_context(|| format!("loading scenario {scenario}"))?;
-    let scan = demine_sim::scripted_shape_scan(&sc, seed).with_context(|| format!("scanning scenario {scenario}"))?;
+    let sc = demine_sim::load_scenario(scenario)
+        .with_context(|| format!("loading scenario {scenario}"))?;
+    let scan = demine_sim::scripted_shape_scan(&sc, seed)
+        .with_context(|| format!("scanning scenario {scenario}"))?;
     let mut csv = String::with_capacity(scan.samples.len() * 40 + 16);
-    csv.push_str("x,y,h,value\n");
+    // `coil` is an extra column: each coil has its own baseline.
+    csv.push_str("x,y,h,value,coil\n");
     for s in &scan.samples {
-        csv.push_str(&format!("{:.5},{:.5},{:.5},{}\n", s.x, s.y, s.h, s.value));
+        csv.push_str(&format!(
+            "{:.5},{:.5},{:.5},{},{}\n",
+            s.x, s.y, s.h, s.value, s.coil
+        ));
     }
     std::fs::write(out, csv).with_context(|| format!("writing {}", out.display()))?;
-    std::fs::write(truth, serde_json::to_string_pretty(&scan.truth)?).with_context(|| format!("writing {}", truth.display()))?;
+    std::fs::write(truth, serde_json::to_string_pretty(&scan.truth)?)
+        .with_context(|| format!("writing {}", truth.display()))?;
     Ok(scan.samples.len())
 }
 
 /// Reconstructs a shape from a CSV of samples; writes the result JSON and
 /// optionally a PNG of raw grid, estimate and outline.
-pub fn reconstruct(input: &Path, out: &Path, png: Option<&Path>) -> anyhow::Result<serde_json::Value> {
+pub fn reconstruct(
+    input: &Path,
+    out: &Path,
+    png: Option<&Path>,
+) -> anyhow::Result<serde_json::Value> {
     let meta = std::fs::metadata(input).with_context(|| format!("reading {}", input.display()))?;
     if meta.len() > 256 * 1024 * 1024 {
-        bail!("{} is {} bytes: larger than the 256 MiB a shape scan can be", input.display(), meta.len());
+        bail!(
+            "{} is {} bytes: larger than the 256 MiB a shape scan can be",
+            input.display(),
+            meta.len()
+        );
     }
-    let text = std::fs::read_to_string(input).with_context(|| format!("reading {}", input.display()))?;
-    let samples = demine_recon::parse_samples_csv(&text).with_context(|| format!("{}", input.display()))?;
+    let text =
+        std::fs::read_to_string(input).with_context(|| format!("reading {}", input.display()))?;
+    // An optional `coil` column separates coils with different baselines.
+    let coils = demine_recon::parse_coil_samples_csv(&text)
+        .with_context(|| format!("{}", input.display()))?;
+    let groups: Vec<&[demine_recon::Sample]> = coils.iter().map(Vec::as_slice).collect();
     let mut rec = demine_recon::Reconstructor::new(demine_recon::ReconConfig::default());
-    let result = rec.reconstruct(&samples).context("reconstructing")?;
+    let result = rec.reconstruct_coils(&groups).context("reconstructing")?;
     let json = demine_recon::result_json(&result);
-    std::fs::write(out, serde_json::to_string_pretty(&json)?).with_context(|| format!("writing {}", out.display()))?;
+    std::fs::write(out, serde_json::to_string_pretty(&json)?)
+        .with_context(|| format!("writing {}", out.display()))?;
     if let Some(p) = png {
-        std::fs::write(p, demine_recon::render_png(&result)).with_context(|| format!("writing {}", p.display()))?;
+        std::fs::write(p, demine_recon::render_png(&result))
+            .with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(json)
 }

@@ -9,7 +9,11 @@ use clap::{Parser, Subcommand};
 use demine::demo::{self, DemoOptions};
 
 #[derive(Parser)]
-#[command(name = "demine", version, about = "demine: find buried metal with a robot and judge it by its shape")]
+#[command(
+    name = "demine",
+    version,
+    about = "demine: find buried metal with a robot and judge it by its shape"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -83,7 +87,10 @@ enum Cmd {
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn,demine=info".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "warn,demine=info".into()),
+        )
         .with_writer(std::io::stderr)
         .init();
     match real_main(Cli::parse()) {
@@ -97,7 +104,20 @@ fn main() -> ExitCode {
 
 fn real_main(cli: Cli) -> anyhow::Result<()> {
     match cli.cmd {
-        Cmd::Demo { robots, headless, duration_s, speedup, http, zenoh_listen, data_dir, operator_password, report, slow_only, scenario, seed } => {
+        Cmd::Demo {
+            robots,
+            headless,
+            duration_s,
+            speedup,
+            http,
+            zenoh_listen,
+            data_dir,
+            operator_password,
+            report,
+            slow_only,
+            scenario,
+            seed,
+        } => {
             let opts = DemoOptions {
                 robots,
                 headless,
@@ -122,14 +142,28 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             print!("{}", demine::files::scenarios());
             Ok(())
         }
-        Cmd::Simulate { scenario, out, truth, seed } => {
+        Cmd::Simulate {
+            scenario,
+            out,
+            truth,
+            seed,
+        } => {
             let n = demine::files::simulate(&scenario, &out, &truth, seed)?;
-            eprintln!("demine: wrote {n} samples to {} and the truth to {}", out.display(), truth.display());
+            eprintln!(
+                "demine: wrote {n} samples to {} and the truth to {}",
+                out.display(),
+                truth.display()
+            );
             Ok(())
         }
         Cmd::Reconstruct { input, out, png } => {
             let json = demine::files::reconstruct(&input, &out, png.as_deref())?;
-            eprintln!("demine: {} (confidence {}) written to {}", json["class"], json["confidence"], out.display());
+            eprintln!(
+                "demine: {} (confidence {}) written to {}",
+                json["class"],
+                json["confidence"],
+                out.display()
+            );
             Ok(())
         }
     }

@@ -48,14 +48,25 @@ pub struct Report {
 }
 
 fn polygon_area(p: &[[f64; 2]]) -> f64 {
-    (0..p.len()).map(|i| p[i][0] * p[(i + 1) % p.len()][1] - p[(i + 1) % p.len()][0] * p[i][1]).sum::<f64>().abs() / 2.0
+    (0..p.len())
+        .map(|i| p[i][0] * p[(i + 1) % p.len()][1] - p[(i + 1) % p.len()][0] * p[i][1])
+        .sum::<f64>()
+        .abs()
+        / 2.0
 }
 
 /// Scores the robots' outcomes and the base station's targets against the scenario.
-pub async fn build(scenario: &Scenario, outcomes: &[RunOutcome], state: &Arc<BaseState>) -> anyhow::Result<Report> {
+pub async fn build(
+    scenario: &Scenario,
+    outcomes: &[RunOutcome],
+    state: &Arc<BaseState>,
+) -> anyhow::Result<Report> {
     let field_area_m2 = polygon_area(&scenario.field);
     let covered: f64 = outcomes.iter().map(|o| o.metrics.area_covered_m2).sum();
-    let alarms: Vec<(f64, f64)> = outcomes.iter().flat_map(|o| o.alarms.iter().map(|a| (a.x_m, a.y_m))).collect();
+    let alarms: Vec<(f64, f64)> = outcomes
+        .iter()
+        .flat_map(|o| o.alarms.iter().map(|a| (a.x_m, a.y_m)))
+        .collect();
     let base_targets = with_store(&state.store, |s| {
         let mut out = Vec::new();
         for t in s.targets()? {
@@ -69,21 +80,29 @@ pub async fn build(scenario: &Scenario, outcomes: &[RunOutcome], state: &Arc<Bas
     let mut lines = Vec::new();
     let mut found = 0;
     for t in &scenario.targets {
-        let is_found = alarms.iter().any(|(x, y)| (x - t.x_m).hypot(y - t.y_m) <= FOUND_RADIUS_M);
+        let is_found = alarms
+            .iter()
+            .any(|(x, y)| (x - t.x_m).hypot(y - t.y_m) <= FOUND_RADIUS_M);
         found += usize::from(is_found);
         let nearest = base_targets
             .iter()
             .map(|(bt, r)| ((bt.x_m - t.x_m).hypot(bt.y_m - t.y_m), bt, r))
             .filter(|(d, _, _)| *d <= FOUND_RADIUS_M)
             .min_by(|a, b| a.0.total_cmp(&b.0));
-        let iou = nearest.and_then(|(_, _, r)| r.as_ref()).and_then(|r| r.get("shape")).map(|shape| {
-            let mut one = scenario.clone();
-            one.targets = vec![t.clone()];
-            footprint_iou(shape, &demine_sim::truth_geojson(&one))
-        });
+        let iou = nearest
+            .and_then(|(_, _, r)| r.as_ref())
+            .and_then(|r| r.get("shape"))
+            .map(|shape| {
+                let mut one = scenario.clone();
+                one.targets = vec![t.clone()];
+                footprint_iou(shape, &demine_sim::truth_geojson(&one))
+            });
         lines.push(TargetLine {
             id: t.id.clone(),
-            truth_kind: serde_json::to_value(t.kind).ok().and_then(|v| v.as_str().map(str::to_string)).unwrap_or_default(),
+            truth_kind: serde_json::to_value(t.kind)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_string))
+                .unwrap_or_default(),
             found: is_found,
             class: nearest.and_then(|(_, bt, _)| bt.class.clone()),
             decision: nearest.and_then(|(_, bt, _)| bt.decision.clone()),
@@ -92,14 +111,29 @@ pub async fn build(scenario: &Scenario, outcomes: &[RunOutcome], state: &Arc<Bas
     }
     let mut false_alarms = 0;
     for (x, y) in &alarms {
-        if !scenario.targets.iter().any(|t| (x - t.x_m).hypot(y - t.y_m) <= FOUND_RADIUS_M) {
+        if !scenario
+            .targets
+            .iter()
+            .any(|t| (x - t.x_m).hypot(y - t.y_m) <= FOUND_RADIUS_M)
+        {
             false_alarms += 1;
-            lines.push(TargetLine { id: format!("alarm@{x:.2},{y:.2}"), truth_kind: "none".into(), found: false, class: None, decision: None, iou: None });
+            lines.push(TargetLine {
+                id: format!("alarm@{x:.2},{y:.2}"),
+                truth_kind: "none".into(),
+                found: false,
+                class: None,
+                decision: None,
+                iou: None,
+            });
         }
     }
     let n_h: u64 = outcomes.iter().map(|o| o.metrics.head_height_samples).sum();
     let head_height_mean_m = if n_h > 0 {
-        outcomes.iter().map(|o| o.metrics.head_height_mean_m * o.metrics.head_height_samples as f64).sum::<f64>() / n_h as f64
+        outcomes
+            .iter()
+            .map(|o| o.metrics.head_height_mean_m * o.metrics.head_height_samples as f64)
+            .sum::<f64>()
+            / n_h as f64
     } else {
         0.0
     };
@@ -107,7 +141,11 @@ pub async fn build(scenario: &Scenario, outcomes: &[RunOutcome], state: &Arc<Bas
         sim_time_s: outcomes.iter().map(|o| o.sim_time_s).fold(0.0, f64::max),
         mission_complete: !outcomes.is_empty() && outcomes.iter().all(|o| o.mission_complete),
         field_area_m2,
-        coverage_fraction: if field_area_m2 > 0.0 { (covered / field_area_m2).min(1.0) } else { 0.0 },
+        coverage_fraction: if field_area_m2 > 0.0 {
+            (covered / field_area_m2).min(1.0)
+        } else {
+            0.0
+        },
         targets_total: scenario.targets.len(),
         targets_found: found,
         false_alarms,
@@ -115,7 +153,10 @@ pub async fn build(scenario: &Scenario, outcomes: &[RunOutcome], state: &Arc<Bas
         wheel_incursions: outcomes.iter().map(|o| o.wheel_incursions).sum(),
         head_contacts: outcomes.iter().map(|o| o.metrics.head_contacts).sum(),
         head_height_mean_m,
-        head_height_max_m: outcomes.iter().map(|o| o.metrics.head_height_max_m).fold(0.0, f64::max),
+        head_height_max_m: outcomes
+            .iter()
+            .map(|o| o.metrics.head_height_max_m)
+            .fold(0.0, f64::max),
         time_search_s: outcomes.iter().map(|o| o.metrics.time_search_s).sum(),
         time_shape_scan_s: outcomes.iter().map(|o| o.metrics.time_shape_scan_s).sum(),
         time_hold_s: outcomes.iter().map(|o| o.metrics.time_hold_s).sum(),
@@ -127,7 +168,9 @@ pub async fn build(scenario: &Scenario, outcomes: &[RunOutcome], state: &Arc<Bas
 /// IoU of two GeoJSON areas on a 5 mm raster over their joint bounding box.
 pub fn footprint_iou(estimate: &Value, truth: &Value) -> f64 {
     use demine_recon::metrics::{Raster, bbox, iou};
-    let Some((x0, y0, x1, y1)) = bbox(&[estimate, truth]) else { return 0.0 };
+    let Some((x0, y0, x1, y1)) = bbox(&[estimate, truth]) else {
+        return 0.0;
+    };
     let mut a = Raster::empty(x0 - 0.05, y0 - 0.05, x1 + 0.05, y1 + 0.05, 0.005);
     let mut b = a.clone();
     a.fill_geojson(estimate);
@@ -141,17 +184,62 @@ impl Report {
         let mut s = String::new();
         let row = |s: &mut String, k: &str, v: String| s.push_str(&format!("  {k:<28} {v}\n"));
         s.push_str("mission report\n");
-        row(&mut s, "simulated time", format!("{:.0} s", self.sim_time_s));
-        row(&mut s, "mission complete", self.mission_complete.to_string());
-        row(&mut s, "field area", format!("{:.1} m2", self.field_area_m2));
-        row(&mut s, "coverage (5 cm cells)", format!("{:.1} %", self.coverage_fraction * 100.0));
-        row(&mut s, "targets found / total", format!("{} / {}", self.targets_found, self.targets_total));
+        row(
+            &mut s,
+            "simulated time",
+            format!("{:.0} s", self.sim_time_s),
+        );
+        row(
+            &mut s,
+            "mission complete",
+            self.mission_complete.to_string(),
+        );
+        row(
+            &mut s,
+            "field area",
+            format!("{:.1} m2", self.field_area_m2),
+        );
+        row(
+            &mut s,
+            "coverage (5 cm cells)",
+            format!("{:.1} %", self.coverage_fraction * 100.0),
+        );
+        row(
+            &mut s,
+            "targets found / total",
+            format!("{} / {}", self.targets_found, self.targets_total),
+        );
         row(&mut s, "false alarms", self.false_alarms.to_string());
-        row(&mut s, "wheel incursions (0.3 m)", self.wheel_incursions.to_string());
-        row(&mut s, "head-ground contacts", self.head_contacts.to_string());
-        row(&mut s, "head height mean / max", format!("{:.3} / {:.3} m", self.head_height_mean_m, self.head_height_max_m));
-        row(&mut s, "time search / shape / hold", format!("{:.0} / {:.0} / {:.0} s", self.time_search_s, self.time_shape_scan_s, self.time_hold_s));
-        s.push_str(&format!("  {:<14} {:<8} {:<6} {:<14} {:<8} {}\n", "target", "truth", "found", "class", "decision", "IoU"));
+        row(
+            &mut s,
+            "wheel incursions (0.3 m)",
+            self.wheel_incursions.to_string(),
+        );
+        row(
+            &mut s,
+            "head-ground contacts",
+            self.head_contacts.to_string(),
+        );
+        row(
+            &mut s,
+            "head height mean / max",
+            format!(
+                "{:.3} / {:.3} m",
+                self.head_height_mean_m, self.head_height_max_m
+            ),
+        );
+        row(
+            &mut s,
+            "time search / shape / hold",
+            format!(
+                "{:.0} / {:.0} / {:.0} s",
+                self.time_search_s, self.time_shape_scan_s, self.time_hold_s
+            ),
+        );
+        s.push_str(&format!(
+            "  {:<14} {:<8} {:<6} {:<14} {:<8} {}\n",
+            "target", "truth", "found", "class", "decision", "IoU"
+        ));
         for t in &self.targets {
             s.push_str(&format!(
                 "  {:<14} {:<8} {:<6} {:<14} {:<8} {}\n",

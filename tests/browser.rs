@@ -25,14 +25,27 @@ const WALK_TIMEOUT: Duration = Duration::from_secs(15 * 60);
 const TARGET_TIMEOUT_S: u64 = 420;
 
 fn chromium() -> Option<PathBuf> {
-    if let Some(p) = std::env::var_os("CHROMIUM").map(PathBuf::from).filter(|p| p.exists()) {
+    if let Some(p) = std::env::var_os("CHROMIUM")
+        .map(PathBuf::from)
+        .filter(|p| p.exists())
+    {
         return Some(p);
     }
-    ["/usr/bin/chromium", "/usr/bin/chromium-browser", "/snap/bin/chromium"].iter().map(PathBuf::from).find(|p| p.exists())
+    [
+        "/usr/bin/chromium",
+        "/usr/bin/chromium-browser",
+        "/snap/bin/chromium",
+    ]
+    .iter()
+    .map(PathBuf::from)
+    .find(|p| p.exists())
 }
 
 fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("no free loopback port")
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("no free loopback port")
 }
 
 /// Runs a command to completion within `limit`, or kills it.
@@ -62,7 +75,11 @@ struct Demo {
 
 impl Demo {
     fn start(http_port: u16, zenoh_port: u16, data_dir: &Path, log: &Path) -> Self {
-        let log_file = std::fs::OpenOptions::new().create(true).append(true).open(log).expect("opening the demo log");
+        let log_file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(log)
+            .expect("opening the demo log");
         let child = Command::new(env!("CARGO_BIN_EXE_demine"))
             .args(["demo", "--speedup", "20", "--http"])
             .arg(format!("127.0.0.1:{http_port}"))
@@ -94,10 +111,19 @@ impl Drop for Demo {
 }
 
 fn healthz(port: u16) -> bool {
-    let Ok(mut s) = TcpStream::connect_timeout(&([127, 0, 0, 1], port).into(), Duration::from_secs(1)) else { return false };
+    let Ok(mut s) =
+        TcpStream::connect_timeout(&([127, 0, 0, 1], port).into(), Duration::from_secs(1))
+    else {
+        return false;
+    };
     let _ = s.set_read_timeout(Some(Duration::from_secs(2)));
     let _ = s.set_write_timeout(Some(Duration::from_secs(2)));
-    if s.write_all(format!("GET /healthz HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nConnection: close\r\n\r\n").as_bytes()).is_err() {
+    if s.write_all(
+        format!("GET /healthz HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nConnection: close\r\n\r\n")
+            .as_bytes(),
+    )
+    .is_err()
+    {
         return false;
     }
     let mut buf = String::new();
@@ -118,12 +144,21 @@ fn wait_healthy(port: u16, limit: Duration, log: &Path) {
 }
 
 fn ensure_node_modules(dir: &Path) {
-    if dir.join("node_modules/playwright-core/package.json").exists() {
+    if dir
+        .join("node_modules/playwright-core/package.json")
+        .exists()
+    {
         return;
     }
-    println!("browser test: installing playwright-core with npm ci in {}", dir.display());
+    println!(
+        "browser test: installing playwright-core with npm ci in {}",
+        dir.display()
+    );
     let ok = run_bounded(
-        Command::new("npm").args(["ci", "--no-audit", "--no-fund"]).current_dir(dir).stdin(Stdio::null()),
+        Command::new("npm")
+            .args(["ci", "--no-audit", "--no-fund"])
+            .current_dir(dir)
+            .stdin(Stdio::null()),
         Duration::from_secs(300),
         "npm ci",
     );
@@ -131,31 +166,46 @@ fn ensure_node_modules(dir: &Path) {
 }
 
 fn answer(stdin: &mut ChildStdin, line: &str) {
-    stdin.write_all(format!("{line}\n").as_bytes()).and_then(|()| stdin.flush()).expect("writing to the browser script");
+    stdin
+        .write_all(format!("{line}\n").as_bytes())
+        .and_then(|()| stdin.flush())
+        .expect("writing to the browser script");
 }
 
 #[test]
 fn dashboard_in_a_real_browser() {
     let Some(chromium) = chromium() else {
-        println!("SKIPPED browser test: Chromium is not installed (apt-get install chromium chromium-driver); nothing was checked");
+        println!(
+            "SKIPPED browser test: Chromium is not installed (apt-get install chromium chromium-driver); nothing was checked"
+        );
         return;
     };
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     let script_dir = root.join("tests/browser");
     assert!(
-        Command::new("node").arg("--version").stdout(Stdio::null()).status().is_ok_and(|s| s.success()),
+        Command::new("node")
+            .arg("--version")
+            .stdout(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success()),
         "the browser test needs Node.js (node) on PATH"
     );
     ensure_node_modules(&script_dir);
 
-    let stamp = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+    let stamp = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
     let tmp = std::env::temp_dir().join(format!("demine-browser-{}-{stamp}", std::process::id()));
     std::fs::create_dir_all(&tmp).expect("creating the test's temp folder");
     let data_dir = tmp.join("data");
     let log = tmp.join("demo.log");
     let (http_port, zenoh_port) = (free_port(), free_port());
     let mut demo = Demo::start(http_port, zenoh_port, &data_dir, &log);
-    println!("browser test: demo on http://127.0.0.1:{http_port}/ (log {})", log.display());
+    println!(
+        "browser test: demo on http://127.0.0.1:{http_port}/ (log {})",
+        log.display()
+    );
 
     let shots = root.join("docs/img");
     let mut node = Command::new("node")
@@ -214,7 +264,9 @@ fn dashboard_in_a_real_browser() {
     let status = loop {
         match node.try_wait() {
             Ok(Some(s)) => break Some(s),
-            Ok(None) if Instant::now() < exit_deadline => std::thread::sleep(Duration::from_millis(100)),
+            Ok(None) if Instant::now() < exit_deadline => {
+                std::thread::sleep(Duration::from_millis(100))
+            }
             _ => {
                 let _ = node.kill();
                 break node.wait().ok();
@@ -237,6 +289,9 @@ fn dashboard_in_a_real_browser() {
             .rev()
             .collect::<Vec<_>>()
             .join("\n");
-        panic!("browser walk-through failed: {verdict}\n--- last lines of the demo log ({}) ---\n{tail}", log.display());
+        panic!(
+            "browser walk-through failed: {verdict}\n--- last lines of the demo log ({}) ---\n{tail}",
+            log.display()
+        );
     }
 }

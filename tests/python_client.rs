@@ -11,18 +11,39 @@ use std::time::{Duration, Instant};
 
 /// A venv with eclipse-zenoh and cbor2, created once under the target dir.
 fn python_env() -> PathBuf {
-    let target = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target").join("py-zenoh-venv");
+    let target = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("target")
+        .join("py-zenoh-venv");
     let py = target.join("bin").join("python");
     let ready = target.join(".ready");
     if !ready.exists() {
-        let ok = Command::new("python3").args(["-m", "venv"]).arg(&target).status().map(|s| s.success()).unwrap_or(false);
-        assert!(ok, "python3 -m venv failed: python3 with venv is needed for this test");
-        let ok = Command::new(&py)
-            .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "eclipse-zenoh==1.10.2", "cbor2"])
+        let ok = Command::new("python3")
+            .args(["-m", "venv"])
+            .arg(&target)
             .status()
             .map(|s| s.success())
             .unwrap_or(false);
-        assert!(ok, "pip install eclipse-zenoh cbor2 failed (PyPI must be reachable)");
+        assert!(
+            ok,
+            "python3 -m venv failed: python3 with venv is needed for this test"
+        );
+        let ok = Command::new(&py)
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--disable-pip-version-check",
+                "eclipse-zenoh==1.10.2",
+                "cbor2",
+            ])
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false);
+        assert!(
+            ok,
+            "pip install eclipse-zenoh cbor2 failed (PyPI must be reachable)"
+        );
         std::fs::write(&ready, "ok").expect("mark venv ready");
     }
     py
@@ -36,7 +57,12 @@ fn a_python_zenoh_client_decodes_the_live_traffic() {
     let data = common::temp_dir("pyclient");
     let mut demo = Command::new(env!("CARGO_BIN_EXE_demine"))
         .args(["demo", "--headless", "--duration-s", "30", "--speedup", "5"])
-        .args(["--http", &http.to_string(), "--zenoh-listen", &format!("tcp/127.0.0.1:{zport}")])
+        .args([
+            "--http",
+            &http.to_string(),
+            "--zenoh-listen",
+            &format!("tcp/127.0.0.1:{zport}"),
+        ])
         .arg("--data-dir")
         .arg(&data)
         .stdout(Stdio::piped())
@@ -47,20 +73,43 @@ fn a_python_zenoh_client_decodes_the_live_traffic() {
     // Wait for the router's port before the client connects.
     let start = Instant::now();
     while std::net::TcpStream::connect(("127.0.0.1", zport)).is_err() {
-        assert!(start.elapsed() < Duration::from_secs(60), "the demo's zenoh router did not open in 60 s");
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "the demo's zenoh router did not open in 60 s"
+        );
         std::thread::sleep(Duration::from_millis(100));
     }
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tools").join("watch_traffic.py");
+    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tools")
+        .join("watch_traffic.py");
     let out = Command::new(&py)
         .arg(&script)
-        .args(["--connect", &format!("tcp/127.0.0.1:{zport}"), "--expect", "telemetry,detector_batch,alarm", "--timeout", "28", "--quiet"])
+        .args([
+            "--connect",
+            &format!("tcp/127.0.0.1:{zport}"),
+            "--expect",
+            "telemetry,detector_batch,alarm",
+            "--timeout",
+            "28",
+            "--quiet",
+        ])
         .output()
         .expect("run the python client");
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "python client failed:\n{stdout}\n{stderr}");
-    for kind in ["telemetry on demine/robot/husky-1/telemetry", "detector_batch on demine/robot/husky-1/detector", "alarm on demine/robot/husky-1/alarm"] {
-        assert!(stdout.contains(kind), "python client did not see {kind}:\n{stdout}");
+    assert!(
+        out.status.success(),
+        "python client failed:\n{stdout}\n{stderr}"
+    );
+    for kind in [
+        "telemetry on demine/robot/husky-1/telemetry",
+        "detector_batch on demine/robot/husky-1/detector",
+        "alarm on demine/robot/husky-1/alarm",
+    ] {
+        assert!(
+            stdout.contains(kind),
+            "python client did not see {kind}:\n{stdout}"
+        );
     }
     assert!(stdout.contains("encoding=application/cbor"), "{stdout}");
 

@@ -31,14 +31,26 @@ async fn demo_publishes_every_kind_on_the_key_space() {
     }));
 
     // Wait for the router, then listen like any other client would.
-    let session = common::wait_for("the demo's zenoh router", Duration::from_secs(60), || async {
-        let s = demine_link::ZenohSettings { mode: Some("client".into()), connect: vec![format!("tcp/127.0.0.1:{zport}")], ..Default::default() };
-        demine_link::open(&s).await.ok()
-    })
+    let session = common::wait_for(
+        "the demo's zenoh router",
+        Duration::from_secs(60),
+        || async {
+            let s = demine_link::ZenohSettings {
+                mode: Some("client".into()),
+                connect: vec![format!("tcp/127.0.0.1:{zport}")],
+                ..Default::default()
+            };
+            demine_link::open(&s).await.ok()
+        },
+    )
     .await;
     let seen: Arc<Mutex<HashSet<(String, String)>>> = Arc::default();
     let mut subs = Vec::new();
-    for topic in [RobotTopic::Telemetry, RobotTopic::Detector, RobotTopic::Alarm] {
+    for topic in [
+        RobotTopic::Telemetry,
+        RobotTopic::Detector,
+        RobotTopic::Alarm,
+    ] {
         let seen = seen.clone();
         subs.push(
             session
@@ -46,7 +58,8 @@ async fn demo_publishes_every_kind_on_the_key_space() {
                 .callback(move |sample| {
                     let encoding = sample.encoding().to_string();
                     if let Ok(msg) = demine_link::decode_sample(&sample) {
-                        let key_ok = keys::parse_robot_key(sample.key_expr().as_str()).is_some_and(|(_, t)| t == topic);
+                        let key_ok = keys::parse_robot_key(sample.key_expr().as_str())
+                            .is_some_and(|(_, t)| t == topic);
                         if key_ok && encoding == "application/cbor" {
                             if let Ok(mut s) = seen.lock() {
                                 s.insert((topic.as_str().to_string(), msg.kind().to_string()));
@@ -58,21 +71,32 @@ async fn demo_publishes_every_kind_on_the_key_space() {
                 .expect("subscriber"),
         );
     }
-    let want: HashSet<(String, String)> = [("telemetry", "telemetry"), ("detector", "detector_batch"), ("alarm", "alarm")]
-        .iter()
-        .map(|(a, b)| (a.to_string(), b.to_string()))
-        .collect();
-    common::wait_for("telemetry, detector and alarm messages", Duration::from_secs(180), || {
-        let seen = seen.clone();
-        let want = want.clone();
-        async move { seen.lock().ok().filter(|s| want.is_subset(s)).map(|_| ()) }
-    })
+    let want: HashSet<(String, String)> = [
+        ("telemetry", "telemetry"),
+        ("detector", "detector_batch"),
+        ("alarm", "alarm"),
+    ]
+    .iter()
+    .map(|(a, b)| (a.to_string(), b.to_string()))
+    .collect();
+    common::wait_for(
+        "telemetry, detector and alarm messages",
+        Duration::from_secs(180),
+        || {
+            let seen = seen.clone();
+            let want = want.clone();
+            async move { seen.lock().ok().filter(|s| want.is_subset(s)).map(|_| ()) }
+        },
+    )
     .await;
 
     // The base station stored the robot and a target, and serves the page.
     let (status, page) = common::http_get(http, "/").await;
     assert_eq!(status, 200);
-    assert!(page.contains("<html") || page.contains("<!doctype html"), "{page}");
+    assert!(
+        page.contains("<html") || page.contains("<!doctype html"),
+        "{page}"
+    );
     let (status, robots) = common::http_get(http, "/api/robots").await;
     assert_eq!(status, 200);
     assert!(robots.contains("husky-1"), "{robots}");
@@ -86,6 +110,10 @@ async fn demo_publishes_every_kind_on_the_key_space() {
     drop(subs);
     let _ = session.close().await;
     let _ = stop_tx.send(());
-    let report = tokio::time::timeout(Duration::from_secs(60), demo).await.expect("demo stops in time").expect("demo task").expect("demo ran");
+    let report = tokio::time::timeout(Duration::from_secs(60), demo)
+        .await
+        .expect("demo stops in time")
+        .expect("demo task")
+        .expect("demo ran");
     assert!(report.targets_found >= 1, "{}", report.table());
 }

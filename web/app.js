@@ -321,8 +321,8 @@
     const { w, h } = size();
     if (!b || w < 10 || h < 10) return false;
     const margin = 1.5; // m around everything seen
-    const bw = Math.max(4, b.x1 - b.x0 + 2 * margin);
-    const bh = Math.max(4, b.y1 - b.y0 + 2 * margin);
+    const bw = Math.max(8, b.x1 - b.x0 + 2 * margin);
+    const bh = Math.max(6, b.y1 - b.y0 + 2 * margin);
     S.view.cx = (b.x0 + b.x1) / 2;
     S.view.cy = (b.y0 + b.y1) / 2;
     S.view.scale = Math.min(w / bw, h / bh);
@@ -605,7 +605,7 @@
     ctx.save();
     ctx.translate(sx, sy);
     ctx.rotate(-yaw);
-    ctx.globalAlpha = up ? 1 : 0.5;
+    ctx.globalAlpha = up ? 0.85 : 0.5;
     ctx.fillStyle = up ? robotColor(r.robot_id) : '#777';
     ctx.strokeStyle = '#111';
     ctx.lineWidth = 1.5;

@@ -29,12 +29,18 @@ pub enum Assignment {
 
 impl Aggregator {
     pub fn new(merge_radius_m: f64) -> Self {
-        Self { merge_radius_m, targets: Vec::new() }
+        Self {
+            merge_radius_m,
+            targets: Vec::new(),
+        }
     }
 
     /// Rebuilds the aggregator from stored targets (after a restart).
     pub fn with_targets(merge_radius_m: f64, targets: Vec<TargetPoint>) -> Self {
-        Self { merge_radius_m, targets }
+        Self {
+            merge_radius_m,
+            targets,
+        }
     }
 
     /// The nearest target within the merge radius, if any.
@@ -50,7 +56,12 @@ impl Aggregator {
 
     /// Records a new target created for an alarm.
     pub fn add(&mut self, target_id: i64, x_m: f64, y_m: f64) {
-        self.targets.push(TargetPoint { target_id, x_m, y_m, alarms: 1 });
+        self.targets.push(TargetPoint {
+            target_id,
+            x_m,
+            y_m,
+            alarms: 1,
+        });
     }
 
     /// Merges an alarm position into a target's running mean position.

@@ -38,7 +38,10 @@ pub struct AppError {
 
 impl AppError {
     pub fn new(status: StatusCode, message: impl Into<String>) -> Self {
-        Self { status, message: message.into() }
+        Self {
+            status,
+            message: message.into(),
+        }
     }
     fn not_found(what: &str) -> Self {
         Self::new(StatusCode::NOT_FOUND, format!("{what} not found"))
@@ -54,7 +57,10 @@ impl IntoResponse for AppError {
 impl From<ServiceError> for AppError {
     fn from(e: ServiceError) -> Self {
         tracing::error!(error = %e, "request failed");
-        Self::new(StatusCode::INTERNAL_SERVER_ERROR, "internal error; see the base station log")
+        Self::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            "internal error; see the base station log",
+        )
     }
 }
 
@@ -94,12 +100,19 @@ pub fn app(state: Arc<BaseState>) -> Router {
         .route("/api/events", get(events))
         .route("/api/export.geojson", get(export_geojson))
         .fallback(|| async { AppError::new(StatusCode::NOT_FOUND, "no such route") })
-        .layer(axum::middleware::from_fn_with_state(state.clone(), count_requests))
+        .layer(axum::middleware::from_fn_with_state(
+            state.clone(),
+            count_requests,
+        ))
         .layer(tower_http::trace::TraceLayer::new_for_http())
         .with_state(state)
 }
 
-async fn count_requests(State(state): State<Arc<BaseState>>, req: axum::extract::Request, next: axum::middleware::Next) -> Response {
+async fn count_requests(
+    State(state): State<Arc<BaseState>>,
+    req: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
     Metrics::inc(&state.metrics.http_requests);
     next.run(req).await
 }
@@ -109,22 +122,36 @@ const APP_JS: &str = include_str!("../../web/app.js");
 const STYLE_CSS: &str = include_str!("../../web/style.css");
 
 async fn index() -> impl IntoResponse {
-    ([(header::CONTENT_TYPE, "text/html; charset=utf-8")], INDEX_HTML)
+    (
+        [(header::CONTENT_TYPE, "text/html; charset=utf-8")],
+        INDEX_HTML,
+    )
 }
 async fn app_js() -> impl IntoResponse {
-    ([(header::CONTENT_TYPE, "text/javascript; charset=utf-8")], APP_JS)
+    (
+        [(header::CONTENT_TYPE, "text/javascript; charset=utf-8")],
+        APP_JS,
+    )
 }
 async fn style_css() -> impl IntoResponse {
-    ([(header::CONTENT_TYPE, "text/css; charset=utf-8")], STYLE_CSS)
+    (
+        [(header::CONTENT_TYPE, "text/css; charset=utf-8")],
+        STYLE_CSS,
+    )
 }
 
 async fn healthz(State(state): State<Arc<BaseState>>) -> ApiResult<Json<Value>> {
     let version = with_store(&state.store, |s| s.schema_version()).await?;
-    Ok(Json(json!({"status": "ok", "base_id": state.cfg.base_id, "schema_version": version})))
+    Ok(Json(
+        json!({"status": "ok", "base_id": state.cfg.base_id, "schema_version": version}),
+    ))
 }
 
 async fn metrics(State(state): State<Arc<BaseState>>) -> impl IntoResponse {
-    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], state.metrics.render())
+    (
+        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
+        state.metrics.render(),
+    )
 }
 
 fn cookie_token(headers: &HeaderMap) -> Option<String> {
@@ -143,9 +170,13 @@ fn user_of(state: &BaseState, headers: &HeaderMap) -> Option<SessionUser> {
 }
 
 fn require(state: &BaseState, headers: &HeaderMap, role: Role) -> ApiResult<SessionUser> {
-    let user = user_of(state, headers).ok_or_else(|| AppError::new(StatusCode::UNAUTHORIZED, "log in first"))?;
+    let user = user_of(state, headers)
+        .ok_or_else(|| AppError::new(StatusCode::UNAUTHORIZED, "log in first"))?;
     if user.role < role {
-        return Err(AppError::new(StatusCode::FORBIDDEN, format!("{} may not do this: needs the {role:?} role", user.username)));
+        return Err(AppError::new(
+            StatusCode::FORBIDDEN,
+            format!("{} may not do this: needs the {role:?} role", user.username),
+        ));
     }
     Ok(user)
 }
@@ -156,7 +187,10 @@ struct LoginBody {
     password: String,
 }
 
-async fn login(State(state): State<Arc<BaseState>>, ApiJson(body): ApiJson<LoginBody>) -> ApiResult<Response> {
+async fn login(
+    State(state): State<Arc<BaseState>>,
+    ApiJson(body): ApiJson<LoginBody>,
+) -> ApiResult<Response> {
     let auth_state = state.clone();
     let (u, p) = (body.username.clone(), body.password);
     // argon2 is deliberately slow: keep it off the async workers.
@@ -164,24 +198,33 @@ async fn login(State(state): State<Arc<BaseState>>, ApiJson(body): ApiJson<Login
         .await
         .map_err(|e| AppError::new(StatusCode::INTERNAL_SERVER_ERROR, e.to_string()))?;
     let Some((token, user)) = result else {
-        return Err(AppError::new(StatusCode::UNAUTHORIZED, "wrong user name or password"));
+        return Err(AppError::new(
+            StatusCode::UNAUTHORIZED,
+            "wrong user name or password",
+        ));
     };
     let now = service::now_ms();
     let who = user.username.clone();
     with_store(&state.store, move |s| s.audit(&who, "login", "", now)).await?;
     let cookie = format!("{SESSION_COOKIE}={token}; HttpOnly; SameSite=Strict; Path=/");
-    Ok(([(header::SET_COOKIE, cookie)], Json(json!({"username": user.username, "role": user.role})).into_response()).into_response())
+    Ok((
+        [(header::SET_COOKIE, cookie)],
+        Json(json!({"username": user.username, "role": user.role})).into_response(),
+    )
+        .into_response())
 }
 
 async fn logout(State(state): State<Arc<BaseState>>, headers: HeaderMap) -> ApiResult<Response> {
-    let token = cookie_token(&headers).ok_or_else(|| AppError::new(StatusCode::UNAUTHORIZED, "not logged in"))?;
+    let token = cookie_token(&headers)
+        .ok_or_else(|| AppError::new(StatusCode::UNAUTHORIZED, "not logged in"))?;
     state.auth.logout(&token);
     let cookie = format!("{SESSION_COOKIE}=; HttpOnly; SameSite=Strict; Path=/; Max-Age=0");
     Ok(([(header::SET_COOKIE, cookie)], Json(json!({"ok": true}))).into_response())
 }
 
 async fn me(State(state): State<Arc<BaseState>>, headers: HeaderMap) -> ApiResult<Json<Value>> {
-    let user = user_of(&state, &headers).ok_or_else(|| AppError::new(StatusCode::UNAUTHORIZED, "not logged in"))?;
+    let user = user_of(&state, &headers)
+        .ok_or_else(|| AppError::new(StatusCode::UNAUTHORIZED, "not logged in"))?;
     Ok(Json(json!({"username": user.username, "role": user.role})))
 }
 
@@ -226,10 +269,18 @@ async fn robot_command(
         "pause" => CommandAction::Pause,
         "resume" => CommandAction::Resume,
         "abort" => CommandAction::Abort,
-        other => return Err(AppError::new(StatusCode::BAD_REQUEST, format!("unknown robot command {other:?}: use pause, resume or abort"))),
+        other => {
+            return Err(AppError::new(
+                StatusCode::BAD_REQUEST,
+                format!("unknown robot command {other:?}: use pause, resume or abort"),
+            ));
+        }
     };
     if !demine_common::protocol::valid_robot_id(&id) {
-        return Err(AppError::new(StatusCode::BAD_REQUEST, "robot id must be a short [A-Za-z0-9_-] name"));
+        return Err(AppError::new(
+            StatusCode::BAD_REQUEST,
+            "robot id must be a short [A-Za-z0-9_-] name",
+        ));
     }
     let cmd_id = service::send_command(&state, &id, action, &user.username).await?;
     Ok(Json(json!({"cmd_id": cmd_id, "robot_id": id})))
@@ -242,16 +293,42 @@ struct MissionBody {
     field: Vec<[f64; 2]>,
 }
 
-async fn mission(State(state): State<Arc<BaseState>>, headers: HeaderMap, ApiJson(body): ApiJson<MissionBody>) -> ApiResult<Json<Value>> {
+async fn mission(
+    State(state): State<Arc<BaseState>>,
+    headers: HeaderMap,
+    ApiJson(body): ApiJson<MissionBody>,
+) -> ApiResult<Json<Value>> {
     let user = require(&state, &headers, Role::Operator)?;
     if !demine_common::protocol::valid_robot_id(&body.robot_id) {
-        return Err(AppError::new(StatusCode::BAD_REQUEST, "robot_id must be a short [A-Za-z0-9_-] name"));
+        return Err(AppError::new(
+            StatusCode::BAD_REQUEST,
+            "robot_id must be a short [A-Za-z0-9_-] name",
+        ));
     }
-    if body.field.len() < 3 || body.field.len() > 10_000 || body.field.iter().flatten().any(|v| !v.is_finite() || v.abs() > 1.0e5) {
-        return Err(AppError::new(StatusCode::UNPROCESSABLE_ENTITY, "field must be a polygon of 3 to 10000 finite [x, y] vertices in metres"));
+    if body.field.len() < 3
+        || body.field.len() > 10_000
+        || body
+            .field
+            .iter()
+            .flatten()
+            .any(|v| !v.is_finite() || v.abs() > 1.0e5)
+    {
+        return Err(AppError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "field must be a polygon of 3 to 10000 finite [x, y] vertices in metres",
+        ));
     }
     let mission_id = service::now_ms() as u64;
-    let cmd_id = service::send_command(&state, &body.robot_id, CommandAction::StartMission { mission_id, field: body.field }, &user.username).await?;
+    let cmd_id = service::send_command(
+        &state,
+        &body.robot_id,
+        CommandAction::StartMission {
+            mission_id,
+            field: body.field,
+        },
+        &user.username,
+    )
+    .await?;
     Ok(Json(json!({"cmd_id": cmd_id, "mission_id": mission_id})))
 }
 
@@ -260,7 +337,10 @@ async fn targets(State(state): State<Arc<BaseState>>) -> ApiResult<Json<Value>> 
     let mut list = Vec::new();
     for t in rows {
         let report = service::target_report(&state, t.target_id).await?;
-        let outline = report.as_ref().and_then(|r| r.shape.as_ref()).map(|s| s.outline.clone());
+        let outline = report
+            .as_ref()
+            .and_then(|r| r.shape.as_ref())
+            .map(|s| s.outline.clone());
         list.push(json!({
             "target_id": t.target_id,
             "x_m": t.x_m,
@@ -275,10 +355,19 @@ async fn targets(State(state): State<Arc<BaseState>>) -> ApiResult<Json<Value>> 
     Ok(Json(json!({"targets": list})))
 }
 
-async fn target(State(state): State<Arc<BaseState>>, Path(id): Path<i64>) -> ApiResult<Json<Value>> {
-    let report = service::target_report(&state, id).await?.ok_or_else(|| AppError::not_found("target"))?;
+async fn target(
+    State(state): State<Arc<BaseState>>,
+    Path(id): Path<i64>,
+) -> ApiResult<Json<Value>> {
+    let report = service::target_report(&state, id)
+        .await?
+        .ok_or_else(|| AppError::not_found("target"))?;
     let (recon, decisions, alarms) = with_store(&state.store, move |s| {
-        Ok((s.latest_reconstruction(id)?.map(|(j, _)| j), s.decisions(id)?, s.alarms_of_target(id)?))
+        Ok((
+            s.latest_reconstruction(id)?.map(|(j, _)| j),
+            s.decisions(id)?,
+            s.alarms_of_target(id)?,
+        ))
     })
     .await?;
     Ok(Json(json!({
@@ -296,10 +385,15 @@ async fn target(State(state): State<Arc<BaseState>>, Path(id): Path<i64>) -> Api
     })))
 }
 
-async fn target_image(State(state): State<Arc<BaseState>>, Path(id): Path<i64>) -> ApiResult<Response> {
+async fn target_image(
+    State(state): State<Arc<BaseState>>,
+    Path(id): Path<i64>,
+) -> ApiResult<Response> {
     let png = with_store(&state.store, move |s| s.latest_reconstruction(id)).await?;
     match png {
-        Some((_, bytes)) if !bytes.is_empty() => Ok(([(header::CONTENT_TYPE, "image/png")], bytes).into_response()),
+        Some((_, bytes)) if !bytes.is_empty() => {
+            Ok(([(header::CONTENT_TYPE, "image/png")], bytes).into_response())
+        }
         _ => Err(AppError::not_found("reconstruction image")),
     }
 }
@@ -321,16 +415,29 @@ async fn decision(
     let decision = match body.decision.as_str() {
         "avoid" => Decision::Avoid,
         "ignore" => Decision::Ignore,
-        other => return Err(AppError::new(StatusCode::UNPROCESSABLE_ENTITY, format!("decision {other:?} must be \"avoid\" or \"ignore\""))),
+        other => {
+            return Err(AppError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                format!("decision {other:?} must be \"avoid\" or \"ignore\""),
+            ));
+        }
     };
     if body.note.len() > 2000 {
-        return Err(AppError::new(StatusCode::UNPROCESSABLE_ENTITY, "note is longer than 2000 characters"));
+        return Err(AppError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "note is longer than 2000 characters",
+        ));
     }
-    if with_store(&state.store, move |s| s.target(id)).await?.is_none() {
+    if with_store(&state.store, move |s| s.target(id))
+        .await?
+        .is_none()
+    {
         return Err(AppError::not_found("target"));
     }
     service::decide(&state, id, decision, &user.username, &body.note).await?;
-    Ok(Json(json!({"target_id": id, "decision": decision.as_str(), "decided_by": user.username})))
+    Ok(Json(
+        json!({"target_id": id, "decision": decision.as_str(), "decided_by": user.username}),
+    ))
 }
 
 async fn coverage(State(state): State<Arc<BaseState>>) -> Json<Value> {
@@ -343,9 +450,12 @@ async fn audit(State(state): State<Arc<BaseState>>) -> ApiResult<Json<Value>> {
     Ok(Json(json!({"audit": rows})))
 }
 
-async fn events(State(state): State<Arc<BaseState>>) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
+async fn events(
+    State(state): State<Arc<BaseState>>,
+) -> Sse<impl Stream<Item = Result<Event, Infallible>>> {
     let rx = state.events.subscribe();
-    let stream = BroadcastStream::new(rx).filter_map(|msg| msg.ok().map(|v| Ok(Event::default().data(v.to_string()))));
+    let stream = BroadcastStream::new(rx)
+        .filter_map(|msg| msg.ok().map(|v| Ok(Event::default().data(v.to_string()))));
     Sse::new(stream).keep_alive(KeepAlive::default())
 }
 
@@ -373,7 +483,15 @@ async fn export_geojson(State(state): State<Arc<BaseState>>) -> ApiResult<Respon
                 let coords: Vec<Value> = shape
                     .outline
                     .iter()
-                    .map(|poly| Value::Array(poly.iter().map(|ring| Value::Array(ring.iter().map(|p| ll(p[0], p[1])).collect())).collect()))
+                    .map(|poly| {
+                        Value::Array(
+                            poly.iter()
+                                .map(|ring| {
+                                    Value::Array(ring.iter().map(|p| ll(p[0], p[1])).collect())
+                                })
+                                .collect(),
+                        )
+                    })
                     .collect();
                 let mut p = props.clone();
                 p["kind"] = json!("outline");
@@ -383,7 +501,11 @@ async fn export_geojson(State(state): State<Arc<BaseState>>) -> ApiResult<Respon
         }
     }
     let body = json!({"type": "FeatureCollection", "features": features});
-    Ok(([(header::CONTENT_TYPE, "application/geo+json")], body.to_string()).into_response())
+    Ok((
+        [(header::CONTENT_TYPE, "application/geo+json")],
+        body.to_string(),
+    )
+        .into_response())
 }
 
 /// Requests served so far (for tests and logs).

@@ -8,8 +8,8 @@
 use std::collections::HashMap;
 use std::sync::Mutex;
 
-use argon2::password_hash::{PasswordHash, PasswordHasher, PasswordVerifier, SaltString};
 use argon2::Argon2;
+use argon2::password_hash::{PasswordHash, PasswordHasher, PasswordVerifier, SaltString};
 use serde::{Deserialize, Serialize};
 
 /// What an account may do.
@@ -69,21 +69,33 @@ impl Auth {
     /// Checks every stored hash parses, so a typo fails at start-up, not at login.
     pub fn new(accounts: Vec<Account>) -> Result<Self, AuthError> {
         for a in &accounts {
-            PasswordHash::new(&a.password_hash).map_err(|_| AuthError::BadHash(a.username.clone()))?;
+            PasswordHash::new(&a.password_hash)
+                .map_err(|_| AuthError::BadHash(a.username.clone()))?;
         }
-        Ok(Self { accounts, sessions: Mutex::new(HashMap::new()) })
+        Ok(Self {
+            accounts,
+            sessions: Mutex::new(HashMap::new()),
+        })
     }
 
     /// Verifies credentials and opens a session; returns its token.
     pub fn login(&self, username: &str, password: &str) -> Option<(String, SessionUser)> {
         let account = self.accounts.iter().find(|a| a.username == username)?;
         let hash = PasswordHash::new(&account.password_hash).ok()?;
-        Argon2::default().verify_password(password.as_bytes(), &hash).ok()?;
+        Argon2::default()
+            .verify_password(password.as_bytes(), &hash)
+            .ok()?;
         let mut token_bytes = [0u8; 16];
         getrandom::fill(&mut token_bytes).ok()?;
         let token: String = token_bytes.iter().map(|b| format!("{b:02x}")).collect();
-        let user = SessionUser { username: account.username.clone(), role: account.role };
-        self.sessions.lock().ok()?.insert(token.clone(), user.clone());
+        let user = SessionUser {
+            username: account.username.clone(),
+            role: account.role,
+        };
+        self.sessions
+            .lock()
+            .ok()?
+            .insert(token.clone(), user.clone());
         Some((token, user))
     }
 
@@ -106,8 +118,16 @@ mod tests {
     #[test]
     fn login_checks_the_password_and_keeps_the_role() {
         let auth = Auth::new(vec![
-            Account { username: "op".into(), role: Role::Operator, password_hash: hash_password("secret").expect("hash") },
-            Account { username: "eye".into(), role: Role::Viewer, password_hash: hash_password("look").expect("hash") },
+            Account {
+                username: "op".into(),
+                role: Role::Operator,
+                password_hash: hash_password("secret").expect("hash"),
+            },
+            Account {
+                username: "eye".into(),
+                role: Role::Viewer,
+                password_hash: hash_password("look").expect("hash"),
+            },
         ])
         .expect("auth");
         assert!(auth.login("op", "wrong").is_none());
@@ -123,7 +143,11 @@ mod tests {
 
     #[test]
     fn bad_hashes_fail_at_start() {
-        let r = Auth::new(vec![Account { username: "x".into(), role: Role::Admin, password_hash: "plain".into() }]);
+        let r = Auth::new(vec![Account {
+            username: "x".into(),
+            role: Role::Admin,
+            password_hash: "plain".into(),
+        }]);
         assert!(matches!(r, Err(AuthError::BadHash(_))));
     }
 }

@@ -63,9 +63,15 @@ impl Default for BaseConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("reading {path}: {source}")]
-    Read { path: PathBuf, source: std::io::Error },
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("parsing {path}: {source}")]
-    Parse { path: PathBuf, source: toml::de::Error },
+    Parse {
+        path: PathBuf,
+        source: toml::de::Error,
+    },
     #[error("invalid config: {0}")]
     Invalid(String),
 }
@@ -73,18 +79,30 @@ pub enum ConfigError {
 impl BaseConfig {
     /// Loads a TOML file; missing keys take their defaults.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
-        let cfg: BaseConfig = toml::from_str(&text).map_err(|source| ConfigError::Parse { path: path.to_path_buf(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let cfg: BaseConfig = toml::from_str(&text).map_err(|source| ConfigError::Parse {
+            path: path.to_path_buf(),
+            source,
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
         if !demine_common::protocol::valid_robot_id(&self.base_id) {
-            return Err(ConfigError::Invalid(format!("base_id {:?} must be a short [A-Za-z0-9_-] name", self.base_id)));
+            return Err(ConfigError::Invalid(format!(
+                "base_id {:?} must be a short [A-Za-z0-9_-] name",
+                self.base_id
+            )));
         }
         if !(self.merge_radius_m > 0.0 && self.merge_radius_m < 10.0) {
-            return Err(ConfigError::Invalid(format!("merge_radius_m {} must be in (0, 10)", self.merge_radius_m)));
+            return Err(ConfigError::Invalid(format!(
+                "merge_radius_m {} must be in (0, 10)",
+                self.merge_radius_m
+            )));
         }
         Ok(())
     }

@@ -57,8 +57,12 @@ pub async fn start(cfg: BaseConfig, extra_accounts: Vec<Account>) -> anyhow::Res
     accounts.extend(extra_accounts);
     let auth = Auth::new(accounts)?;
     let http = cfg.http;
-    let base = Base::start(cfg, auth).await.context("starting the base station")?;
-    let listener = tokio::net::TcpListener::bind(http).await.with_context(|| format!("binding HTTP on {http}"))?;
+    let base = Base::start(cfg, auth)
+        .await
+        .context("starting the base station")?;
+    let listener = tokio::net::TcpListener::bind(http)
+        .await
+        .with_context(|| format!("binding HTTP on {http}"))?;
     let http_addr = listener.local_addr()?;
     let router = api::app(base.state.clone());
     let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
@@ -70,13 +74,25 @@ pub async fn start(cfg: BaseConfig, extra_accounts: Vec<Account>) -> anyhow::Res
             .await
     });
     tracing::info!(%http_addr, "base station serving");
-    Ok(Running { http_addr, base, server, stop })
+    Ok(Running {
+        http_addr,
+        base,
+        server,
+        stop,
+    })
 }
 
 /// Runs until `shutdown` resolves, then stops cleanly.
-pub async fn run(cfg: BaseConfig, extra_accounts: Vec<Account>, shutdown: impl Future<Output = ()>) -> anyhow::Result<()> {
+pub async fn run(
+    cfg: BaseConfig,
+    extra_accounts: Vec<Account>,
+    shutdown: impl Future<Output = ()>,
+) -> anyhow::Result<()> {
     let running = start(cfg, extra_accounts).await?;
-    println!("demine base station: dashboard at http://{}/", running.http_addr);
+    println!(
+        "demine base station: dashboard at http://{}/",
+        running.http_addr
+    );
     shutdown.await;
     running.stop().await;
     Ok(())

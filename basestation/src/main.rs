@@ -11,7 +11,10 @@ use demine_basestation::config::BaseConfig;
 use demine_link::ZenohArgs;
 
 #[derive(Parser)]
-#[command(name = "demine-base", about = "demine base station: ingest, reconstruction, store and operators' dashboard")]
+#[command(
+    name = "demine-base",
+    about = "demine base station: ingest, reconstruction, store and operators' dashboard"
+)]
 struct Cli {
     /// TOML configuration (see deploy/base.toml).
     #[arg(long)]
@@ -39,7 +42,10 @@ enum Cmd {
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,zenoh=warn".into()),
+        )
         .init();
     let cli = Cli::parse();
     match real_main(cli) {
@@ -71,7 +77,11 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
     }
     let mut extra = Vec::new();
     if let Some(p) = &cli.operator_password {
-        extra.push(Account { username: "operator".into(), role: Role::Operator, password_hash: hash_password(p)? });
+        extra.push(Account {
+            username: "operator".into(),
+            role: Role::Operator,
+            password_hash: hash_password(p)?,
+        });
     }
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(demine_basestation::run(cfg, extra, shutdown_signal()))
@@ -83,7 +93,8 @@ async fn shutdown_signal() {
     };
     #[cfg(unix)]
     let term = async {
-        if let Ok(mut s) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+        if let Ok(mut s) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        {
             s.recv().await;
         }
     };

@@ -14,14 +14,32 @@ pub struct Output {
 }
 
 /// Reconstructs the samples that fall in the square window around (cx, cy).
-pub fn reconstruct_samples(samples: &[DetectorSample], cx: f64, cy: f64, half_m: f64) -> Result<Output, demine_recon::ReconError> {
-    let window: Vec<Sample> = samples
+pub fn reconstruct_samples(
+    samples: &[DetectorSample],
+    cx: f64,
+    cy: f64,
+    half_m: f64,
+) -> Result<Output, demine_recon::ReconError> {
+    // Each coil has its own baseline: keep them apart for the gridding.
+    let mut coils: [Vec<Sample>; 3] = Default::default();
+    for s in samples
         .iter()
         .filter(|s| (s.x_m - cx).abs() <= half_m && (s.y_m - cy).abs() <= half_m)
-        .map(|s| Sample { x: s.x_m, y: s.y_m, h: s.h_m, value: f64::from(s.ch[2]) })
+    {
+        coils[usize::from(s.coil.min(2))].push(Sample {
+            x: s.x_m,
+            y: s.y_m,
+            h: s.h_m,
+            value: f64::from(s.ch[2]),
+        });
+    }
+    let groups: Vec<&[Sample]> = coils
+        .iter()
+        .filter(|c| !c.is_empty())
+        .map(Vec::as_slice)
         .collect();
     let mut rec = Reconstructor::new(ReconConfig::default());
-    let r = rec.reconstruct(&window)?;
+    let r = rec.reconstruct_coils(&groups)?;
     let json = demine_recon::result_json(&r);
     let png = demine_recon::render_png(&r);
     let summary = summary_from_json(&json).unwrap_or_else(|| ShapeSummary {
@@ -47,7 +65,11 @@ pub fn summary_from_json(j: &Value) -> Option<ShapeSummary> {
     Some(ShapeSummary {
         class: j.get("class")?.as_str()?.to_string(),
         confidence: num(j, "confidence"),
-        reason: j.get("reason").and_then(Value::as_str).unwrap_or("").to_string(),
+        reason: j
+            .get("reason")
+            .and_then(Value::as_str)
+            .unwrap_or("")
+            .to_string(),
         area_m2: num(f, "area_m2"),
         length_m: num(f, "length_m"),
         width_m: num(f, "width_m"),
@@ -70,9 +92,16 @@ pub fn outline_of(shape: &Value) -> Vec<Vec<Vec<[f64; 2]>>> {
             })
             .unwrap_or_default()
     };
-    let polygon = |p: &Value| -> Vec<Vec<[f64; 2]>> { p.as_array().map(|rs| rs.iter().map(ring).collect()).unwrap_or_default() };
+    let polygon = |p: &Value| -> Vec<Vec<[f64; 2]>> {
+        p.as_array()
+            .map(|rs| rs.iter().map(ring).collect())
+            .unwrap_or_default()
+    };
     match shape.get("type").and_then(Value::as_str) {
-        Some("Polygon") => shape.get("coordinates").map(|c| vec![polygon(c)]).unwrap_or_default(),
+        Some("Polygon") => shape
+            .get("coordinates")
+            .map(|c| vec![polygon(c)])
+            .unwrap_or_default(),
         Some("MultiPolygon") => shape
             .get("coordinates")
             .and_then(Value::as_array)

@@ -9,8 +9,8 @@ use std::time::Duration;
 
 use demine_common::keys::{self, RobotTopic};
 use demine_common::protocol::{
-    self, Alarm, Command, CommandAction, Decision, DecodeError, DetectorSample, Message, ScanState, ShapeScanStatus, ShapeSummary,
-    TargetReport, TargetState, Telemetry,
+    self, Alarm, Command, CommandAction, Decision, DecodeError, DetectorSample, Message, ScanState,
+    ShapeScanStatus, ShapeSummary, TargetReport, TargetState, Telemetry,
 };
 use serde_json::json;
 use tokio::sync::{broadcast, mpsc};
@@ -38,7 +38,10 @@ pub enum ServiceError {
     #[error("zenoh {what}: {reason}")]
     Zenoh { what: &'static str, reason: String },
     #[error("creating data folder {path}: {source}")]
-    DataDir { path: String, source: std::io::Error },
+    DataDir {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("background task failed: {0}")]
     Task(String),
     #[error(transparent)]
@@ -46,7 +49,10 @@ pub enum ServiceError {
 }
 
 fn zerr(what: &'static str) -> impl FnOnce(zenoh::Error) -> ServiceError {
-    move |e| ServiceError::Zenoh { what, reason: e.to_string() }
+    move |e| ServiceError::Zenoh {
+        what,
+        reason: e.to_string(),
+    }
 }
 
 /// State shared by the ingest tasks and the HTTP API.
@@ -83,7 +89,9 @@ pub async fn with_store<T: Send + 'static>(
 ) -> Result<T, ServiceError> {
     let store = store.clone();
     tokio::task::spawn_blocking(move || {
-        let mut guard = store.lock().map_err(|_| ServiceError::Task("store lock poisoned".into()))?;
+        let mut guard = store
+            .lock()
+            .map_err(|_| ServiceError::Task("store lock poisoned".into()))?;
         f(&mut guard).map_err(ServiceError::from)
     })
     .await
@@ -106,8 +114,10 @@ enum WriterMsg {
 impl Base {
     /// Opens the store, the zenoh session and every subscriber.
     pub async fn start(cfg: BaseConfig, auth: Auth) -> Result<Self, ServiceError> {
-        std::fs::create_dir_all(&cfg.data_dir)
-            .map_err(|source| ServiceError::DataDir { path: cfg.data_dir.display().to_string(), source })?;
+        std::fs::create_dir_all(&cfg.data_dir).map_err(|source| ServiceError::DataDir {
+            path: cfg.data_dir.display().to_string(),
+            source,
+        })?;
         let db_path = cfg.data_dir.join("base.sqlite");
         let store = Store::open(&db_path)?;
         let writer_store = Store::open(&db_path)?;
@@ -116,7 +126,15 @@ impl Base {
         let targets = store.targets()?;
         let aggregator = Aggregator::with_targets(
             cfg.merge_radius_m,
-            targets.iter().map(|t| TargetPoint { target_id: t.target_id, x_m: t.x_m, y_m: t.y_m, alarms: 1 }).collect(),
+            targets
+                .iter()
+                .map(|t| TargetPoint {
+                    target_id: t.target_id,
+                    x_m: t.x_m,
+                    y_m: t.y_m,
+                    alarms: 1,
+                })
+                .collect(),
         );
         let next_cmd_id = store.max_cmd_id()? + 1;
 
@@ -148,15 +166,32 @@ impl Base {
         let writer_events = state.events.clone();
         let sample_writer = std::thread::Builder::new()
             .name("sample-writer".into())
-            .spawn(move || sample_writer_loop(writer_store, sample_rx, writer_metrics, coverage, writer_events))
+            .spawn(move || {
+                sample_writer_loop(
+                    writer_store,
+                    sample_rx,
+                    writer_metrics,
+                    coverage,
+                    writer_events,
+                )
+            })
             .map_err(|e| ServiceError::Task(e.to_string()))?;
 
         let mut tasks = Vec::new();
         tasks.push(spawn_detector_ingest(state.clone(), sample_tx.clone()).await?);
         tasks.push(spawn_message_ingest(state.clone()).await?);
         tasks.push(spawn_liveliness(state.clone()).await?);
-        tasks.push(tokio::spawn(recon_loop(state.clone(), recon_rx, sample_tx.clone())));
-        Ok(Self { state, tasks, sample_writer: Some(sample_writer), sample_tx: Some(sample_tx) })
+        tasks.push(tokio::spawn(recon_loop(
+            state.clone(),
+            recon_rx,
+            sample_tx.clone(),
+        )));
+        Ok(Self {
+            state,
+            tasks,
+            sample_writer: Some(sample_writer),
+            sample_tx: Some(sample_tx),
+        })
     }
 
     /// Stops every task, flushes pending samples and closes zenoh.
@@ -167,7 +202,10 @@ impl Base {
         if let Some(tx) = self.sample_tx.take() {
             let (done_tx, done_rx) = std::sync::mpsc::channel();
             if tx.send(WriterMsg::Flush(done_tx)).is_ok() {
-                let _ = tokio::task::spawn_blocking(move || done_rx.recv_timeout(Duration::from_secs(5))).await;
+                let _ = tokio::task::spawn_blocking(move || {
+                    done_rx.recv_timeout(Duration::from_secs(5))
+                })
+                .await;
             }
         }
         if let Some(h) = self.sample_writer.take() {
@@ -199,7 +237,9 @@ fn sample_writer_loop(
         let mut by_robot: HashMap<String, Vec<DetectorSample>> = HashMap::new();
         for m in pending {
             match m {
-                WriterMsg::Batch(robot, samples) => by_robot.entry(robot).or_default().extend(samples),
+                WriterMsg::Batch(robot, samples) => {
+                    by_robot.entry(robot).or_default().extend(samples)
+                }
                 WriterMsg::Flush(done) => flushes.push(done),
             }
         }
@@ -207,15 +247,23 @@ fn sample_writer_loop(
         for (robot, samples) in by_robot {
             match store.insert_samples(&robot, &samples) {
                 Ok(added) => {
-                    metrics.samples_stored.fetch_add(added as u64, Ordering::Relaxed);
-                    metrics.samples_duplicate.fetch_add((samples.len() - added) as u64, Ordering::Relaxed);
+                    metrics
+                        .samples_stored
+                        .fetch_add(added as u64, Ordering::Relaxed);
+                    metrics
+                        .samples_duplicate
+                        .fetch_add((samples.len() - added) as u64, Ordering::Relaxed);
                     stamp_coverage(&coverage, &samples);
-                    let _ = events.send(json!({"type": "samples", "robot_id": robot, "count": added}));
+                    let _ =
+                        events.send(json!({"type": "samples", "robot_id": robot, "count": added}));
                 }
                 Err(e) => tracing::error!(robot = %robot, error = %e, "storing samples failed"),
             }
         }
-        metrics.ingest_lag_us.store((started.elapsed() - batch_start).as_micros() as u64, Ordering::Relaxed);
+        metrics.ingest_lag_us.store(
+            (started.elapsed() - batch_start).as_micros() as u64,
+            Ordering::Relaxed,
+        );
         for f in flushes {
             let _ = f.send(());
         }
@@ -256,13 +304,25 @@ fn reject(state: &BaseState, key: &str, err: &DecodeError) {
 fn accept_robot(state: &BaseState, key_robot: &str, msg_robot: &str) -> bool {
     if key_robot != msg_robot {
         if state.metrics.bad_key.fetch_add(1, Ordering::Relaxed) == 0 {
-            tracing::warn!(key_robot, msg_robot, "message robot id does not match its key (logged once)");
+            tracing::warn!(
+                key_robot,
+                msg_robot,
+                "message robot id does not match its key (logged once)"
+            );
         }
         return false;
     }
     if !state.cfg.robots.is_empty() && !state.cfg.robots.iter().any(|r| r == key_robot) {
-        if state.metrics.bad_unknown_robot.fetch_add(1, Ordering::Relaxed) == 0 {
-            tracing::warn!(robot = key_robot, "message from a robot id not in the config (logged once)");
+        if state
+            .metrics
+            .bad_unknown_robot
+            .fetch_add(1, Ordering::Relaxed)
+            == 0
+        {
+            tracing::warn!(
+                robot = key_robot,
+                "message from a robot id not in the config (logged once)"
+            );
         }
         return false;
     }
@@ -291,10 +351,16 @@ async fn spawn_detector_ingest(
                     if !accept_robot(st, robot, &b.robot_id) {
                         return;
                     }
-                    st.metrics.samples_received.fetch_add(b.samples.len() as u64, Ordering::Relaxed);
+                    st.metrics
+                        .samples_received
+                        .fetch_add(b.samples.len() as u64, Ordering::Relaxed);
                     let _ = sample_tx.send(WriterMsg::Batch(b.robot_id, b.samples));
                 }
-                Ok(other) => reject(st, key, &DecodeError::Malformed(format!("{} message on a detector key", other.kind()))),
+                Ok(other) => reject(
+                    st,
+                    key,
+                    &DecodeError::Malformed(format!("{} message on a detector key", other.kind())),
+                ),
                 Err(e) => reject(st, key, &e),
             }
         })
@@ -310,16 +376,26 @@ async fn spawn_detector_ingest(
     }))
 }
 
-async fn spawn_message_ingest(state: Arc<BaseState>) -> Result<tokio::task::JoinHandle<()>, ServiceError> {
+async fn spawn_message_ingest(
+    state: Arc<BaseState>,
+) -> Result<tokio::task::JoinHandle<()>, ServiceError> {
     let (tx, mut rx) = mpsc::unbounded_channel::<(String, Result<Message, DecodeError>)>();
     let mut subs = Vec::new();
-    for topic in [RobotTopic::Telemetry, RobotTopic::Alarm, RobotTopic::Scan, RobotTopic::Ack] {
+    for topic in [
+        RobotTopic::Telemetry,
+        RobotTopic::Alarm,
+        RobotTopic::Scan,
+        RobotTopic::Ack,
+    ] {
         let tx = tx.clone();
         let sub = state
             .session
             .declare_subscriber(keys::all_robots(topic))
             .callback(move |sample| {
-                let _ = tx.send((sample.key_expr().as_str().to_string(), demine_link::decode_sample(&sample)));
+                let _ = tx.send((
+                    sample.key_expr().as_str().to_string(),
+                    demine_link::decode_sample(&sample),
+                ));
             })
             .await
             .map_err(zerr("declaring a robot subscriber"))?;
@@ -347,11 +423,26 @@ async fn spawn_message_ingest(state: Arc<BaseState>) -> Result<tokio::task::Join
     }))
 }
 
-async fn handle_message(state: &Arc<BaseState>, robot: &str, topic: RobotTopic, msg: Message) -> Result<(), ServiceError> {
+async fn handle_message(
+    state: &Arc<BaseState>,
+    robot: &str,
+    topic: RobotTopic,
+    msg: Message,
+) -> Result<(), ServiceError> {
     match (topic, msg) {
-        (RobotTopic::Telemetry, Message::Telemetry(t)) if accept_robot(state, robot, &t.robot_id) => on_telemetry(state, t).await,
-        (RobotTopic::Alarm, Message::Alarm(a)) if accept_robot(state, robot, &a.robot_id) => on_alarm(state, a).await,
-        (RobotTopic::Scan, Message::ShapeScanStatus(s)) if accept_robot(state, robot, &s.robot_id) => on_scan(state, s).await,
+        (RobotTopic::Telemetry, Message::Telemetry(t))
+            if accept_robot(state, robot, &t.robot_id) =>
+        {
+            on_telemetry(state, t).await
+        }
+        (RobotTopic::Alarm, Message::Alarm(a)) if accept_robot(state, robot, &a.robot_id) => {
+            on_alarm(state, a).await
+        }
+        (RobotTopic::Scan, Message::ShapeScanStatus(s))
+            if accept_robot(state, robot, &s.robot_id) =>
+        {
+            on_scan(state, s).await
+        }
         (RobotTopic::Ack, Message::CommandAck(a)) if accept_robot(state, robot, &a.robot_id) => {
             Metrics::inc(&state.metrics.acks_received);
             let ack = a.clone();
@@ -360,8 +451,22 @@ async fn handle_message(state: &Arc<BaseState>, robot: &str, topic: RobotTopic, 
             Ok(())
         }
         (_, m) => {
-            if !matches!(m, Message::Telemetry(_) | Message::Alarm(_) | Message::ShapeScanStatus(_) | Message::CommandAck(_)) {
-                reject(state, robot, &DecodeError::Malformed(format!("{} message on a {} key", m.kind(), topic.as_str())));
+            if !matches!(
+                m,
+                Message::Telemetry(_)
+                    | Message::Alarm(_)
+                    | Message::ShapeScanStatus(_)
+                    | Message::CommandAck(_)
+            ) {
+                reject(
+                    state,
+                    robot,
+                    &DecodeError::Malformed(format!(
+                        "{} message on a {} key",
+                        m.kind(),
+                        topic.as_str()
+                    )),
+                );
             }
             Ok(())
         }
@@ -370,7 +475,10 @@ async fn handle_message(state: &Arc<BaseState>, robot: &str, topic: RobotTopic, 
 
 async fn on_telemetry(state: &Arc<BaseState>, t: Telemetry) -> Result<(), ServiceError> {
     let keep_track = {
-        let mut last = state.last_track_t.lock().map_err(|_| ServiceError::Task("lock".into()))?;
+        let mut last = state
+            .last_track_t
+            .lock()
+            .map_err(|_| ServiceError::Task("lock".into()))?;
         let prev = last.get(&t.robot_id).copied();
         // Decimate the stored track to one point per simulated/robot second.
         if prev.is_none_or(|p| t.t_s - p >= 1.0 || t.t_s < p) {
@@ -396,15 +504,26 @@ async fn on_telemetry(state: &Arc<BaseState>, t: Telemetry) -> Result<(), Servic
 async fn on_alarm(state: &Arc<BaseState>, a: Alarm) -> Result<(), ServiceError> {
     Metrics::inc(&state.metrics.alarms_received);
     let (robot, alarm_id) = (a.robot_id.clone(), a.alarm_id);
-    if with_store(&state.store, move |s| s.alarm_target(&robot, alarm_id)).await?.is_some() {
+    if with_store(&state.store, move |s| s.alarm_target(&robot, alarm_id))
+        .await?
+        .is_some()
+    {
         return Ok(()); // a repeat of an alarm we already have
     }
-    let assignment = state.aggregator.lock().map_err(|_| ServiceError::Task("lock".into()))?.assign(a.x_m, a.y_m);
+    let assignment = state
+        .aggregator
+        .lock()
+        .map_err(|_| ServiceError::Task("lock".into()))?
+        .assign(a.x_m, a.y_m);
     let alarm = a.clone();
     let target_id = match assignment {
         Assignment::Existing(id) => {
             with_store(&state.store, move |s| s.insert_alarm(&alarm, id, now_ms())).await?;
-            state.aggregator.lock().map_err(|_| ServiceError::Task("lock".into()))?.merge(id, a.x_m, a.y_m);
+            state
+                .aggregator
+                .lock()
+                .map_err(|_| ServiceError::Task("lock".into()))?
+                .merge(id, a.x_m, a.y_m);
             id
         }
         Assignment::New => {
@@ -414,7 +533,11 @@ async fn on_alarm(state: &Arc<BaseState>, a: Alarm) -> Result<(), ServiceError> 
                 Ok(id)
             })
             .await?;
-            state.aggregator.lock().map_err(|_| ServiceError::Task("lock".into()))?.add(id, a.x_m, a.y_m);
+            state
+                .aggregator
+                .lock()
+                .map_err(|_| ServiceError::Task("lock".into()))?
+                .add(id, a.x_m, a.y_m);
             Metrics::inc(&state.metrics.targets_created);
             id
         }
@@ -426,7 +549,9 @@ async fn on_alarm(state: &Arc<BaseState>, a: Alarm) -> Result<(), ServiceError> 
 
 async fn on_scan(state: &Arc<BaseState>, s: ShapeScanStatus) -> Result<(), ServiceError> {
     let (robot, alarm_id) = (s.robot_id.clone(), s.alarm_id);
-    let Some(target_id) = with_store(&state.store, move |st| st.alarm_target(&robot, alarm_id)).await? else {
+    let Some(target_id) =
+        with_store(&state.store, move |st| st.alarm_target(&robot, alarm_id)).await?
+    else {
         tracing::warn!(robot = %s.robot_id, alarm = s.alarm_id, "scan status for an unknown alarm");
         return Ok(());
     };
@@ -437,7 +562,14 @@ async fn on_scan(state: &Arc<BaseState>, s: ShapeScanStatus) -> Result<(), Servi
     };
     let scan = s.clone();
     with_store(&state.store, move |st| {
-        st.upsert_scan(&scan.robot_id, scan.alarm_id, target_id, scan.first_seq, scan.last_seq, label)?;
+        st.upsert_scan(
+            &scan.robot_id,
+            scan.alarm_id,
+            target_id,
+            scan.first_seq,
+            scan.last_seq,
+            label,
+        )?;
         if matches!(scan.state, ScanState::Started | ScanState::InProgress) {
             if let Some(t) = st.target(target_id)? {
                 if t.state == "new" {
@@ -458,17 +590,27 @@ async fn on_scan(state: &Arc<BaseState>, s: ShapeScanStatus) -> Result<(), Servi
 }
 
 /// Reconstructs each completed scan once its samples are committed.
-async fn recon_loop(state: Arc<BaseState>, mut rx: mpsc::UnboundedReceiver<ShapeScanStatus>, sample_tx: std::sync::mpsc::Sender<WriterMsg>) {
+async fn recon_loop(
+    state: Arc<BaseState>,
+    mut rx: mpsc::UnboundedReceiver<ShapeScanStatus>,
+    sample_tx: std::sync::mpsc::Sender<WriterMsg>,
+) {
     while let Some(scan) = rx.recv().await {
         // Wait (bounded) for the scan's last sample to be committed.
         let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
         loop {
             let (done_tx, done_rx) = std::sync::mpsc::channel();
             if sample_tx.send(WriterMsg::Flush(done_tx)).is_ok() {
-                let _ = tokio::task::spawn_blocking(move || done_rx.recv_timeout(Duration::from_secs(2))).await;
+                let _ = tokio::task::spawn_blocking(move || {
+                    done_rx.recv_timeout(Duration::from_secs(2))
+                })
+                .await;
             }
             let robot = scan.robot_id.clone();
-            let max = with_store(&state.store, move |s| s.max_seq(&robot)).await.ok().flatten();
+            let max = with_store(&state.store, move |s| s.max_seq(&robot))
+                .await
+                .ok()
+                .flatten();
             if max.is_some_and(|m| m >= scan.last_seq) || tokio::time::Instant::now() > deadline {
                 break;
             }
@@ -481,18 +623,30 @@ async fn recon_loop(state: Arc<BaseState>, mut rx: mpsc::UnboundedReceiver<Shape
     }
 }
 
-async fn reconstruct_scan(state: &Arc<BaseState>, scan: &ShapeScanStatus) -> Result<(), ServiceError> {
-    let (robot, alarm_id, first, last) = (scan.robot_id.clone(), scan.alarm_id, scan.first_seq, scan.last_seq);
+async fn reconstruct_scan(
+    state: &Arc<BaseState>,
+    scan: &ShapeScanStatus,
+) -> Result<(), ServiceError> {
+    let (robot, alarm_id, first, last) = (
+        scan.robot_id.clone(),
+        scan.alarm_id,
+        scan.first_seq,
+        scan.last_seq,
+    );
     let (target_id, samples) = with_store(&state.store, move |s| {
         let t = s.alarm_target(&robot, alarm_id)?;
         Ok((t, s.samples_in_range(&robot, first, last)?))
     })
     .await?;
-    let Some(target_id) = target_id else { return Ok(()) };
+    let Some(target_id) = target_id else {
+        return Ok(());
+    };
     let (cx, cy, half) = (scan.x_m, scan.y_m, scan.half_size_m.max(0.2));
-    let result = tokio::task::spawn_blocking(move || crate::reconstruct::reconstruct_samples(&samples, cx, cy, half))
-        .await
-        .map_err(|e| ServiceError::Task(e.to_string()))?;
+    let result = tokio::task::spawn_blocking(move || {
+        crate::reconstruct::reconstruct_samples(&samples, cx, cy, half)
+    })
+    .await
+    .map_err(|e| ServiceError::Task(e.to_string()))?;
     let out = match result {
         Ok(o) => o,
         Err(e) => return Err(ServiceError::Task(format!("reconstruction: {e}"))),
@@ -508,13 +662,26 @@ async fn reconstruct_scan(state: &Arc<BaseState>, scan: &ShapeScanStatus) -> Res
     let _ = state.events.send(json!({"type": "reconstruction", "target_id": target_id, "class": out.summary.class, "confidence": out.summary.confidence}));
     publish_target(state, target_id).await?;
     if let Some(decision) = state.cfg.auto_decision {
-        decide(state, target_id, decision, "auto-policy", "headless demo auto-policy").await?;
+        decide(
+            state,
+            target_id,
+            decision,
+            "auto-policy",
+            "headless demo auto-policy",
+        )
+        .await?;
     }
     Ok(())
 }
 
 /// Records a decision and sends it to every robot with an alarm on the target.
-pub async fn decide(state: &Arc<BaseState>, target_id: i64, decision: Decision, who: &str, note: &str) -> Result<(), ServiceError> {
+pub async fn decide(
+    state: &Arc<BaseState>,
+    target_id: i64,
+    decision: Decision,
+    who: &str,
+    note: &str,
+) -> Result<(), ServiceError> {
     let (who_s, note_s) = (who.to_string(), note.to_string());
     let alarms = with_store(&state.store, move |s| {
         s.insert_decision(target_id, decision.as_str(), &who_s, &note_s, now_ms())?;
@@ -523,36 +690,72 @@ pub async fn decide(state: &Arc<BaseState>, target_id: i64, decision: Decision, 
     .await?;
     Metrics::inc(&state.metrics.decisions);
     for a in alarms {
-        send_command(state, &a.robot_id, CommandAction::Decision { alarm_id: a.alarm_id as u64, decision }, who).await?;
+        send_command(
+            state,
+            &a.robot_id,
+            CommandAction::Decision {
+                alarm_id: a.alarm_id as u64,
+                decision,
+            },
+            who,
+        )
+        .await?;
     }
     let _ = state.events.send(json!({"type": "decision", "target_id": target_id, "decision": decision.as_str(), "by": who}));
     publish_target(state, target_id).await
 }
 
 /// Sends a command to a robot, recording it first so its ack can be matched.
-pub async fn send_command(state: &Arc<BaseState>, robot_id: &str, action: CommandAction, who: &str) -> Result<u64, ServiceError> {
+pub async fn send_command(
+    state: &Arc<BaseState>,
+    robot_id: &str,
+    action: CommandAction,
+    who: &str,
+) -> Result<u64, ServiceError> {
     let cmd_id = state.next_cmd_id.fetch_add(1, Ordering::Relaxed);
     let action_json = match &action {
-        CommandAction::StartMission { mission_id, field } => json!({"action": "start_mission", "mission_id": mission_id, "vertices": field.len()}),
+        CommandAction::StartMission { mission_id, field } => {
+            json!({"action": "start_mission", "mission_id": mission_id, "vertices": field.len()})
+        }
         CommandAction::Pause => json!({"action": "pause"}),
         CommandAction::Resume => json!({"action": "resume"}),
         CommandAction::Abort => json!({"action": "abort"}),
-        CommandAction::Decision { alarm_id, decision } => json!({"action": "decision", "alarm_id": alarm_id, "decision": decision.as_str()}),
+        CommandAction::Decision { alarm_id, decision } => {
+            json!({"action": "decision", "alarm_id": alarm_id, "decision": decision.as_str()})
+        }
     }
     .to_string();
     let (r, w) = (robot_id.to_string(), who.to_string());
-    with_store(&state.store, move |s| s.insert_command(&r, cmd_id, &action_json, &w, now_ms())).await?;
-    let cmd = Message::Command(Command { cmd_id, base_id: state.cfg.base_id.clone(), issued_by: who.to_string(), action });
-    demine_link::put(&state.session, &keys::robot_key(robot_id, RobotTopic::Cmd), &cmd).await?;
+    with_store(&state.store, move |s| {
+        s.insert_command(&r, cmd_id, &action_json, &w, now_ms())
+    })
+    .await?;
+    let cmd = Message::Command(Command {
+        cmd_id,
+        base_id: state.cfg.base_id.clone(),
+        issued_by: who.to_string(),
+        action,
+    });
+    demine_link::put(
+        &state.session,
+        &keys::robot_key(robot_id, RobotTopic::Cmd),
+        &cmd,
+    )
+    .await?;
     Metrics::inc(&state.metrics.commands_sent);
     Ok(cmd_id)
 }
 
 /// Builds the public report of a target.
-pub async fn target_report(state: &Arc<BaseState>, target_id: i64) -> Result<Option<TargetReport>, ServiceError> {
+pub async fn target_report(
+    state: &Arc<BaseState>,
+    target_id: i64,
+) -> Result<Option<TargetReport>, ServiceError> {
     let base_id = state.cfg.base_id.clone();
     with_store(&state.store, move |s| {
-        let Some(t) = s.target(target_id)? else { return Ok(None) };
+        let Some(t) = s.target(target_id)? else {
+            return Ok(None);
+        };
         let alarms = s.alarms_of_target(target_id)?;
         let recon = s.latest_reconstruction(target_id)?;
         let decisions = s.decisions(target_id)?;
@@ -570,9 +773,18 @@ pub async fn target_report(state: &Arc<BaseState>, target_id: i64) -> Result<Opt
             state,
             x_m: t.x_m,
             y_m: t.y_m,
-            alarms: alarms.iter().map(|a| (a.robot_id.clone(), a.alarm_id as u64)).collect(),
+            alarms: alarms
+                .iter()
+                .map(|a| (a.robot_id.clone(), a.alarm_id as u64))
+                .collect(),
             shape,
-            decision: decisions.last().map(|d| if d.decision == "ignore" { Decision::Ignore } else { Decision::Avoid }),
+            decision: decisions.last().map(|d| {
+                if d.decision == "ignore" {
+                    Decision::Ignore
+                } else {
+                    Decision::Avoid
+                }
+            }),
             decided_by: decisions.last().map(|d| d.decided_by.clone()),
         }))
     })
@@ -581,13 +793,22 @@ pub async fn target_report(state: &Arc<BaseState>, target_id: i64) -> Result<Opt
 
 async fn publish_target(state: &Arc<BaseState>, target_id: i64) -> Result<(), ServiceError> {
     if let Some(report) = target_report(state, target_id).await? {
-        let _ = state.events.send(json!({"type": "target", "target_id": target_id, "state": report.state.as_str()}));
-        demine_link::put(&state.session, &keys::target_key(&state.cfg.base_id), &Message::Target(report)).await?;
+        let _ = state.events.send(
+            json!({"type": "target", "target_id": target_id, "state": report.state.as_str()}),
+        );
+        demine_link::put(
+            &state.session,
+            &keys::target_key(&state.cfg.base_id),
+            &Message::Target(report),
+        )
+        .await?;
     }
     Ok(())
 }
 
-async fn spawn_liveliness(state: Arc<BaseState>) -> Result<tokio::task::JoinHandle<()>, ServiceError> {
+async fn spawn_liveliness(
+    state: Arc<BaseState>,
+) -> Result<tokio::task::JoinHandle<()>, ServiceError> {
     let sub = state
         .session
         .liveliness()
@@ -597,17 +818,27 @@ async fn spawn_liveliness(state: Arc<BaseState>) -> Result<tokio::task::JoinHand
         .map_err(zerr("declaring the liveliness subscriber"))?;
     Ok(tokio::spawn(async move {
         while let Ok(sample) = sub.recv_async().await {
-            let Some((robot, _)) = keys::parse_robot_key(sample.key_expr().as_str()) else { continue };
+            let Some((robot, _)) = keys::parse_robot_key(sample.key_expr().as_str()) else {
+                continue;
+            };
             let online = sample.kind() == SampleKind::Put;
             let robot = robot.to_string();
             if let Ok(mut map) = state.online.lock() {
                 map.insert(robot.clone(), online);
-                state.metrics.robots_online.store(map.values().filter(|v| **v).count() as u64, Ordering::Relaxed);
+                state.metrics.robots_online.store(
+                    map.values().filter(|v| **v).count() as u64,
+                    Ordering::Relaxed,
+                );
             }
             tracing::info!(robot = %robot, online, "robot presence");
             let r = robot.clone();
-            let _ = with_store(&state.store, move |s| s.set_robot_online(&r, now_ms(), online)).await;
-            let _ = state.events.send(json!({"type": "robot", "robot_id": robot, "online": online}));
+            let _ = with_store(&state.store, move |s| {
+                s.set_robot_online(&r, now_ms(), online)
+            })
+            .await;
+            let _ = state
+                .events
+                .send(json!({"type": "robot", "robot_id": robot, "online": online}));
         }
     }))
 }
@@ -615,12 +846,19 @@ async fn spawn_liveliness(state: Arc<BaseState>) -> Result<tokio::task::JoinHand
 impl BaseState {
     /// Whether a robot currently holds its liveliness token.
     pub fn is_online(&self, robot_id: &str) -> bool {
-        self.online.lock().ok().and_then(|m| m.get(robot_id).copied()).unwrap_or(false)
+        self.online
+            .lock()
+            .ok()
+            .and_then(|m| m.get(robot_id).copied())
+            .unwrap_or(false)
     }
 
     /// Shape of a target, if reconstructed.
     pub fn coverage_cells(&self) -> Vec<(i32, i32)> {
-        self.coverage.lock().map(|c| c.iter().copied().collect()).unwrap_or_default()
+        self.coverage
+            .lock()
+            .map(|c| c.iter().copied().collect())
+            .unwrap_or_default()
     }
 }
 

@@ -16,11 +16,20 @@ use serde::Serialize;
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
     #[error("opening the store at {path}: {source}")]
-    Open { path: String, source: rusqlite::Error },
+    Open {
+        path: String,
+        source: rusqlite::Error,
+    },
     #[error("store migration to version {version}: {source}")]
-    Migrate { version: i64, source: rusqlite::Error },
+    Migrate {
+        version: i64,
+        source: rusqlite::Error,
+    },
     #[error("store {op}: {source}")]
-    Sql { op: &'static str, source: rusqlite::Error },
+    Sql {
+        op: &'static str,
+        source: rusqlite::Error,
+    },
     #[error("store schema version {0} is newer than this program understands")]
     TooNew(i64),
 }
@@ -188,53 +197,81 @@ pub struct AlarmRow {
 impl Store {
     /// Opens (creating if needed) the store file and migrates it.
     pub fn open(path: &Path) -> Result<Self, StoreError> {
-        let conn = Connection::open(path).map_err(|source| StoreError::Open { path: path.display().to_string(), source })?;
+        let conn = Connection::open(path).map_err(|source| StoreError::Open {
+            path: path.display().to_string(),
+            source,
+        })?;
         Self::init(conn)
     }
 
     /// An in-memory store, for tests.
     pub fn open_in_memory() -> Result<Self, StoreError> {
-        let conn = Connection::open_in_memory().map_err(|source| StoreError::Open { path: ":memory:".into(), source })?;
+        let conn = Connection::open_in_memory().map_err(|source| StoreError::Open {
+            path: ":memory:".into(),
+            source,
+        })?;
         Self::init(conn)
     }
 
     fn init(conn: Connection) -> Result<Self, StoreError> {
-        conn.pragma_update(None, "journal_mode", "WAL").map_err(sql("enabling WAL"))?;
+        conn.pragma_update(None, "journal_mode", "WAL")
+            .map_err(sql("enabling WAL"))?;
         // NORMAL in WAL mode: a committed transaction survives a process kill;
         // only a power cut can lose the last few, never corrupt the file.
-        conn.pragma_update(None, "synchronous", "NORMAL").map_err(sql("setting synchronous"))?;
-        conn.pragma_update(None, "foreign_keys", "ON").map_err(sql("enabling foreign keys"))?;
-        conn.busy_timeout(std::time::Duration::from_secs(5)).map_err(sql("setting busy timeout"))?;
+        conn.pragma_update(None, "synchronous", "NORMAL")
+            .map_err(sql("setting synchronous"))?;
+        conn.pragma_update(None, "foreign_keys", "ON")
+            .map_err(sql("enabling foreign keys"))?;
+        conn.busy_timeout(std::time::Duration::from_secs(5))
+            .map_err(sql("setting busy timeout"))?;
         let mut store = Self { conn };
         store.migrate()?;
         Ok(store)
     }
 
     fn migrate(&mut self) -> Result<(), StoreError> {
-        let current: i64 = self.conn.query_row("PRAGMA user_version", [], |r| r.get(0)).map_err(sql("reading schema version"))?;
+        let current: i64 = self
+            .conn
+            .query_row("PRAGMA user_version", [], |r| r.get(0))
+            .map_err(sql("reading schema version"))?;
         let latest = MIGRATIONS.len() as i64;
         if current > latest {
             return Err(StoreError::TooNew(current));
         }
         for (i, step) in MIGRATIONS.iter().enumerate().skip(current as usize) {
             let version = i as i64 + 1;
-            let tx = self.conn.transaction().map_err(|source| StoreError::Migrate { version, source })?;
-            tx.execute_batch(step).map_err(|source| StoreError::Migrate { version, source })?;
-            tx.pragma_update(None, "user_version", version).map_err(|source| StoreError::Migrate { version, source })?;
-            tx.commit().map_err(|source| StoreError::Migrate { version, source })?;
+            let tx = self
+                .conn
+                .transaction()
+                .map_err(|source| StoreError::Migrate { version, source })?;
+            tx.execute_batch(step)
+                .map_err(|source| StoreError::Migrate { version, source })?;
+            tx.pragma_update(None, "user_version", version)
+                .map_err(|source| StoreError::Migrate { version, source })?;
+            tx.commit()
+                .map_err(|source| StoreError::Migrate { version, source })?;
         }
         Ok(())
     }
 
     /// Schema version after migrations.
     pub fn schema_version(&self) -> Result<i64, StoreError> {
-        self.conn.query_row("PRAGMA user_version", [], |r| r.get(0)).map_err(sql("reading schema version"))
+        self.conn
+            .query_row("PRAGMA user_version", [], |r| r.get(0))
+            .map_err(sql("reading schema version"))
     }
 
     /// Inserts detector samples; a sample already stored (same robot and
     /// sequence number) is skipped. Returns how many were new.
-    pub fn insert_samples(&mut self, robot_id: &str, samples: &[DetectorSample]) -> Result<usize, StoreError> {
-        let tx = self.conn.transaction().map_err(sql("beginning sample insert"))?;
+    pub fn insert_samples(
+        &mut self,
+        robot_id: &str,
+        samples: &[DetectorSample],
+    ) -> Result<usize, StoreError> {
+        let tx = self
+            .conn
+            .transaction()
+            .map_err(sql("beginning sample insert"))?;
         let mut added = 0;
         {
             let mut stmt = tx
@@ -245,7 +282,18 @@ impl Store {
                 .map_err(sql("preparing sample insert"))?;
             for s in samples {
                 added += stmt
-                    .execute(params![robot_id, s.seq as i64, s.t_s, s.coil, s.x_m, s.y_m, s.h_m, s.ch[0], s.ch[1], s.ch[2]])
+                    .execute(params![
+                        robot_id,
+                        s.seq as i64,
+                        s.t_s,
+                        s.coil,
+                        s.x_m,
+                        s.y_m,
+                        s.h_m,
+                        s.ch[0],
+                        s.ch[1],
+                        s.ch[2]
+                    ])
                     .map_err(sql("inserting a sample"))?;
             }
         }
@@ -254,7 +302,12 @@ impl Store {
     }
 
     /// Samples of one robot in a sequence range (inclusive), in order.
-    pub fn samples_in_range(&self, robot_id: &str, first: u64, last: u64) -> Result<Vec<DetectorSample>, StoreError> {
+    pub fn samples_in_range(
+        &self,
+        robot_id: &str,
+        first: u64,
+        last: u64,
+    ) -> Result<Vec<DetectorSample>, StoreError> {
         let mut stmt = self
             .conn
             .prepare_cached(
@@ -275,13 +328,18 @@ impl Store {
                 })
             })
             .map_err(sql("querying samples"))?;
-        rows.collect::<Result<Vec<_>, _>>().map_err(sql("reading samples"))
+        rows.collect::<Result<Vec<_>, _>>()
+            .map_err(sql("reading samples"))
     }
 
     /// Number of stored samples per robot and the highest contiguous sequence.
     pub fn sample_count(&self, robot_id: &str) -> Result<u64, StoreError> {
         self.conn
-            .query_row("SELECT COUNT(*) FROM samples WHERE robot_id = ?1", [robot_id], |r| r.get::<_, i64>(0))
+            .query_row(
+                "SELECT COUNT(*) FROM samples WHERE robot_id = ?1",
+                [robot_id],
+                |r| r.get::<_, i64>(0),
+            )
             .map(|n| n as u64)
             .map_err(sql("counting samples"))
     }
@@ -289,13 +347,23 @@ impl Store {
     /// Highest stored sequence number of a robot, if any.
     pub fn max_seq(&self, robot_id: &str) -> Result<Option<u64>, StoreError> {
         self.conn
-            .query_row("SELECT MAX(seq) FROM samples WHERE robot_id = ?1", [robot_id], |r| r.get::<_, Option<i64>>(0))
+            .query_row(
+                "SELECT MAX(seq) FROM samples WHERE robot_id = ?1",
+                [robot_id],
+                |r| r.get::<_, Option<i64>>(0),
+            )
             .map(|n| n.map(|v| v as u64))
             .map_err(sql("reading max seq"))
     }
 
     /// Records that a robot was seen (telemetry or liveliness).
-    pub fn touch_robot(&mut self, robot_id: &str, now_ms: i64, online: bool, telemetry: Option<&Telemetry>) -> Result<(), StoreError> {
+    pub fn touch_robot(
+        &mut self,
+        robot_id: &str,
+        now_ms: i64,
+        online: bool,
+        telemetry: Option<&Telemetry>,
+    ) -> Result<(), StoreError> {
         let json = telemetry.map(telemetry_json);
         self.conn
             .execute(
@@ -335,7 +403,12 @@ impl Store {
         Ok(pts.into_iter().step_by(step).collect())
     }
 
-    pub fn set_robot_online(&mut self, robot_id: &str, now_ms: i64, online: bool) -> Result<(), StoreError> {
+    pub fn set_robot_online(
+        &mut self,
+        robot_id: &str,
+        now_ms: i64,
+        online: bool,
+    ) -> Result<(), StoreError> {
         self.touch_robot(robot_id, now_ms, online, None)
     }
 
@@ -356,20 +429,29 @@ impl Store {
                 })
             })
             .map_err(sql("querying robots"))?;
-        rows.collect::<Result<Vec<_>, _>>().map_err(sql("reading robots"))
+        rows.collect::<Result<Vec<_>, _>>()
+            .map_err(sql("reading robots"))
     }
 
     /// Creates a target at a position.
     pub fn create_target(&mut self, x_m: f64, y_m: f64, now_ms: i64) -> Result<i64, StoreError> {
         self.conn
-            .execute("INSERT INTO targets (x_m, y_m, state, created_ms) VALUES (?1, ?2, 'new', ?3)", params![x_m, y_m, now_ms])
+            .execute(
+                "INSERT INTO targets (x_m, y_m, state, created_ms) VALUES (?1, ?2, 'new', ?3)",
+                params![x_m, y_m, now_ms],
+            )
             .map_err(sql("creating a target"))?;
         Ok(self.conn.last_insert_rowid())
     }
 
     /// Stores an alarm attached to a target; a repeated alarm is ignored.
     /// Returns false when the alarm was already stored.
-    pub fn insert_alarm(&mut self, a: &Alarm, target_id: i64, now_ms: i64) -> Result<bool, StoreError> {
+    pub fn insert_alarm(
+        &mut self,
+        a: &Alarm,
+        target_id: i64,
+        now_ms: i64,
+    ) -> Result<bool, StoreError> {
         let n = self
             .conn
             .execute(
@@ -413,12 +495,16 @@ impl Store {
                 })
             })
             .map_err(sql("querying alarms"))?;
-        rows.collect::<Result<Vec<_>, _>>().map_err(sql("reading alarms"))
+        rows.collect::<Result<Vec<_>, _>>()
+            .map_err(sql("reading alarms"))
     }
 
     pub fn set_target_state(&mut self, target_id: i64, state: &str) -> Result<(), StoreError> {
         self.conn
-            .execute("UPDATE targets SET state = ?2 WHERE target_id = ?1", params![target_id, state])
+            .execute(
+                "UPDATE targets SET state = ?2 WHERE target_id = ?1",
+                params![target_id, state],
+            )
             .map_err(sql("updating target state"))?;
         Ok(())
     }
@@ -428,8 +514,11 @@ impl Store {
             .conn
             .prepare_cached("SELECT target_id, x_m, y_m, state, created_ms, class, decision FROM targets ORDER BY target_id")
             .map_err(sql("preparing targets query"))?;
-        let rows = stmt.query_map([], target_row).map_err(sql("querying targets"))?;
-        rows.collect::<Result<Vec<_>, _>>().map_err(sql("reading targets"))
+        let rows = stmt
+            .query_map([], target_row)
+            .map_err(sql("querying targets"))?;
+        rows.collect::<Result<Vec<_>, _>>()
+            .map_err(sql("reading targets"))
     }
 
     pub fn target(&self, target_id: i64) -> Result<Option<TargetRow>, StoreError> {
@@ -444,7 +533,15 @@ impl Store {
     }
 
     /// Records the shape-scan window of an alarm.
-    pub fn upsert_scan(&mut self, robot_id: &str, alarm_id: u64, target_id: i64, first: u64, last: u64, state: &str) -> Result<(), StoreError> {
+    pub fn upsert_scan(
+        &mut self,
+        robot_id: &str,
+        alarm_id: u64,
+        target_id: i64,
+        first: u64,
+        last: u64,
+        state: &str,
+    ) -> Result<(), StoreError> {
         self.conn
             .execute(
                 "INSERT INTO scans (robot_id, alarm_id, target_id, first_seq, last_seq, state) VALUES (?1, ?2, ?3, ?4, ?5, ?6)
@@ -462,14 +559,32 @@ impl Store {
             .prepare_cached("SELECT robot_id, first_seq, last_seq FROM scans WHERE target_id = ?1")
             .map_err(sql("preparing scan query"))?;
         let rows = stmt
-            .query_map([target_id], |r| Ok((r.get(0)?, r.get::<_, i64>(1)? as u64, r.get::<_, i64>(2)? as u64)))
+            .query_map([target_id], |r| {
+                Ok((
+                    r.get(0)?,
+                    r.get::<_, i64>(1)? as u64,
+                    r.get::<_, i64>(2)? as u64,
+                ))
+            })
             .map_err(sql("querying scans"))?;
-        rows.collect::<Result<Vec<_>, _>>().map_err(sql("reading scans"))
+        rows.collect::<Result<Vec<_>, _>>()
+            .map_err(sql("reading scans"))
     }
 
     /// Stores a reconstruction and moves the target to `reconstructed`.
-    pub fn insert_reconstruction(&mut self, target_id: i64, method: &str, result: &serde_json::Value, class: &str, png: &[u8], now_ms: i64) -> Result<i64, StoreError> {
-        let tx = self.conn.transaction().map_err(sql("beginning reconstruction insert"))?;
+    pub fn insert_reconstruction(
+        &mut self,
+        target_id: i64,
+        method: &str,
+        result: &serde_json::Value,
+        class: &str,
+        png: &[u8],
+        now_ms: i64,
+    ) -> Result<i64, StoreError> {
+        let tx = self
+            .conn
+            .transaction()
+            .map_err(sql("beginning reconstruction insert"))?;
         tx.execute(
             "INSERT INTO reconstructions (target_id, method, result_json, png, created_ms) VALUES (?1, ?2, ?3, ?4, ?5)",
             params![target_id, method, result.to_string(), png, now_ms],
@@ -486,7 +601,10 @@ impl Store {
     }
 
     /// The latest reconstruction of a target: (result JSON, PNG).
-    pub fn latest_reconstruction(&self, target_id: i64) -> Result<Option<(serde_json::Value, Vec<u8>)>, StoreError> {
+    pub fn latest_reconstruction(
+        &self,
+        target_id: i64,
+    ) -> Result<Option<(serde_json::Value, Vec<u8>)>, StoreError> {
         let row: Option<(String, Option<Vec<u8>>)> = self
             .conn
             .query_row(
@@ -496,22 +614,41 @@ impl Store {
             )
             .optional()
             .map_err(sql("reading a reconstruction"))?;
-        Ok(row.map(|(j, png)| (serde_json::from_str(&j).unwrap_or(serde_json::Value::Null), png.unwrap_or_default())))
+        Ok(row.map(|(j, png)| {
+            (
+                serde_json::from_str(&j).unwrap_or(serde_json::Value::Null),
+                png.unwrap_or_default(),
+            )
+        }))
     }
 
     /// Records a decision, its audit entry and the target's new state, atomically.
-    pub fn insert_decision(&mut self, target_id: i64, decision: &str, who: &str, note: &str, now_ms: i64) -> Result<(), StoreError> {
+    pub fn insert_decision(
+        &mut self,
+        target_id: i64,
+        decision: &str,
+        who: &str,
+        note: &str,
+        now_ms: i64,
+    ) -> Result<(), StoreError> {
         let tx = self.conn.transaction().map_err(sql("beginning decision"))?;
         tx.execute(
             "INSERT INTO decisions (target_id, decision, decided_by, note, decided_ms) VALUES (?1, ?2, ?3, ?4, ?5)",
             params![target_id, decision, who, note, now_ms],
         )
         .map_err(sql("inserting a decision"))?;
-        tx.execute("UPDATE targets SET decision = ?2, state = 'decided' WHERE target_id = ?1", params![target_id, decision])
-            .map_err(sql("updating a decided target"))?;
+        tx.execute(
+            "UPDATE targets SET decision = ?2, state = 'decided' WHERE target_id = ?1",
+            params![target_id, decision],
+        )
+        .map_err(sql("updating a decided target"))?;
         tx.execute(
             "INSERT INTO audit (at_ms, who, action, detail) VALUES (?1, ?2, 'decision', ?3)",
-            params![now_ms, who, format!("target {target_id}: {decision}; note: {note}")],
+            params![
+                now_ms,
+                who,
+                format!("target {target_id}: {decision}; note: {note}")
+            ],
         )
         .map_err(sql("auditing a decision"))?;
         tx.commit().map_err(sql("committing a decision"))?;
@@ -527,15 +664,31 @@ impl Store {
             .map_err(sql("preparing decision query"))?;
         let rows = stmt
             .query_map([target_id], |r| {
-                Ok(DecisionRow { target_id: r.get(0)?, decision: r.get(1)?, decided_by: r.get(2)?, note: r.get(3)?, decided_ms: r.get(4)? })
+                Ok(DecisionRow {
+                    target_id: r.get(0)?,
+                    decision: r.get(1)?,
+                    decided_by: r.get(2)?,
+                    note: r.get(3)?,
+                    decided_ms: r.get(4)?,
+                })
             })
             .map_err(sql("querying decisions"))?;
-        rows.collect::<Result<Vec<_>, _>>().map_err(sql("reading decisions"))
+        rows.collect::<Result<Vec<_>, _>>()
+            .map_err(sql("reading decisions"))
     }
 
-    pub fn audit(&mut self, who: &str, action: &str, detail: &str, now_ms: i64) -> Result<(), StoreError> {
+    pub fn audit(
+        &mut self,
+        who: &str,
+        action: &str,
+        detail: &str,
+        now_ms: i64,
+    ) -> Result<(), StoreError> {
         self.conn
-            .execute("INSERT INTO audit (at_ms, who, action, detail) VALUES (?1, ?2, ?3, ?4)", params![now_ms, who, action, detail])
+            .execute(
+                "INSERT INTO audit (at_ms, who, action, detail) VALUES (?1, ?2, ?3, ?4)",
+                params![now_ms, who, action, detail],
+            )
             .map_err(sql("writing audit"))?;
         Ok(())
     }
@@ -543,16 +696,33 @@ impl Store {
     pub fn audit_log(&self, limit: usize) -> Result<Vec<AuditRow>, StoreError> {
         let mut stmt = self
             .conn
-            .prepare_cached("SELECT at_ms, who, action, detail FROM audit ORDER BY audit_id DESC LIMIT ?1")
+            .prepare_cached(
+                "SELECT at_ms, who, action, detail FROM audit ORDER BY audit_id DESC LIMIT ?1",
+            )
             .map_err(sql("preparing audit query"))?;
         let rows = stmt
-            .query_map([limit as i64], |r| Ok(AuditRow { at_ms: r.get(0)?, who: r.get(1)?, action: r.get(2)?, detail: r.get(3)? }))
+            .query_map([limit as i64], |r| {
+                Ok(AuditRow {
+                    at_ms: r.get(0)?,
+                    who: r.get(1)?,
+                    action: r.get(2)?,
+                    detail: r.get(3)?,
+                })
+            })
             .map_err(sql("querying audit"))?;
-        rows.collect::<Result<Vec<_>, _>>().map_err(sql("reading audit"))
+        rows.collect::<Result<Vec<_>, _>>()
+            .map_err(sql("reading audit"))
     }
 
     /// Records a command sent to a robot.
-    pub fn insert_command(&mut self, robot_id: &str, cmd_id: u64, action_json: &str, who: &str, now_ms: i64) -> Result<(), StoreError> {
+    pub fn insert_command(
+        &mut self,
+        robot_id: &str,
+        cmd_id: u64,
+        action_json: &str,
+        who: &str,
+        now_ms: i64,
+    ) -> Result<(), StoreError> {
         let tx = self.conn.transaction().map_err(sql("beginning command"))?;
         tx.execute(
             "INSERT INTO commands (robot_id, cmd_id, action_json, issued_by, issued_ms) VALUES (?1, ?2, ?3, ?4, ?5)",
@@ -561,7 +731,11 @@ impl Store {
         .map_err(sql("inserting a command"))?;
         tx.execute(
             "INSERT INTO audit (at_ms, who, action, detail) VALUES (?1, ?2, 'command', ?3)",
-            params![now_ms, who, format!("robot {robot_id} cmd {cmd_id}: {action_json}")],
+            params![
+                now_ms,
+                who,
+                format!("robot {robot_id} cmd {cmd_id}: {action_json}")
+            ],
         )
         .map_err(sql("auditing a command"))?;
         tx.commit().map_err(sql("committing a command"))?;
@@ -595,7 +769,9 @@ impl Store {
     /// Highest command id ever issued, so ids stay unique across restarts.
     pub fn max_cmd_id(&self) -> Result<u64, StoreError> {
         self.conn
-            .query_row("SELECT COALESCE(MAX(cmd_id), 0) FROM commands", [], |r| r.get::<_, i64>(0))
+            .query_row("SELECT COALESCE(MAX(cmd_id), 0) FROM commands", [], |r| {
+                r.get::<_, i64>(0)
+            })
             .map(|v| v as u64)
             .map_err(sql("reading max command id"))
     }
@@ -641,7 +817,15 @@ mod tests {
     use super::*;
 
     fn sample(seq: u64) -> DetectorSample {
-        DetectorSample { t_s: seq as f64 / 30.0, seq, coil: (seq % 3) as u8, x_m: 1.0, y_m: 2.0, h_m: 0.1, ch: [1, 2, 3] }
+        DetectorSample {
+            t_s: seq as f64 / 30.0,
+            seq,
+            coil: (seq % 3) as u8,
+            x_m: 1.0,
+            y_m: 2.0,
+            h_m: 0.1,
+            ch: [1, 2, 3],
+        }
     }
 
     #[test]
@@ -649,7 +833,10 @@ mod tests {
         let mut s = Store::open_in_memory().expect("store");
         let batch: Vec<_> = (0..10).map(sample).collect();
         assert_eq!(s.insert_samples("r1", &batch).expect("insert"), 10);
-        assert_eq!(s.insert_samples("r1", &batch[5..]).expect("insert again"), 0);
+        assert_eq!(
+            s.insert_samples("r1", &batch[5..]).expect("insert again"),
+            0
+        );
         assert_eq!(s.insert_samples("r2", &batch[..3]).expect("other robot"), 3);
         assert_eq!(s.sample_count("r1").expect("count"), 10);
         assert_eq!(s.samples_in_range("r1", 2, 4).expect("range").len(), 3);
@@ -660,9 +847,13 @@ mod tests {
     fn decisions_are_audited_atomically() {
         let mut s = Store::open_in_memory().expect("store");
         let t = s.create_target(1.0, 2.0, 0).expect("target");
-        s.insert_decision(t, "avoid", "operator", "looks like a PMA-2", 5).expect("decide");
+        s.insert_decision(t, "avoid", "operator", "looks like a PMA-2", 5)
+            .expect("decide");
         let row = s.target(t).expect("read").expect("exists");
-        assert_eq!((row.state.as_str(), row.decision.as_deref()), ("decided", Some("avoid")));
+        assert_eq!(
+            (row.state.as_str(), row.decision.as_deref()),
+            ("decided", Some("avoid"))
+        );
         assert_eq!(s.decisions(t).expect("decisions")[0].decided_by, "operator");
         assert_eq!(s.audit_log(10).expect("audit")[0].action, "decision");
     }
@@ -674,10 +865,14 @@ mod tests {
         let path = dir.join("base.sqlite");
         {
             let mut s = Store::open(&path).expect("open");
-            s.insert_samples("r1", &[sample(0), sample(1)]).expect("insert");
+            s.insert_samples("r1", &[sample(0), sample(1)])
+                .expect("insert");
         }
         let s = Store::open(&path).expect("reopen");
-        assert_eq!(s.schema_version().expect("version"), MIGRATIONS.len() as i64);
+        assert_eq!(
+            s.schema_version().expect("version"),
+            MIGRATIONS.len() as i64
+        );
         assert_eq!(s.sample_count("r1").expect("count"), 2);
         let _ = std::fs::remove_dir_all(&dir);
     }

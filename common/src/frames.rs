@@ -58,13 +58,50 @@ pub fn paper_angle_from_ros(ros_angle_rad: f64) -> f64 {
 /// Eq. 2: a laser return at `range_m`, in-plane angle `t_rad` (the paper's `t_L`)
 /// and tilt `tilt_rad` (`phi_L`), expressed in the paper's arm-base frame (x right,
 /// y forward, z up).
-pub fn laser_to_arm_base(mount: &LaserMount, range_m: f64, t_rad: f64, tilt_rad: f64) -> Vector3<f64> {
+pub fn laser_to_arm_base(
+    mount: &LaserMount,
+    range_m: f64,
+    t_rad: f64,
+    tilt_rad: f64,
+) -> Vector3<f64> {
     let (st, ct) = t_rad.sin_cos();
     let (sp, cp) = tilt_rad.sin_cos();
     let x = range_m * ct + mount.x1_m + mount.x2_m;
     let y = range_m * cp * st + mount.y1_m * cp - mount.z1_m * sp + mount.y2_m;
     let z = range_m * sp * st + mount.y1_m * sp + mount.z1_m * cp + mount.z2_m + mount.z3_m;
     Vector3::new(x, y, z)
+}
+
+/// Eq. 2 for one scan: the tilt's trigonometry and the fixed offsets computed
+/// once, so each beam costs one `sin_cos`. Same numbers as [`laser_to_arm_base`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScanTransform {
+    sin_tilt: f64,
+    cos_tilt: f64,
+    offset: Vector3<f64>,
+}
+
+impl ScanTransform {
+    pub fn new(mount: &LaserMount, tilt_rad: f64) -> Self {
+        let offset = laser_to_arm_base(mount, 0.0, 0.0, tilt_rad);
+        let (sin_tilt, cos_tilt) = tilt_rad.sin_cos();
+        Self {
+            sin_tilt,
+            cos_tilt,
+            offset,
+        }
+    }
+
+    /// The return at `range_m`, in-plane angle `t_rad`, in the paper's arm-base frame.
+    pub fn point(&self, range_m: f64, t_rad: f64) -> Vector3<f64> {
+        let (st, ct) = t_rad.sin_cos();
+        self.offset
+            + Vector3::new(
+                range_m * ct,
+                range_m * self.cos_tilt * st,
+                range_m * self.sin_tilt * st,
+            )
+    }
 }
 
 /// Turns a point of the paper's arm-base frame into geometry's arm base frame
@@ -79,14 +116,32 @@ pub fn arm_base_to_paper(p: &Vector3<f64>) -> Vector3<f64> {
 }
 
 /// A laser return in the body frame (x forward, y left, z above the body's ground plane).
-pub fn laser_point_in_body(geometry: &RobotGeometry, range_m: f64, t_rad: f64, tilt_rad: f64) -> Vector3<f64> {
-    let a = paper_to_arm_base(&laser_to_arm_base(&geometry.laser, range_m, t_rad, tilt_rad));
-    Vector3::new(a.x + geometry.arm_base_x_m, a.y, a.z + geometry.arm_base_z_m)
+pub fn laser_point_in_body(
+    geometry: &RobotGeometry,
+    range_m: f64,
+    t_rad: f64,
+    tilt_rad: f64,
+) -> Vector3<f64> {
+    let a = paper_to_arm_base(&laser_to_arm_base(
+        &geometry.laser,
+        range_m,
+        t_rad,
+        tilt_rad,
+    ));
+    Vector3::new(
+        a.x + geometry.arm_base_x_m,
+        a.y,
+        a.z + geometry.arm_base_z_m,
+    )
 }
 
 /// Origin and unit direction of a laser beam in the body frame: the return at range
 /// `r` is `origin + r * direction`, exactly [`laser_point_in_body`].
-pub fn laser_ray_in_body(geometry: &RobotGeometry, t_rad: f64, tilt_rad: f64) -> (Vector3<f64>, Vector3<f64>) {
+pub fn laser_ray_in_body(
+    geometry: &RobotGeometry,
+    t_rad: f64,
+    tilt_rad: f64,
+) -> (Vector3<f64>, Vector3<f64>) {
     let origin = laser_point_in_body(geometry, 0.0, t_rad, tilt_rad);
     let one = laser_point_in_body(geometry, 1.0, t_rad, tilt_rad);
     (origin, one - origin)
@@ -116,8 +171,16 @@ impl ArmPolar {
 pub fn arm_polar(p: &Vector3<f64>) -> ArmPolar {
     let range_m = p.norm();
     let yaw_rad = (-p.x).atan2(p.y);
-    let pitch_rad = if range_m > 0.0 { (p.z / range_m).clamp(-1.0, 1.0).asin() } else { 0.0 };
-    ArmPolar { range_m, yaw_rad, pitch_rad }
+    let pitch_rad = if range_m > 0.0 {
+        (p.z / range_m).clamp(-1.0, 1.0).asin()
+    } else {
+        0.0
+    };
+    ArmPolar {
+        range_m,
+        yaw_rad,
+        pitch_rad,
+    }
 }
 
 #[cfg(test)]
@@ -128,14 +191,25 @@ mod tests {
     const EPS: f64 = 1e-9;
 
     fn mount(x1: f64, y1: f64, z1: f64, x2: f64, y2: f64, z2: f64, z3: f64) -> LaserMount {
-        LaserMount { x1_m: x1, y1_m: y1, z1_m: z1, x2_m: x2, y2_m: y2, z2_m: z2, z3_m: z3 }
+        LaserMount {
+            x1_m: x1,
+            y1_m: y1,
+            z1_m: z1,
+            x2_m: x2,
+            y2_m: y2,
+            z2_m: z2,
+            z3_m: z3,
+        }
     }
 
     /// `a` in the ROS convention, converted, so the cases read as directions.
     fn check_point(m: LaserMount, r: f64, a: f64, tilt: f64, expected: [f64; 3]) {
         let p = laser_to_arm_base(&m, r, paper_angle_from_ros(a), tilt);
         for (got, want) in p.iter().zip(expected) {
-            assert!((got - want).abs() < EPS, "r={r} a={a} tilt={tilt}: got {p:?}, want {expected:?}");
+            assert!(
+                (got - want).abs() < EPS,
+                "r={r} a={a} tilt={tilt}: got {p:?}, want {expected:?}"
+            );
         }
     }
 
@@ -164,7 +238,9 @@ mod tests {
         let polar = arm_polar(&Vector3::new(p[0], p[1], p[2]));
         let got = (polar.range_m, polar.yaw_rad, polar.pitch_rad);
         assert!(
-            (got.0 - expected.0).abs() < EPS && (got.1 - expected.1).abs() < EPS && (got.2 - expected.2).abs() < EPS,
+            (got.0 - expected.0).abs() < EPS
+                && (got.1 - expected.1).abs() < EPS
+                && (got.2 - expected.2).abs() < EPS,
             "{p:?}: got {got:?}, want {expected:?}"
         );
     }
@@ -198,13 +274,25 @@ mod tests {
     }
 
     #[test]
+    fn scan_transform_matches_eq2() {
+        let m = mount(0.01, 0.02, 0.05, 0.03, -0.05, 0.30, 0.04);
+        let tf = ScanTransform::new(&m, -0.7);
+        for &(r, t) in &[(1.0, 0.3), (2.5, 1.6), (0.4, 3.0)] {
+            assert!((tf.point(r, t) - laser_to_arm_base(&m, r, t, -0.7)).norm() < EPS);
+        }
+    }
+
+    #[test]
     fn ray_reproduces_the_transform() {
         let g = RobotGeometry::default();
         for &(r, a, tilt) in &[(1.2, 1.57, -0.6), (3.0, 2.5, -0.3), (0.5, -0.5, -1.0)] {
             let (o, d) = laser_ray_in_body(&g, a, tilt);
             let p = laser_point_in_body(&g, r, a, tilt);
             assert!((o + d * r - p).norm() < EPS);
-            assert!((d.norm() - 1.0).abs() < EPS, "direction must be a unit vector");
+            assert!(
+                (d.norm() - 1.0).abs() < EPS,
+                "direction must be a unit vector"
+            );
         }
         // Default mount: laser origin 0.70 m above the ground, 0.05 m behind the pivot.
         let (o, d) = laser_ray_in_body(&g, FRAC_PI_2, 0.0);

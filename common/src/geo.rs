@@ -22,7 +22,11 @@ pub struct GeoOrigin {
 impl Default for GeoOrigin {
     /// Coimbra, Portugal (ISR's test field area), a harmless default for demos.
     fn default() -> Self {
-        Self { lat_deg: 40.186_1, lon_deg: -8.415_6, alt_m: 0.0 }
+        Self {
+            lat_deg: 40.186_1,
+            lon_deg: -8.415_6,
+            alt_m: 0.0,
+        }
     }
 }
 
@@ -69,7 +73,11 @@ mod tests {
 
     #[test]
     fn one_arc_second_of_latitude_is_about_31_metres() {
-        let o = GeoOrigin { lat_deg: 45.0, lon_deg: 0.0, alt_m: 0.0 };
+        let o = GeoOrigin {
+            lat_deg: 45.0,
+            lon_deg: 0.0,
+            alt_m: 0.0,
+        };
         let (_, n) = o.to_enu(45.0 + 1.0 / 3600.0, 0.0);
         assert!((n - 30.87).abs() < 0.05, "{n}");
     }

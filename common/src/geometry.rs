@@ -86,7 +86,15 @@ pub struct LaserMount {
 impl Default for LaserMount {
     fn default() -> Self {
         // Laser mounted above the arm pivot, looking forward-down through the tilt.
-        Self { x1_m: 0.0, y1_m: 0.0, z1_m: 0.05, x2_m: 0.0, y2_m: -0.05, z2_m: 0.30, z3_m: 0.0 }
+        Self {
+            x1_m: 0.0,
+            y1_m: 0.0,
+            z1_m: 0.05,
+            x2_m: 0.0,
+            y2_m: -0.05,
+            z2_m: 0.30,
+            z3_m: 0.0,
+        }
     }
 }
 
@@ -160,7 +168,13 @@ impl RobotGeometry {
     }
 
     /// Coil centre in the field frame, for a robot at `pose` on ground of height `ground_z_m`.
-    pub fn coil_in_field(&self, pose: &Pose2, sweep_rad: f64, lift_rad: f64, coil: u8) -> (f64, f64, f64) {
+    pub fn coil_in_field(
+        &self,
+        pose: &Pose2,
+        sweep_rad: f64,
+        lift_rad: f64,
+        coil: u8,
+    ) -> (f64, f64, f64) {
         let (bx, by, bz) = self.coil_in_body(sweep_rad, lift_rad, coil);
         let (x, y) = pose.to_field(bx, by);
         (x, y, bz)
@@ -203,7 +217,11 @@ mod tests {
 
     #[test]
     fn pose_maps_body_to_field() {
-        let p = Pose2 { x_m: 1.0, y_m: 2.0, yaw_rad: std::f64::consts::FRAC_PI_2 };
+        let p = Pose2 {
+            x_m: 1.0,
+            y_m: 2.0,
+            yaw_rad: std::f64::consts::FRAC_PI_2,
+        };
         let (x, y) = p.to_field(1.0, 0.0);
         assert!((x - 1.0).abs() < 1e-12 && (y - 3.0).abs() < 1e-12);
     }

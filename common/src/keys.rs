@@ -90,7 +90,10 @@ mod tests {
 
     #[test]
     fn keys_are_spelled_as_documented() {
-        assert_eq!(robot_key("husky-1", RobotTopic::Telemetry), "demine/robot/husky-1/telemetry");
+        assert_eq!(
+            robot_key("husky-1", RobotTopic::Telemetry),
+            "demine/robot/husky-1/telemetry"
+        );
         assert_eq!(robot_key("r", RobotTopic::Alive), "demine/robot/r/alive");
         assert_eq!(all_robots(RobotTopic::Detector), "demine/robot/*/detector");
         assert_eq!(target_key("tent"), "demine/base/tent/target");
@@ -101,7 +104,13 @@ mod tests {
         for t in RobotTopic::ALL {
             assert_eq!(parse_robot_key(&robot_key("r7", t)), Some(("r7", t)));
         }
-        for bad in ["demine/robot/r7", "demine/robot//alarm", "other/robot/r/alarm", "demine/robot/a/b/alarm", "demine/robot/r/nope"] {
+        for bad in [
+            "demine/robot/r7",
+            "demine/robot//alarm",
+            "other/robot/r/alarm",
+            "demine/robot/a/b/alarm",
+            "demine/robot/r/nope",
+        ] {
             assert_eq!(parse_robot_key(bad), None, "{bad}");
         }
     }

@@ -215,11 +215,17 @@ pub struct Command {
 #[serde(tag = "action", rename_all = "snake_case")]
 pub enum CommandAction {
     /// Sweep the field polygon (field frame, metres, counter-clockwise).
-    StartMission { mission_id: u64, field: Vec<[f64; 2]> },
+    StartMission {
+        mission_id: u64,
+        field: Vec<[f64; 2]>,
+    },
     Pause,
     Resume,
     Abort,
-    Decision { alarm_id: u64, decision: Decision },
+    Decision {
+        alarm_id: u64,
+        decision: Decision,
+    },
 }
 
 /// A robot's answer to a command.
@@ -352,12 +358,22 @@ pub fn decode(bytes: &[u8]) -> Result<Message, DecodeError> {
     if bytes.len() > MAX_PAYLOAD_BYTES {
         return Err(DecodeError::TooLarge(bytes.len()));
     }
-    let env: EnvelopeIn = ciborium::from_reader(bytes).map_err(|e| DecodeError::Malformed(short(&e.to_string())))?;
+    let env: EnvelopeIn =
+        ciborium::from_reader(bytes).map_err(|e| DecodeError::Malformed(short(&e.to_string())))?;
     if env.v != PROTOCOL_VERSION {
-        return Err(DecodeError::WrongVersion { found: env.v, expected: PROTOCOL_VERSION });
+        return Err(DecodeError::WrongVersion {
+            found: env.v,
+            expected: PROTOCOL_VERSION,
+        });
     }
-    fn body<T: serde::de::DeserializeOwned>(v: ciborium::Value, kind: &'static str) -> Result<T, DecodeError> {
-        v.deserialized().map_err(|e| DecodeError::Invalid { kind, reason: short(&e.to_string()) })
+    fn body<T: serde::de::DeserializeOwned>(
+        v: ciborium::Value,
+        kind: &'static str,
+    ) -> Result<T, DecodeError> {
+        v.deserialized().map_err(|e| DecodeError::Invalid {
+            kind,
+            reason: short(&e.to_string()),
+        })
     }
     let msg = match env.kind.as_str() {
         "telemetry" => Message::Telemetry(body(env.body, "telemetry")?),
@@ -367,7 +383,12 @@ pub fn decode(bytes: &[u8]) -> Result<Message, DecodeError> {
         "command" => Message::Command(body(env.body, "command")?),
         "command_ack" => Message::CommandAck(body(env.body, "command_ack")?),
         "target" => Message::Target(body(env.body, "target")?),
-        other => return Err(DecodeError::Malformed(format!("unknown message type {:?}", short(other)))),
+        other => {
+            return Err(DecodeError::Malformed(format!(
+                "unknown message type {:?}",
+                short(other)
+            )));
+        }
     };
     validate(&msg)?;
     Ok(msg)
@@ -378,18 +399,27 @@ fn short(s: &str) -> String {
 }
 
 fn invalid(kind: &'static str, reason: impl Into<String>) -> DecodeError {
-    DecodeError::Invalid { kind, reason: reason.into() }
+    DecodeError::Invalid {
+        kind,
+        reason: reason.into(),
+    }
 }
 
 fn finite(kind: &'static str, name: &str, v: f64) -> Result<(), DecodeError> {
-    if v.is_finite() { Ok(()) } else { Err(invalid(kind, format!("{name} is not finite"))) }
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(invalid(kind, format!("{name} is not finite")))
+    }
 }
 
 /// Robot ids are short names usable as a single zenoh key chunk.
 pub fn valid_robot_id(id: &str) -> bool {
     !id.is_empty()
         && id.len() <= 64
-        && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        && id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
 }
 
 /// Rejects messages that parse but cannot be true: NaN positions, absurd sizes,
@@ -413,20 +443,33 @@ pub fn validate(msg: &Message) -> Result<(), DecodeError> {
         Message::DetectorBatch(b) => {
             check_id(kind, &b.robot_id)?;
             if b.samples.len() > MAX_BATCH_SAMPLES {
-                return Err(invalid(kind, format!("{} samples exceed {MAX_BATCH_SAMPLES}", b.samples.len())));
+                return Err(invalid(
+                    kind,
+                    format!("{} samples exceed {MAX_BATCH_SAMPLES}", b.samples.len()),
+                ));
             }
             for s in &b.samples {
                 if s.coil > 2 {
                     return Err(invalid(kind, format!("coil {} does not exist", s.coil)));
                 }
-                for (n, v) in [("t_s", s.t_s), ("x_m", s.x_m), ("y_m", s.y_m), ("h_m", s.h_m)] {
+                for (n, v) in [
+                    ("t_s", s.t_s),
+                    ("x_m", s.x_m),
+                    ("y_m", s.y_m),
+                    ("h_m", s.h_m),
+                ] {
                     finite(kind, n, v)?;
                 }
             }
         }
         Message::Alarm(a) => {
             check_id(kind, &a.robot_id)?;
-            for (n, v) in [("x_m", a.x_m), ("y_m", a.y_m), ("strength", a.strength), ("t_s", a.t_s)] {
+            for (n, v) in [
+                ("x_m", a.x_m),
+                ("y_m", a.y_m),
+                ("strength", a.strength),
+                ("t_s", a.t_s),
+            ] {
                 finite(kind, n, v)?;
             }
         }
@@ -435,14 +478,22 @@ pub fn validate(msg: &Message) -> Result<(), DecodeError> {
             if s.last_seq < s.first_seq {
                 return Err(invalid(kind, "last_seq before first_seq"));
             }
-            for (n, v) in [("x_m", s.x_m), ("y_m", s.y_m), ("half_size_m", s.half_size_m), ("fraction", s.fraction)] {
+            for (n, v) in [
+                ("x_m", s.x_m),
+                ("y_m", s.y_m),
+                ("half_size_m", s.half_size_m),
+                ("fraction", s.fraction),
+            ] {
                 finite(kind, n, v)?;
             }
         }
         Message::Command(c) => {
             if let CommandAction::StartMission { field, .. } = &c.action {
                 if field.len() < 3 || field.len() > 10_000 {
-                    return Err(invalid(kind, format!("field polygon has {} vertices", field.len())));
+                    return Err(invalid(
+                        kind,
+                        format!("field polygon has {} vertices", field.len()),
+                    ));
                 }
                 if field.iter().flatten().any(|v| !v.is_finite()) {
                     return Err(invalid(kind, "field polygon has a non-finite vertex"));
@@ -462,6 +513,9 @@ fn check_id(kind: &'static str, id: &str) -> Result<(), DecodeError> {
     if valid_robot_id(id) {
         Ok(())
     } else {
-        Err(invalid(kind, format!("robot id {:?} is not a short [A-Za-z0-9_-] name", short(id))))
+        Err(invalid(
+            kind,
+            format!("robot id {:?} is not a short [A-Za-z0-9_-] name", short(id)),
+        ))
     }
 }

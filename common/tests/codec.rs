@@ -5,7 +5,14 @@ use demine_common::protocol::*;
 use proptest::prelude::*;
 
 fn sample_alarm() -> Message {
-    Message::Alarm(Alarm { robot_id: "r1".into(), alarm_id: 7, x_m: 1.5, y_m: -2.25, strength: 850.0, t_s: 12.5 })
+    Message::Alarm(Alarm {
+        robot_id: "r1".into(),
+        alarm_id: 7,
+        x_m: 1.5,
+        y_m: -2.25,
+        strength: 850.0,
+        t_s: 12.5,
+    })
 }
 
 fn sample_command() -> Message {
@@ -13,14 +20,25 @@ fn sample_command() -> Message {
         cmd_id: 3,
         base_id: "tent".into(),
         issued_by: "operator".into(),
-        action: CommandAction::Decision { alarm_id: 7, decision: Decision::Avoid },
+        action: CommandAction::Decision {
+            alarm_id: 7,
+            decision: Decision::Avoid,
+        },
     })
 }
 
 fn sample_batch() -> Message {
     Message::DetectorBatch(DetectorBatch {
         robot_id: "r1".into(),
-        samples: vec![DetectorSample { t_s: 0.5, seq: 0, coil: 1, x_m: 1.0, y_m: 2.0, h_m: 0.1, ch: [-155981, -129075, -98482] }],
+        samples: vec![DetectorSample {
+            t_s: 0.5,
+            seq: 0,
+            coil: 1,
+            x_m: 1.0,
+            y_m: 2.0,
+            h_m: 0.1,
+            ch: [-155981, -129075, -98482],
+        }],
     })
 }
 
@@ -37,8 +55,14 @@ fn golden_vectors_are_stable() {
             sample_alarm(),
             "a3617601647479706565616c61726d64626f6479a66872",
         ),
-        (sample_command(), "a3617601647479706567636f6d6d616e6464626f6479"),
-        (sample_batch(), "a361760164747970656e6465746563746f725f626174636864626f6479"),
+        (
+            sample_command(),
+            "a3617601647479706567636f6d6d616e6464626f6479",
+        ),
+        (
+            sample_batch(),
+            "a361760164747970656e6465746563746f725f626174636864626f6479",
+        ),
     ];
     for (msg, prefix) in cases {
         let bytes = encode(&msg);
@@ -51,11 +75,11 @@ fn golden_vectors_are_stable() {
         concat!(
             "a3617601647479706565616c61726d64626f6479a6",
             "68726f626f745f6964627231", // "robot_id": "r1"
-            "68616c61726d5f696407", // "alarm_id": 7
-            "63785f6df93e00", // "x_m": 1.5 (half float)
-            "63795f6df9c080", // "y_m": -2.25 (half float)
+            "68616c61726d5f696407",     // "alarm_id": 7
+            "63785f6df93e00",           // "x_m": 1.5 (half float)
+            "63795f6df9c080",           // "y_m": -2.25 (half float)
             "68737472656e677468f962a4", // "strength": 850.0 (half float)
-            "63745f73f94a40" // "t_s": 12.5 (half float)
+            "63745f73f94a40"            // "t_s": 12.5 (half float)
         )
     );
 }
@@ -77,7 +101,13 @@ fn wrong_version_is_a_typed_error() {
     // "v": 1 is the 4th byte (0x01); make it 9.
     assert_eq!(bytes[3], 0x01);
     bytes[3] = 0x09;
-    assert_eq!(decode(&bytes), Err(DecodeError::WrongVersion { found: 9, expected: PROTOCOL_VERSION }));
+    assert_eq!(
+        decode(&bytes),
+        Err(DecodeError::WrongVersion {
+            found: 9,
+            expected: PROTOCOL_VERSION
+        })
+    );
 }
 
 #[test]
@@ -87,29 +117,69 @@ fn empty_truncated_and_garbage_inputs_are_errors() {
     for cut in 1..bytes.len() {
         assert!(decode(&bytes[..cut]).is_err(), "truncated at {cut} decoded");
     }
-    for garbage in [&b"hello"[..], &[0xff; 16], &[0xa1, 0x61, 0x76, 0x01], b"{\"v\":1}"] {
+    for garbage in [
+        &b"hello"[..],
+        &[0xff; 16],
+        &[0xa1, 0x61, 0x76, 0x01],
+        b"{\"v\":1}",
+    ] {
         assert!(decode(garbage).is_err());
     }
-    assert!(matches!(decode(&vec![0u8; MAX_PAYLOAD_BYTES + 1]), Err(DecodeError::TooLarge(_))));
+    assert!(matches!(
+        decode(&vec![0u8; MAX_PAYLOAD_BYTES + 1]),
+        Err(DecodeError::TooLarge(_))
+    ));
 }
 
 #[test]
 fn non_finite_and_bad_ids_are_rejected() {
-    let nan = Message::Alarm(Alarm { robot_id: "r1".into(), alarm_id: 1, x_m: f64::NAN, y_m: 0.0, strength: 1.0, t_s: 0.0 });
-    assert!(matches!(decode(&encode(&nan)), Err(DecodeError::Invalid { .. })));
-    let bad_id = Message::Alarm(Alarm { robot_id: "a/b".into(), alarm_id: 1, x_m: 0.0, y_m: 0.0, strength: 1.0, t_s: 0.0 });
-    assert!(matches!(decode(&encode(&bad_id)), Err(DecodeError::Invalid { .. })));
+    let nan = Message::Alarm(Alarm {
+        robot_id: "r1".into(),
+        alarm_id: 1,
+        x_m: f64::NAN,
+        y_m: 0.0,
+        strength: 1.0,
+        t_s: 0.0,
+    });
+    assert!(matches!(
+        decode(&encode(&nan)),
+        Err(DecodeError::Invalid { .. })
+    ));
+    let bad_id = Message::Alarm(Alarm {
+        robot_id: "a/b".into(),
+        alarm_id: 1,
+        x_m: 0.0,
+        y_m: 0.0,
+        strength: 1.0,
+        t_s: 0.0,
+    });
+    assert!(matches!(
+        decode(&encode(&bad_id)),
+        Err(DecodeError::Invalid { .. })
+    ));
     let bad_coil = Message::DetectorBatch(DetectorBatch {
         robot_id: "r1".into(),
-        samples: vec![DetectorSample { t_s: 0.0, seq: 0, coil: 5, x_m: 0.0, y_m: 0.0, h_m: 0.1, ch: [0; 3] }],
+        samples: vec![DetectorSample {
+            t_s: 0.0,
+            seq: 0,
+            coil: 5,
+            x_m: 0.0,
+            y_m: 0.0,
+            h_m: 0.1,
+            ch: [0; 3],
+        }],
     });
-    assert!(matches!(decode(&encode(&bad_coil)), Err(DecodeError::Invalid { .. })));
+    assert!(matches!(
+        decode(&encode(&bad_coil)),
+        Err(DecodeError::Invalid { .. })
+    ));
 }
 
 #[test]
 fn payloads_are_readable_as_generic_cbor() {
     // Another language sees a plain map with v, type and body.
-    let value: ciborium::Value = ciborium::from_reader(&encode(&sample_command())[..]).expect("cbor");
+    let value: ciborium::Value =
+        ciborium::from_reader(&encode(&sample_command())[..]).expect("cbor");
     let map = value.as_map().expect("map");
     let keys: Vec<_> = map.iter().filter_map(|(k, _)| k.as_text()).collect();
     assert_eq!(keys, ["v", "type", "body"]);
@@ -124,8 +194,24 @@ fn robot_id() -> impl Strategy<Value = String> {
 }
 
 fn arb_sample() -> impl Strategy<Value = DetectorSample> {
-    (finite(), any::<u64>(), 0u8..3, finite(), finite(), finite(), any::<[i32; 3]>())
-        .prop_map(|(t_s, seq, coil, x_m, y_m, h_m, ch)| DetectorSample { t_s, seq, coil, x_m, y_m, h_m, ch })
+    (
+        finite(),
+        any::<u64>(),
+        0u8..3,
+        finite(),
+        finite(),
+        finite(),
+        any::<[i32; 3]>(),
+    )
+        .prop_map(|(t_s, seq, coil, x_m, y_m, h_m, ch)| DetectorSample {
+            t_s,
+            seq,
+            coil,
+            x_m,
+            y_m,
+            h_m,
+            ch,
+        })
 }
 
 fn arb_mode() -> impl Strategy<Value = RobotMode> {
@@ -141,35 +227,77 @@ fn arb_mode() -> impl Strategy<Value = RobotMode> {
 
 fn arb_message() -> impl Strategy<Value = Message> {
     prop_oneof![
-        (robot_id(), proptest::collection::vec(arb_sample(), 0..40))
-            .prop_map(|(robot_id, samples)| Message::DetectorBatch(DetectorBatch { robot_id, samples })),
-        (robot_id(), any::<u64>(), finite(), finite(), finite(), finite())
-            .prop_map(|(robot_id, alarm_id, x_m, y_m, strength, t_s)| Message::Alarm(Alarm { robot_id, alarm_id, x_m, y_m, strength, t_s })),
-        (robot_id(), finite(), any::<u64>(), finite(), finite(), arb_mode(), proptest::option::of("[ -~]{0,20}")).prop_map(
-            |(robot_id, t_s, seq, x, y, mode, stop_reason)| Message::Telemetry(Telemetry {
-                robot_id,
-                t_s,
-                seq,
-                pose: Pose2 { x_m: x, y_m: y, yaw_rad: 0.5 },
-                lat_deg: 40.0,
-                lon_deg: -8.0,
-                speed_mps: 0.1,
-                mode,
-                mission: MissionProgress { mission_id: Some(seq), progress: 0.5, coverage_fraction: 0.25, area_covered_m2: x.abs() },
-                sweep_rad: 0.1,
-                lift_rad: 0.12,
-                head_height_m: 0.1,
-                head_contacts: 0,
-                alarms_raised: 3,
-                stop_reason,
-            })
+        (robot_id(), proptest::collection::vec(arb_sample(), 0..40)).prop_map(
+            |(robot_id, samples)| Message::DetectorBatch(DetectorBatch { robot_id, samples })
         ),
-        (any::<u64>(), proptest::collection::vec((finite(), finite()), 3..12)).prop_map(|(id, pts)| Message::Command(Command {
-            cmd_id: id,
-            base_id: "tent".into(),
-            issued_by: "op".into(),
-            action: CommandAction::StartMission { mission_id: id, field: pts.into_iter().map(|(x, y)| [x, y]).collect() },
-        })),
+        (
+            robot_id(),
+            any::<u64>(),
+            finite(),
+            finite(),
+            finite(),
+            finite()
+        )
+            .prop_map(
+                |(robot_id, alarm_id, x_m, y_m, strength, t_s)| Message::Alarm(Alarm {
+                    robot_id,
+                    alarm_id,
+                    x_m,
+                    y_m,
+                    strength,
+                    t_s
+                })
+            ),
+        (
+            robot_id(),
+            finite(),
+            any::<u64>(),
+            finite(),
+            finite(),
+            arb_mode(),
+            proptest::option::of("[ -~]{0,20}")
+        )
+            .prop_map(
+                |(robot_id, t_s, seq, x, y, mode, stop_reason)| Message::Telemetry(Telemetry {
+                    robot_id,
+                    t_s,
+                    seq,
+                    pose: Pose2 {
+                        x_m: x,
+                        y_m: y,
+                        yaw_rad: 0.5
+                    },
+                    lat_deg: 40.0,
+                    lon_deg: -8.0,
+                    speed_mps: 0.1,
+                    mode,
+                    mission: MissionProgress {
+                        mission_id: Some(seq),
+                        progress: 0.5,
+                        coverage_fraction: 0.25,
+                        area_covered_m2: x.abs()
+                    },
+                    sweep_rad: 0.1,
+                    lift_rad: 0.12,
+                    head_height_m: 0.1,
+                    head_contacts: 0,
+                    alarms_raised: 3,
+                    stop_reason,
+                })
+            ),
+        (
+            any::<u64>(),
+            proptest::collection::vec((finite(), finite()), 3..12)
+        )
+            .prop_map(|(id, pts)| Message::Command(Command {
+                cmd_id: id,
+                base_id: "tent".into(),
+                issued_by: "op".into(),
+                action: CommandAction::StartMission {
+                    mission_id: id,
+                    field: pts.into_iter().map(|(x, y)| [x, y]).collect()
+                },
+            })),
     ]
 }
 

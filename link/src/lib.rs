@@ -30,7 +30,11 @@ pub enum LinkError {
     #[error("opening the zenoh session failed: {0}")]
     Open(String),
     #[error("zenoh {op} on {key} failed: {reason}")]
-    Io { op: &'static str, key: String, reason: String },
+    Io {
+        op: &'static str,
+        key: String,
+        reason: String,
+    },
 }
 
 /// Zenoh settings as they appear under `[zenoh]` in a demine TOML config.
@@ -92,8 +96,10 @@ impl ZenohSettings {
     /// Builds the zenoh configuration these settings describe.
     pub fn to_config(&self) -> Result<zenoh::Config, LinkError> {
         let mut cfg = match &self.config_file {
-            Some(path) => zenoh::Config::from_file(path)
-                .map_err(|e| LinkError::ConfigFile { path: path.clone(), reason: e.to_string() })?,
+            Some(path) => zenoh::Config::from_file(path).map_err(|e| LinkError::ConfigFile {
+                path: path.clone(),
+                reason: e.to_string(),
+            })?,
             None => zenoh::Config::default(),
         };
         if let Some(mode) = &self.mode {
@@ -120,8 +126,13 @@ impl ZenohSettings {
 }
 
 fn check_endpoint(e: &str) -> Result<(), LinkError> {
-    let bad = |reason: &str| LinkError::BadEndpoint { endpoint: e.to_string(), reason: reason.to_string() };
-    let (proto, addr) = e.split_once('/').ok_or_else(|| bad("expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447"))?;
+    let bad = |reason: &str| LinkError::BadEndpoint {
+        endpoint: e.to_string(),
+        reason: reason.to_string(),
+    };
+    let (proto, addr) = e
+        .split_once('/')
+        .ok_or_else(|| bad("expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447"))?;
     if proto.is_empty() || addr.is_empty() {
         return Err(bad("expected PROTOCOL/ADDRESS, e.g. tcp/127.0.0.1:7447"));
     }
@@ -132,7 +143,11 @@ fn check_endpoint(e: &str) -> Result<(), LinkError> {
 }
 
 fn set(cfg: &mut zenoh::Config, key: &'static str, json: &str) -> Result<(), LinkError> {
-    cfg.insert_json5(key, json).map_err(|e| LinkError::ConfigKey { key, reason: e.to_string() })
+    cfg.insert_json5(key, json)
+        .map_err(|e| LinkError::ConfigKey {
+            key,
+            reason: e.to_string(),
+        })
 }
 
 fn json_str(s: &str) -> String {
@@ -147,7 +162,9 @@ fn json_list(items: &[String]) -> String {
 /// Opens a zenoh session from settings.
 pub async fn open(settings: &ZenohSettings) -> Result<zenoh::Session, LinkError> {
     let cfg = settings.to_config()?;
-    zenoh::open(cfg).await.map_err(|e| LinkError::Open(e.to_string()))
+    zenoh::open(cfg)
+        .await
+        .map_err(|e| LinkError::Open(e.to_string()))
 }
 
 /// The encoding every demine payload carries.
@@ -161,7 +178,11 @@ pub async fn put(session: &zenoh::Session, key: &str, msg: &Message) -> Result<(
         .put(key, protocol::encode(msg))
         .encoding(cbor())
         .await
-        .map_err(|e| LinkError::Io { op: "put", key: key.to_string(), reason: e.to_string() })
+        .map_err(|e| LinkError::Io {
+            op: "put",
+            key: key.to_string(),
+            reason: e.to_string(),
+        })
 }
 
 /// Decodes a received sample's payload into a message.
@@ -181,11 +202,19 @@ mod tests {
 
     #[test]
     fn settings_become_zenoh_config() {
-        let s = ZenohSettings { mode: Some("router".into()), listen: vec!["tcp/127.0.0.1:7447".into()], ..Default::default() };
+        let s = ZenohSettings {
+            mode: Some("router".into()),
+            listen: vec!["tcp/127.0.0.1:7447".into()],
+            ..Default::default()
+        };
         check(s.clone(), "mode", "\"router\"");
         check(s.clone(), "listen/endpoints", "[\"tcp/127.0.0.1:7447\"]");
         check(s, "scouting/multicast/enabled", "false");
-        let c = ZenohSettings { mode: Some("client".into()), connect: vec!["tcp/127.0.0.1:9".into()], ..Default::default() };
+        let c = ZenohSettings {
+            mode: Some("client".into()),
+            connect: vec!["tcp/127.0.0.1:9".into()],
+            ..Default::default()
+        };
         check(c, "connect/endpoints", "[\"tcp/127.0.0.1:9\"]");
     }
 
@@ -193,7 +222,10 @@ mod tests {
     fn flags_override_toml() {
         let toml_text = "mode = \"peer\"\nconnect = [\"tcp/10.0.0.1:7447\"]\n";
         let from_file: ZenohSettings = toml::from_str(toml_text).expect("toml");
-        let args = ZenohArgs { connect: vec!["tcp/127.0.0.1:7000".into()], ..Default::default() };
+        let args = ZenohArgs {
+            connect: vec!["tcp/127.0.0.1:7000".into()],
+            ..Default::default()
+        };
         let merged = from_file.with_args(&args);
         assert_eq!(merged.mode.as_deref(), Some("peer"));
         assert_eq!(merged.connect, vec!["tcp/127.0.0.1:7000".to_string()]);
@@ -201,11 +233,26 @@ mod tests {
 
     #[test]
     fn bad_settings_are_clear_errors() {
-        let bad_mode = ZenohSettings { mode: Some("boss".into()), ..Default::default() };
+        let bad_mode = ZenohSettings {
+            mode: Some("boss".into()),
+            ..Default::default()
+        };
         assert!(matches!(bad_mode.to_config(), Err(LinkError::BadMode(_))));
-        let bad_ep = ZenohSettings { connect: vec!["127.0.0.1:7447".into()], ..Default::default() };
-        assert!(matches!(bad_ep.to_config(), Err(LinkError::BadEndpoint { .. })));
-        let no_port = ZenohSettings { listen: vec!["tcp/localhost".into()], ..Default::default() };
-        assert!(matches!(no_port.to_config(), Err(LinkError::BadEndpoint { .. })));
+        let bad_ep = ZenohSettings {
+            connect: vec!["127.0.0.1:7447".into()],
+            ..Default::default()
+        };
+        assert!(matches!(
+            bad_ep.to_config(),
+            Err(LinkError::BadEndpoint { .. })
+        ));
+        let no_port = ZenohSettings {
+            listen: vec!["tcp/localhost".into()],
+            ..Default::default()
+        };
+        assert!(matches!(
+            no_port.to_config(),
+            Err(LinkError::BadEndpoint { .. })
+        ));
     }
 }

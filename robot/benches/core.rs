@@ -33,19 +33,46 @@ fn scan(g: &RobotGeometry, pose: &Pose2, t_s: f64, tilt_rad: f64) -> LaserScan {
             f32::NAN
         })
         .collect();
-    LaserScan { t_s, tilt_rad, angle_min_rad: amin, angle_increment_rad: inc, ranges_m }
+    LaserScan {
+        t_s,
+        tilt_rad,
+        angle_min_rad: amin,
+        angle_increment_rad: inc,
+        ranges_m,
+    }
 }
 
 fn agent_on_field(g: &RobotGeometry) -> (Agent, PoseFix, JointReadings) {
     let mut agent = Agent::new(AgentConfig::default(), *g);
-    agent.start_mission(vec![[0.0, 0.0], [20.0, 0.0], [20.0, 10.0], [0.0, 10.0]], 0.0).expect("valid field");
-    let pose = Pose2 { x_m: 5.0, y_m: 3.0, yaw_rad: 0.3 };
-    let fix = PoseFix { t_s: 0.0, pose, rtk_fixed: true };
-    let joints = JointReadings { sweep_rad: 0.1, lift_rad: 0.12, tilt_rad: -0.7 };
+    agent
+        .start_mission(
+            vec![[0.0, 0.0], [20.0, 0.0], [20.0, 10.0], [0.0, 10.0]],
+            0.0,
+        )
+        .expect("valid field");
+    let pose = Pose2 {
+        x_m: 5.0,
+        y_m: 3.0,
+        yaw_rad: 0.3,
+    };
+    let fix = PoseFix {
+        t_s: 0.0,
+        pose,
+        rtk_fixed: true,
+    };
+    let joints = JointReadings {
+        sweep_rad: 0.1,
+        lift_rad: 0.12,
+        tilt_rad: -0.7,
+    };
     for k in 0..40 {
         let t = k as f64 * 0.05;
         let tilt = -0.9 + 0.4 * (k % 10) as f64 / 10.0;
-        agent.on_laser(&scan(g, &pose, t, tilt), &joints, &PoseFix { t_s: t, ..fix });
+        agent.on_laser(
+            &scan(g, &pose, t, tilt),
+            &joints,
+            &PoseFix { t_s: t, ..fix },
+        );
         agent.tick(t, &PoseFix { t_s: t, ..fix }, &joints);
     }
     (agent, fix, joints)
@@ -55,7 +82,9 @@ fn benches(c: &mut Criterion) {
     let g = RobotGeometry::default();
     let (mut agent, fix, joints) = agent_on_field(&g);
     let pose = fix.pose;
-    let scans: Vec<LaserScan> = (0..8).map(|k| scan(&g, &pose, 2.0, -0.9 + 0.05 * k as f64)).collect();
+    let scans: Vec<LaserScan> = (0..8)
+        .map(|k| scan(&g, &pose, 2.0, -0.9 + 0.05 * k as f64))
+        .collect();
     let mut k = 0usize;
     let mut t = 2.0;
     c.bench_function("profile_update_per_scan_811", |b| {

@@ -47,7 +47,10 @@ pub struct SimSettings {
 
 impl Default for SimSettings {
     fn default() -> Self {
-        Self { scenario: "demo-minefield".into(), seed: 1 }
+        Self {
+            scenario: "demo-minefield".into(),
+            seed: 1,
+        }
     }
 }
 
@@ -55,7 +58,11 @@ impl Default for RobotConfig {
     fn default() -> Self {
         Self {
             robot_id: "husky-1".into(),
-            zenoh: ZenohSettings { mode: Some("client".into()), connect: vec!["tcp/127.0.0.1:7447".into()], ..ZenohSettings::default() },
+            zenoh: ZenohSettings {
+                mode: Some("client".into()),
+                connect: vec!["tcp/127.0.0.1:7447".into()],
+                ..ZenohSettings::default()
+            },
             origin: GeoOrigin::default(),
             control_hz: 100.0,
             telemetry_hz: 10.0,
@@ -72,33 +79,57 @@ impl Default for RobotConfig {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     #[error("reading {path}: {source}")]
-    Read { path: PathBuf, source: std::io::Error },
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("parsing {path}: {source}")]
-    Parse { path: PathBuf, source: toml::de::Error },
+    Parse {
+        path: PathBuf,
+        source: toml::de::Error,
+    },
     #[error("invalid config: {0}")]
     Invalid(String),
 }
 
 impl RobotConfig {
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read { path: path.to_path_buf(), source })?;
-        let cfg: RobotConfig = toml::from_str(&text).map_err(|source| ConfigError::Parse { path: path.to_path_buf(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let cfg: RobotConfig = toml::from_str(&text).map_err(|source| ConfigError::Parse {
+            path: path.to_path_buf(),
+            source,
+        })?;
         cfg.validate()?;
         Ok(cfg)
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
         if !demine_common::protocol::valid_robot_id(&self.robot_id) {
-            return Err(ConfigError::Invalid(format!("robot_id {:?} must be a short [A-Za-z0-9_-] name", self.robot_id)));
+            return Err(ConfigError::Invalid(format!(
+                "robot_id {:?} must be a short [A-Za-z0-9_-] name",
+                self.robot_id
+            )));
         }
         if !(self.control_hz >= 100.0 && self.control_hz <= 2000.0) {
-            return Err(ConfigError::Invalid(format!("control_hz {} must be in [100, 2000]: the lift PI needs 100 Hz", self.control_hz)));
+            return Err(ConfigError::Invalid(format!(
+                "control_hz {} must be in [100, 2000]: the lift PI needs 100 Hz",
+                self.control_hz
+            )));
         }
         if !(self.telemetry_hz > 0.0 && self.telemetry_hz <= 100.0) {
-            return Err(ConfigError::Invalid(format!("telemetry_hz {} must be in (0, 100]", self.telemetry_hz)));
+            return Err(ConfigError::Invalid(format!(
+                "telemetry_hz {} must be in (0, 100]",
+                self.telemetry_hz
+            )));
         }
         if !(self.batch_period_s > 0.0 && self.batch_period_s <= 5.0) {
-            return Err(ConfigError::Invalid(format!("batch_period_s {} must be in (0, 5]", self.batch_period_s)));
+            return Err(ConfigError::Invalid(format!(
+                "batch_period_s {} must be in (0, 5]",
+                self.batch_period_s
+            )));
         }
         Ok(())
     }

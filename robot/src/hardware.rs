@@ -8,8 +8,8 @@
 
 use demine_common::geometry::Pose2;
 
-use crate::core::sensors::{DetectorReading, JointReadings, LaserScan, PoseFix};
 use crate::core::Actuation;
+use crate::core::sensors::{DetectorReading, JointReadings, LaserScan, PoseFix};
 
 /// Everything the sensors produced since the last poll.
 #[derive(Debug, Default, Clone)]
@@ -95,7 +95,11 @@ impl Hardware for SimBackend {
             .sim
             .drain_detector()
             .into_iter()
-            .map(|r| DetectorReading { t_s: r.t_s, coil: r.coil, counts: r.counts })
+            .map(|r| DetectorReading {
+                t_s: r.t_s,
+                coil: r.coil,
+                counts: r.counts,
+            })
             .collect();
         let g = self.sim.gnss();
         let j = self.sim.joints();
@@ -103,8 +107,20 @@ impl Hardware for SimBackend {
             t_s,
             laser,
             detector,
-            pose: PoseFix { t_s: g.t_s, pose: Pose2 { x_m: g.x_m, y_m: g.y_m, yaw_rad: g.heading_rad }, rtk_fixed: g.rtk_fixed },
-            joints: JointReadings { sweep_rad: j.sweep_rad, lift_rad: j.lift_rad, tilt_rad: j.tilt_rad },
+            pose: PoseFix {
+                t_s: g.t_s,
+                pose: Pose2 {
+                    x_m: g.x_m,
+                    y_m: g.y_m,
+                    yaw_rad: g.heading_rad,
+                },
+                rtk_fixed: g.rtk_fixed,
+            },
+            joints: JointReadings {
+                sweep_rad: j.sweep_rad,
+                lift_rad: j.lift_rad,
+                tilt_rad: j.tilt_rad,
+            },
             speed_mps: self.sim.odom().v_mps,
             stop_reason: None,
         }
@@ -123,6 +139,10 @@ impl Hardware for SimBackend {
 
     fn truth(&self) -> Option<GroundTruth> {
         let t = self.sim.truth();
-        Some(GroundTruth { pose: t.pose, coils: t.coils, head_contacts: t.head_contacts })
+        Some(GroundTruth {
+            pose: t.pose,
+            coils: t.coils,
+            head_contacts: t.head_contacts,
+        })
     }
 }

@@ -12,7 +12,10 @@ use demine_robot::hardware::SimBackend;
 use demine_robot::runtime::{RunOptions, run};
 
 #[derive(Parser)]
-#[command(name = "demine-robot", about = "demine robot agent (simulator backend by default)")]
+#[command(
+    name = "demine-robot",
+    about = "demine robot agent (simulator backend by default)"
+)]
 struct Cli {
     /// TOML configuration (see deploy/robot.toml).
     #[arg(long)]
@@ -33,7 +36,10 @@ struct Cli {
 
 fn main() -> ExitCode {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info,zenoh=warn".into()))
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,zenoh=warn".into()),
+        )
         .init();
     match real_main(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
@@ -57,9 +63,15 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
         Some(p) => Some(read_polygon(p)?),
         None => None,
     };
-    let scenario = demine_sim::load_scenario(&cfg.sim.scenario).with_context(|| format!("loading scenario {}", cfg.sim.scenario))?;
-    let sim = demine_sim::Simulator::new(&scenario, cfg.sim.seed).context("starting the simulator")?;
-    let opts = RunOptions { speedup: Some(cli.speedup), autostart_field, ..RunOptions::default() };
+    let scenario = demine_sim::load_scenario(&cfg.sim.scenario)
+        .with_context(|| format!("loading scenario {}", cfg.sim.scenario))?;
+    let sim =
+        demine_sim::Simulator::new(&scenario, cfg.sim.seed).context("starting the simulator")?;
+    let opts = RunOptions {
+        speedup: Some(cli.speedup),
+        autostart_field,
+        ..RunOptions::default()
+    };
     let rt = tokio::runtime::Runtime::new()?;
     let outcome = rt.block_on(run(cfg, SimBackend::new(sim), opts, async {
         let _ = tokio::signal::ctrl_c().await;
@@ -70,15 +82,31 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
 
 /// Reads a GeoJSON Polygon (or a Feature holding one) as its outer ring.
 fn read_polygon(path: &std::path::Path) -> anyhow::Result<Vec<[f64; 2]>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let v: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("parsing {} as JSON", path.display()))?;
-    let geom = if v.get("type").and_then(|t| t.as_str()) == Some("Feature") { &v["geometry"] } else { &v };
-    anyhow::ensure!(geom.get("type").and_then(|t| t.as_str()) == Some("Polygon"), "{} is not a GeoJSON Polygon", path.display());
-    let ring = geom["coordinates"][0].as_array().context("polygon has no outer ring")?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let v: serde_json::Value = serde_json::from_str(&text)
+        .with_context(|| format!("parsing {} as JSON", path.display()))?;
+    let geom = if v.get("type").and_then(|t| t.as_str()) == Some("Feature") {
+        &v["geometry"]
+    } else {
+        &v
+    };
+    anyhow::ensure!(
+        geom.get("type").and_then(|t| t.as_str()) == Some("Polygon"),
+        "{} is not a GeoJSON Polygon",
+        path.display()
+    );
+    let ring = geom["coordinates"][0]
+        .as_array()
+        .context("polygon has no outer ring")?;
     let pts: Vec<[f64; 2]> = ring
         .iter()
         .filter_map(|p| Some([p.get(0)?.as_f64()?, p.get(1)?.as_f64()?]))
         .collect();
-    anyhow::ensure!(pts.len() >= 3, "polygon in {} has fewer than 3 vertices", path.display());
+    anyhow::ensure!(
+        pts.len() >= 3,
+        "polygon in {} has fewer than 3 vertices",
+        path.display()
+    );
     Ok(pts)
 }

@@ -12,8 +12,8 @@ use std::time::Duration;
 use demine_common::geometry::Pose2;
 use demine_common::keys::{self, RobotTopic};
 use demine_common::protocol::{
-    self, Alarm as WireAlarm, CommandAck, CommandAction, Decision as WireDecision, DetectorBatch, DetectorSample, Message,
-    MissionProgress, RobotMode, ScanState, ShapeScanStatus, Telemetry,
+    self, Alarm as WireAlarm, CommandAck, CommandAction, Decision as WireDecision, DetectorBatch,
+    DetectorSample, Message, MissionProgress, RobotMode, ScanState, ShapeScanStatus, Telemetry,
 };
 use serde::Serialize;
 use zenoh::qos::CongestionControl;
@@ -35,7 +35,10 @@ pub enum RuntimeError {
 }
 
 fn zerr(what: &'static str) -> impl FnOnce(zenoh::Error) -> RuntimeError {
-    move |e| RuntimeError::Zenoh { what, reason: e.to_string() }
+    move |e| RuntimeError::Zenoh {
+        what,
+        reason: e.to_string(),
+    }
 }
 
 /// How a run is driven.
@@ -93,9 +96,17 @@ fn wire_mode(m: Mode) -> RobotMode {
 }
 
 /// Wheel contact points of a skid-steer base at `pose`.
-fn wheel_points(pose: &Pose2, geometry: &demine_common::geometry::RobotGeometry) -> [(f64, f64); 4] {
+fn wheel_points(
+    pose: &Pose2,
+    geometry: &demine_common::geometry::RobotGeometry,
+) -> [(f64, f64); 4] {
     let (hx, hy) = (geometry.wheelbase_m / 2.0, geometry.track_width_m / 2.0);
-    [pose.to_field(hx, hy), pose.to_field(hx, -hy), pose.to_field(-hx, hy), pose.to_field(-hx, -hy)]
+    [
+        pose.to_field(hx, hy),
+        pose.to_field(hx, -hy),
+        pose.to_field(-hx, hy),
+        pose.to_field(-hx, -hy),
+    ]
 }
 
 struct ScanWindow {
@@ -112,7 +123,8 @@ pub async fn run<H: Hardware>(
     opts: RunOptions,
     shutdown: impl Future<Output = ()>,
 ) -> Result<RunOutcome, RuntimeError> {
-    cfg.validate().map_err(|e| RuntimeError::Mission(e.to_string()))?;
+    cfg.validate()
+        .map_err(|e| RuntimeError::Mission(e.to_string()))?;
     let id = cfg.robot_id.clone();
     let session = demine_link::open(&cfg.zenoh).await?;
     let _token = session
@@ -141,7 +153,9 @@ pub async fn run<H: Hardware>(
     let mut agent = Agent::new(cfg.agent.clone(), cfg.geometry);
     if let Some(field) = &opts.autostart_field {
         tracing::warn!(robot = %id, "starting a mission from --autostart-field without a base station: bench use only");
-        agent.start_mission(field.clone(), hw.now_s()).map_err(|e| RuntimeError::Mission(e.to_string()))?;
+        agent
+            .start_mission(field.clone(), hw.now_s())
+            .map_err(|e| RuntimeError::Mission(e.to_string()))?;
     }
 
     let dt = 1.0 / cfg.control_hz;
@@ -170,8 +184,20 @@ pub async fn run<H: Hardware>(
             }
             for r in &frame.detector {
                 let located = agent.on_detector(r, &frame.joints, &frame.pose);
-                let h_m = located.h_m.unwrap_or_else(|| cfg.geometry.coil_in_body(frame.joints.sweep_rad, frame.joints.lift_rad, r.coil).2);
-                pending.push(DetectorSample { t_s: r.t_s, seq, coil: r.coil, x_m: located.x_m, y_m: located.y_m, h_m, ch: r.counts });
+                let h_m = located.h_m.unwrap_or_else(|| {
+                    cfg.geometry
+                        .coil_in_body(frame.joints.sweep_rad, frame.joints.lift_rad, r.coil)
+                        .2
+                });
+                pending.push(DetectorSample {
+                    t_s: r.t_s,
+                    seq,
+                    coil: r.coil,
+                    x_m: located.x_m,
+                    y_m: located.y_m,
+                    h_m,
+                    ch: r.counts,
+                });
                 seq += 1;
             }
             let act = if let Some(reason) = &frame.stop_reason {
@@ -193,7 +219,9 @@ pub async fn run<H: Hardware>(
             if let Some(truth) = hw.truth() {
                 let wheels = wheel_points(&truth.pose, &cfg.geometry);
                 for a in agent.alarms().iter().filter(|a| a.is_hazard()) {
-                    let near = wheels.iter().any(|(x, y)| (x - a.x_m).hypot(y - a.y_m) < WHEEL_SAFETY_RADIUS_M);
+                    let near = wheels
+                        .iter()
+                        .any(|(x, y)| (x - a.x_m).hypot(y - a.y_m) < WHEEL_SAFETY_RADIUS_M);
                     if near && inside.insert(a.id) {
                         incursions += 1;
                         tracing::error!(robot = %id, alarm = a.id, "a wheel entered the 0.3 m radius of an unresolved alarm");
@@ -215,29 +243,95 @@ pub async fn run<H: Hardware>(
         // Events before samples' batch closes, so scan windows bracket their samples.
         for ev in agent.drain_events() {
             match ev {
-                AgentEvent::AlarmRaised { id: alarm_id, x_m, y_m, strength, t_s } => {
-                    let msg = Message::Alarm(WireAlarm { robot_id: id.clone(), alarm_id, x_m, y_m, strength, t_s });
-                    demine_link::put(&session, &keys::robot_key(&id, RobotTopic::Alarm), &msg).await?;
+                AgentEvent::AlarmRaised {
+                    id: alarm_id,
+                    x_m,
+                    y_m,
+                    strength,
+                    t_s,
+                } => {
+                    let msg = Message::Alarm(WireAlarm {
+                        robot_id: id.clone(),
+                        alarm_id,
+                        x_m,
+                        y_m,
+                        strength,
+                        t_s,
+                    });
+                    demine_link::put(&session, &keys::robot_key(&id, RobotTopic::Alarm), &msg)
+                        .await?;
                     tracing::info!(robot = %id, alarm = alarm_id, x = x_m, y = y_m, strength, "alarm raised");
                 }
                 AgentEvent::ShapeScanStarted { alarm_id } => {
-                    let (x_m, y_m) = agent.alarms().iter().find(|a| a.id == alarm_id).map_or((0.0, 0.0), |a| (a.x_m, a.y_m));
-                    scans.insert(alarm_id, ScanWindow { first_seq: seq, x_m, y_m });
-                    publish_scan(&session, &id, &cfg, alarm_id, ScanState::Started, 0.0, seq, seq, x_m, y_m, now).await?;
+                    let (x_m, y_m) = agent
+                        .alarms()
+                        .iter()
+                        .find(|a| a.id == alarm_id)
+                        .map_or((0.0, 0.0), |a| (a.x_m, a.y_m));
+                    scans.insert(
+                        alarm_id,
+                        ScanWindow {
+                            first_seq: seq,
+                            x_m,
+                            y_m,
+                        },
+                    );
+                    publish_scan(
+                        &session,
+                        &id,
+                        &cfg,
+                        alarm_id,
+                        ScanState::Started,
+                        0.0,
+                        seq,
+                        seq,
+                        x_m,
+                        y_m,
+                        now,
+                    )
+                    .await?;
                 }
                 AgentEvent::ShapeScanProgress { alarm_id, fraction } => {
                     if let Some(w) = scans.get(&alarm_id) {
-                        publish_scan(&session, &id, &cfg, alarm_id, ScanState::InProgress, fraction, w.first_seq, seq.max(1) - 1, w.x_m, w.y_m, now).await?;
+                        publish_scan(
+                            &session,
+                            &id,
+                            &cfg,
+                            alarm_id,
+                            ScanState::InProgress,
+                            fraction,
+                            w.first_seq,
+                            seq.max(1) - 1,
+                            w.x_m,
+                            w.y_m,
+                            now,
+                        )
+                        .await?;
                     }
                 }
                 AgentEvent::ShapeScanDone { alarm_id } => {
                     if let Some(w) = scans.remove(&alarm_id) {
                         // Flush the scan's samples before announcing it done.
                         flush(&detector_pub, &id, &mut pending).await?;
-                        publish_scan(&session, &id, &cfg, alarm_id, ScanState::Done, 1.0, w.first_seq, seq.max(1) - 1, w.x_m, w.y_m, now).await?;
+                        publish_scan(
+                            &session,
+                            &id,
+                            &cfg,
+                            alarm_id,
+                            ScanState::Done,
+                            1.0,
+                            w.first_seq,
+                            seq.max(1) - 1,
+                            w.x_m,
+                            w.y_m,
+                            now,
+                        )
+                        .await?;
                     }
                 }
-                AgentEvent::MissionComplete => tracing::info!(robot = %id, t = now, "mission complete"),
+                AgentEvent::MissionComplete => {
+                    tracing::info!(robot = %id, t = now, "mission complete")
+                }
                 other => tracing::debug!(robot = %id, event = ?other, "agent event"),
             }
         }
@@ -248,7 +342,11 @@ pub async fn run<H: Hardware>(
             let m = agent.metrics();
             let pose = last_frame.pose.pose;
             let (lat_deg, lon_deg) = cfg.origin.to_wgs84(pose.x_m, pose.y_m);
-            let (_, _, head_z) = cfg.geometry.coil_in_body(last_frame.joints.sweep_rad, last_frame.joints.lift_rad, 1);
+            let (_, _, head_z) = cfg.geometry.coil_in_body(
+                last_frame.joints.sweep_rad,
+                last_frame.joints.lift_rad,
+                1,
+            );
             let t = Telemetry {
                 robot_id: id.clone(),
                 t_s: now,
@@ -275,7 +373,12 @@ pub async fn run<H: Hardware>(
                 }),
             };
             telemetry_seq += 1;
-            demine_link::put(&session, &keys::robot_key(&id, RobotTopic::Telemetry), &Message::Telemetry(t)).await?;
+            demine_link::put(
+                &session,
+                &keys::robot_key(&id, RobotTopic::Telemetry),
+                &Message::Telemetry(t),
+            )
+            .await?;
         }
 
         while let Ok(decoded) = cmd_rx.try_recv() {
@@ -283,10 +386,19 @@ pub async fn run<H: Hardware>(
                 Ok(Message::Command(c)) => {
                     let (accepted, detail) = apply(&mut agent, &c.action, now);
                     tracing::info!(robot = %id, cmd = c.cmd_id, accepted, detail, "command");
-                    let ack = Message::CommandAck(CommandAck { robot_id: id.clone(), cmd_id: c.cmd_id, accepted, detail, t_s: now });
-                    demine_link::put(&session, &keys::robot_key(&id, RobotTopic::Ack), &ack).await?;
+                    let ack = Message::CommandAck(CommandAck {
+                        robot_id: id.clone(),
+                        cmd_id: c.cmd_id,
+                        accepted,
+                        detail,
+                        t_s: now,
+                    });
+                    demine_link::put(&session, &keys::robot_key(&id, RobotTopic::Ack), &ack)
+                        .await?;
                 }
-                Ok(other) => tracing::warn!(robot = %id, kind = other.kind(), "ignored a non-command message on the command key"),
+                Ok(other) => {
+                    tracing::warn!(robot = %id, kind = other.kind(), "ignored a non-command message on the command key")
+                }
                 Err(e) => tracing::warn!(robot = %id, error = %e, "ignored a bad command payload"),
             }
         }
@@ -342,10 +454,12 @@ pub async fn run<H: Hardware>(
 
 fn apply(agent: &mut Agent, action: &CommandAction, now: f64) -> (bool, String) {
     match action {
-        CommandAction::StartMission { mission_id, field } => match agent.start_mission(field.clone(), now) {
-            Ok(()) => (true, format!("mission {mission_id} started")),
-            Err(e) => (false, e.to_string()),
-        },
+        CommandAction::StartMission { mission_id, field } => {
+            match agent.start_mission(field.clone(), now) {
+                Ok(()) => (true, format!("mission {mission_id} started")),
+                Err(e) => (false, e.to_string()),
+            }
+        }
         CommandAction::Pause => {
             agent.pause();
             (true, "paused".into())
@@ -371,12 +485,22 @@ fn apply(agent: &mut Agent, action: &CommandAction, now: f64) -> (bool, String) 
     }
 }
 
-async fn flush(publisher: &zenoh_ext::AdvancedPublisher<'_>, id: &str, pending: &mut Vec<DetectorSample>) -> Result<(), RuntimeError> {
+async fn flush(
+    publisher: &zenoh_ext::AdvancedPublisher<'_>,
+    id: &str,
+    pending: &mut Vec<DetectorSample>,
+) -> Result<(), RuntimeError> {
     if pending.is_empty() {
         return Ok(());
     }
-    let batch = Message::DetectorBatch(DetectorBatch { robot_id: id.to_string(), samples: std::mem::take(pending) });
-    publisher.put(protocol::encode(&batch)).await.map_err(zerr("publishing a detector batch"))
+    let batch = Message::DetectorBatch(DetectorBatch {
+        robot_id: id.to_string(),
+        samples: std::mem::take(pending),
+    });
+    publisher
+        .put(protocol::encode(&batch))
+        .await
+        .map_err(zerr("publishing a detector batch"))
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -14,7 +14,9 @@ fn committed_example_parses() {
 #[test]
 fn bad_values_are_refused_with_a_reason() {
     let cfg: RobotConfig = toml::from_str("control_hz = 20.0").expect("parses");
-    let err = cfg.validate().expect_err("20 Hz is too slow for the lift PI");
+    let err = cfg
+        .validate()
+        .expect_err("20 Hz is too slow for the lift PI");
     assert!(err.to_string().contains("control_hz"), "{err}");
     assert!(toml::from_str::<RobotConfig>("robot_idd = \"x\"").is_err());
 }

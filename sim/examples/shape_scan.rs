@@ -13,12 +13,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if csv {
         println!("t_s,coil,x,y,h,value");
         for s in &scan.samples {
-            println!("{:.4},{},{:.4},{:.4},{:.4},{}", s.t_s, s.coil, s.x, s.y, s.h, s.value);
+            println!(
+                "{:.4},{},{:.4},{:.4},{:.4},{}",
+                s.t_s, s.coil, s.x, s.y, s.h, s.value
+            );
         }
         return Ok(());
     }
     let base = f64::from(demine_sim::detector::BASELINES[1][2]);
-    let peak = scan.samples.iter().filter(|s| s.coil == 1).map(|s| s.value - base).fold(f64::MIN, f64::max);
+    let peak = scan
+        .samples
+        .iter()
+        .filter(|s| s.coil == 1)
+        .map(|s| s.value - base)
+        .fold(f64::MIN, f64::max);
     println!(
         "scenario={name} target={} samples={} duration_s={:.1} window={:?} middle_coil_peak_counts={peak:.0}",
         scan.target_id,

@@ -91,21 +91,38 @@ mod tests {
 
     #[test]
     fn elliptic_integrals_match_known_values() {
-        let cases = [(0.0, 1.570_796_326_794_896_6, 1.570_796_326_794_896_6), (0.5, 1.854_074_677_301_372, 1.350_643_881_047_675_5)];
+        let half_pi = std::f64::consts::FRAC_PI_2;
+        let cases = [
+            (0.0, half_pi, half_pi),
+            (0.5, 1.854_074_677_301_372, 1.350_643_881_047_675_5),
+        ];
         for (m, k, e) in cases {
             let (k2, e2) = elliptic_ke(m);
-            assert!((k - k2).abs() < 1e-12 && (e - e2).abs() < 1e-12, "m={m}: {k2} {e2}");
+            assert!(
+                (k - k2).abs() < 1e-12 && (e - e2).abs() < 1e-12,
+                "m={m}: {k2} {e2}"
+            );
         }
     }
 
     #[test]
     fn loop_field_matches_biot_savart() {
         let a = 0.085;
-        for (rho, z) in [(0.0, 0.1), (0.05, 0.1), (0.085, 0.05), (0.2, 0.1), (0.3, -0.2), (0.5, 0.02)] {
+        for (rho, z) in [
+            (0.0, 0.1),
+            (0.05, 0.1),
+            (0.085, 0.05),
+            (0.2, 0.1),
+            (0.3, -0.2),
+            (0.5, 0.02),
+        ] {
             let (br, bz) = loop_field(a, rho, z);
             let (br2, bz2) = biot_savart(a, rho, z);
             let scale = br2.abs().max(bz2.abs());
-            assert!((br - br2).abs() < 1e-4 * scale && (bz - bz2).abs() < 1e-4 * scale, "rho={rho} z={z}: ({br},{bz}) vs ({br2},{bz2})");
+            assert!(
+                (br - br2).abs() < 1e-4 * scale && (bz - bz2).abs() < 1e-4 * scale,
+                "rho={rho} z={z}: ({br},{bz}) vs ({br2},{bz2})"
+            );
         }
     }
 }

@@ -30,7 +30,11 @@ pub const SAMPLE_RATE_HZ: f64 = 30.0;
 /// First-order response time constant (s).
 pub const RESPONSE_TIME_S: f64 = 0.08;
 /// Baselines per coil (L, M, R) and channel, from the real recordings.
-pub const BASELINES: [[i32; 3]; 3] = [[-156_900, -139_615, -103_957], [-155_981, -129_075, -98_482], [-213_120, -188_696, -98_583]];
+pub const BASELINES: [[i32; 3]; 3] = [
+    [-156_900, -139_615, -103_957],
+    [-155_981, -129_075, -98_482],
+    [-213_120, -188_696, -98_583],
+];
 /// Counts per unit eddy response, per channel (sign = channel polarity).
 pub const EDDY_GAIN: [f64; 3] = [-1.02e8, -2.98e8, 7.23e7];
 /// Counts per unit magnetic response, per channel.
@@ -45,7 +49,7 @@ pub const SATURATION_COUNTS: f64 = 400_000.0;
 /// Largest value the 6-hex-digit frame can carry.
 pub const FRAME_MAX_COUNTS: i32 = 0xFF_FFFF;
 /// Targets further than this from a coil (beyond their bounding radius) are skipped (m).
-pub const CULL_DISTANCE_M: f64 = 1.0;
+pub const CULL_DISTANCE_M: f64 = 0.7;
 /// Closest vertical approach of the coil plane to an element (housing) (m).
 pub const MIN_VERTICAL_GAP_M: f64 = 0.01;
 /// Apparent susceptibility of a steel element's magnetic weight, used to put
@@ -123,15 +127,27 @@ impl DetectorPhysics {
                             ax[c] = ke * e.w.eddy_ax + km * e.w.mag_ax;
                             tr[c] = ke * e.w.eddy_tr + km * e.w.mag_tr;
                         }
-                        Prepared { p: e.p, u: e.u, ax, tr }
+                        Prepared {
+                            p: e.p,
+                            u: e.u,
+                            ax,
+                            tr,
+                        }
                     })
                     .collect();
-                PreparedTarget { centre: b.centre, radius: b.radius, elements }
+                PreparedTarget {
+                    centre: b.centre,
+                    radius: b.radius,
+                    elements,
+                }
             })
             .collect();
         let chi = soil.susceptibility_si / STEEL_APPARENT_SUSCEPTIBILITY;
         let soil_scale = [0, 1, 2].map(|c| MAG_GAIN[c] * SOIL_GATES[c] * chi);
-        Self { targets, soil_scale }
+        Self {
+            targets,
+            soil_scale,
+        }
     }
 
     /// Noiseless deviation from the baseline of a coil centred at `coil`
@@ -139,7 +155,10 @@ impl DetectorPhysics {
     pub fn response(&self, coil: [f64; 3], soil_gap_m: f64) -> [f64; 3] {
         let mut out = [0.0; 3];
         for t in &self.targets {
-            let d = ((t.centre[0] - coil[0]).powi(2) + (t.centre[1] - coil[1]).powi(2) + (t.centre[2] - coil[2]).powi(2)).sqrt();
+            let d = ((t.centre[0] - coil[0]).powi(2)
+                + (t.centre[1] - coil[1]).powi(2)
+                + (t.centre[2] - coil[2]).powi(2))
+            .sqrt();
             if d - t.radius > CULL_DISTANCE_M {
                 continue;
             }
@@ -193,10 +212,16 @@ fn half_space_integral(h: f64) -> f64 {
     let mut sum = 0.0;
     // Quadratic grids put more points near the coil.
     for i in 0..n {
-        let (r0, r1) = (extent * (i as f64 / n as f64).powi(2), extent * ((i + 1) as f64 / n as f64).powi(2));
+        let (r0, r1) = (
+            extent * (i as f64 / n as f64).powi(2),
+            extent * ((i + 1) as f64 / n as f64).powi(2),
+        );
         let rho = 0.5 * (r0 + r1);
         for j in 0..n {
-            let (d0, d1) = (extent * (j as f64 / n as f64).powi(2), extent * ((j + 1) as f64 / n as f64).powi(2));
+            let (d0, d1) = (
+                extent * (j as f64 / n as f64).powi(2),
+                extent * ((j + 1) as f64 / n as f64).powi(2),
+            );
             let z = -(h + 0.5 * (d0 + d1));
             let (br, bz) = loop_field(COIL_RADIUS_M, rho, z);
             sum += (br * br + bz * bz) * std::f64::consts::TAU * rho * (r1 - r0) * (d1 - d0);
@@ -209,7 +234,8 @@ fn half_space_integral(h: f64) -> f64 {
 pub fn soil_integral(h: f64) -> f64 {
     let table = soil_table();
     let h = h.clamp(SOIL_TABLE_MIN_M, SOIL_TABLE_MAX_M);
-    let f = (h / SOIL_TABLE_MIN_M).ln() / (SOIL_TABLE_MAX_M / SOIL_TABLE_MIN_M).ln() * (SOIL_TABLE_N - 1) as f64;
+    let f = (h / SOIL_TABLE_MIN_M).ln() / (SOIL_TABLE_MAX_M / SOIL_TABLE_MIN_M).ln()
+        * (SOIL_TABLE_N - 1) as f64;
     let k = (f as usize).min(SOIL_TABLE_N - 2);
     let t = f - k as f64;
     (table[k].ln() * (1.0 - t) + table[k + 1].ln() * t).exp()
@@ -227,29 +253,106 @@ pub struct DetectorElectronics {
 
 impl DetectorElectronics {
     pub fn new(noise_scale: f64, drift_scale: f64) -> Self {
-        Self { lag: [[0.0; 3]; 3], drift: [[0.0; 3]; 3], last_t: None, noise_scale, drift_scale }
+        Self {
+            lag: [[0.0; 3]; 3],
+            drift: [[0.0; 3]; 3],
+            last_t: None,
+            noise_scale,
+            drift_scale,
+        }
     }
 
     /// Turns the three coils' noiseless responses at time `t_s` into readings.
-    pub fn sample(&mut self, t_s: f64, responses: [[f64; 3]; 3], rng: &mut ChaCha8Rng) -> [DetectorReading; 3] {
+    pub fn sample(
+        &mut self,
+        t_s: f64,
+        responses: [[f64; 3]; 3],
+        rng: &mut ChaCha8Rng,
+    ) -> [DetectorReading; 3] {
         let dt = self.last_t.map_or(0.0, |t0| (t_s - t0).max(0.0));
-        let alpha = if self.last_t.is_none() { 1.0 } else { 1.0 - (-dt / RESPONSE_TIME_S).exp() };
+        let alpha = if self.last_t.is_none() {
+            1.0
+        } else {
+            1.0 - (-dt / RESPONSE_TIME_S).exp()
+        };
         self.last_t = Some(t_s);
-        let mut out = [DetectorReading { t_s, coil: 0, counts: [0; 3] }; 3];
+        let mut out = [DetectorReading {
+            t_s,
+            coil: 0,
+            counts: [0; 3],
+        }; 3];
         for coil in 0..3 {
             let mut counts = [0; 3];
             for c in 0..3 {
                 let lag = &mut self.lag[coil][c];
                 *lag += alpha * (responses[coil][c] - *lag);
                 let drift = &mut self.drift[coil][c];
-                *drift += -*drift * dt / DRIFT_TIME_S + self.drift_scale * DRIFT_COUNTS_PER_SQRT_S[c] * dt.sqrt() * gauss(rng);
+                *drift += -*drift * dt / DRIFT_TIME_S
+                    + self.drift_scale * DRIFT_COUNTS_PER_SQRT_S[c] * dt.sqrt() * gauss(rng);
                 let dev = *lag + *drift + self.noise_scale * NOISE_COUNTS[c] * gauss(rng);
                 let dev = dev.clamp(-SATURATION_COUNTS, SATURATION_COUNTS);
                 let v = (f64::from(BASELINES[coil][c]) + dev).round();
-                counts[c] = v.clamp(-f64::from(FRAME_MAX_COUNTS), f64::from(FRAME_MAX_COUNTS)) as i32;
+                counts[c] =
+                    v.clamp(-f64::from(FRAME_MAX_COUNTS), f64::from(FRAME_MAX_COUNTS)) as i32;
             }
-            out[coil] = DetectorReading { t_s, coil: coil as u8, counts };
+            out[coil] = DetectorReading {
+                t_s,
+                coil: coil as u8,
+                counts,
+            };
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn magnetic_soil_adds_a_height_dependent_positive_background() {
+        let none = DetectorPhysics::new(&[], &SoilSpec::default());
+        assert_eq!(none.response([0.0, 0.0, 0.1], 0.1), [0.0; 3]);
+        let soil = DetectorPhysics::new(
+            &[],
+            &SoilSpec {
+                susceptibility_si: 1e-4,
+            },
+        );
+        let mut last = [0.0; 3];
+        for h in [0.4, 0.2, 0.1, 0.05, 0.02] {
+            let r = soil.response([0.0, 0.0, h], h);
+            for c in 0..3 {
+                assert!(
+                    r[c] > last[c],
+                    "channel {c} at {h} m: {} after {}",
+                    r[c],
+                    last[c]
+                );
+            }
+            last = r;
+        }
+        assert!(
+            last[2] > 10.0 && last[2] < 1.0e5,
+            "soil signal at 2 cm: {}",
+            last[2]
+        );
+    }
+
+    #[test]
+    fn electronics_lag_and_quantise() {
+        let mut e = DetectorElectronics::new(0.0, 0.0);
+        let mut rng = <ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
+        let zero = e.sample(0.0, [[0.0; 3]; 3], &mut rng);
+        assert_eq!(zero[1].counts, BASELINES[1]);
+        let step = [[1000.0; 3]; 3];
+        let first = e.sample(1.0 / 30.0, step, &mut rng);
+        let expected = 1000.0 * (1.0 - (-1.0 / 30.0 / RESPONSE_TIME_S).exp());
+        assert!((f64::from(first[1].counts[2] - BASELINES[1][2]) - expected).abs() <= 0.5);
+        let big = e.sample(2.0, [[1e9; 3]; 3], &mut rng);
+        assert_eq!(
+            big[0].counts[0],
+            (f64::from(BASELINES[0][0]) + SATURATION_COUNTS) as i32
+        );
     }
 }

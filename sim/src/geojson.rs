@@ -23,7 +23,9 @@ fn polygon_coords(poly: &Polygon) -> Value {
 fn geometry(polys: &[Polygon]) -> Value {
     match polys {
         [one] => json!({ "type": "Polygon", "coordinates": polygon_coords(one) }),
-        many => json!({ "type": "MultiPolygon", "coordinates": many.iter().map(polygon_coords).collect::<Vec<_>>() }),
+        many => {
+            json!({ "type": "MultiPolygon", "coordinates": many.iter().map(polygon_coords).collect::<Vec<_>>() })
+        }
     }
 }
 
@@ -71,7 +73,12 @@ mod tests {
     #[test]
     fn geometry_types_follow_the_shapes() -> Result<(), crate::SimError> {
         // (scenario, expected type of its truth geometry)
-        let cases = [("seed-I-0", "Polygon"), ("seed-E-90", "MultiPolygon"), ("seed-copper-loop", "Polygon"), ("demo-minefield", "MultiPolygon")];
+        let cases = [
+            ("seed-I-0", "Polygon"),
+            ("seed-E-90", "MultiPolygon"),
+            ("seed-copper-loop", "Polygon"),
+            ("demo-minefield", "MultiPolygon"),
+        ];
         for (name, kind) in cases {
             let s = load_scenario(name)?;
             let g = truth_geojson(&s);
@@ -82,8 +89,14 @@ mod tests {
         let ring = g["coordinates"][0].as_array().map(Vec::len);
         assert_eq!(ring, Some(5), "closed rectangle");
         // The 90-degree I lies along y.
-        let ys: Vec<f64> = g["coordinates"][0].as_array().into_iter().flatten().filter_map(|p| p[1].as_f64()).collect();
-        let span = ys.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - ys.iter().cloned().fold(f64::INFINITY, f64::min);
+        let ys: Vec<f64> = g["coordinates"][0]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .filter_map(|p| p[1].as_f64())
+            .collect();
+        let span = ys.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+            - ys.iter().cloned().fold(f64::INFINITY, f64::min);
         assert!((span - 0.32).abs() < 1e-6, "span {span}");
         let fc = truth_feature_collection(&load_scenario("demo-minefield")?);
         assert!(fc["features"].as_array().map_or(0, Vec::len) >= 10);

@@ -85,6 +85,12 @@ pub fn beam_angle(i: usize) -> f64 {
     ANGLE_MIN_RAD + i as f64 * ANGLE_INCREMENT_RAD
 }
 
+/// (sin, cos) of every beam angle, computed once.
+pub fn beam_sin_cos() -> &'static [(f64, f64)] {
+    static TABLE: std::sync::OnceLock<Vec<(f64, f64)>> = std::sync::OnceLock::new();
+    TABLE.get_or_init(|| (0..BEAMS).map(|i| beam_angle(i).sin_cos()).collect())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -95,7 +101,10 @@ mod tests {
         let o = laser_point_in_body(&g, 0.0, 0.0, -0.5);
         let p = laser_point_in_body(&g, 1.0, std::f64::consts::FRAC_PI_2, -0.5);
         let d = [p[0] - o[0], p[1] - o[1], p[2] - o[2]];
-        assert!(d[0] > 0.8 && d[1].abs() < 1e-12 && d[2] < -0.4, "direction {d:?}");
+        assert!(
+            d[0] > 0.8 && d[1].abs() < 1e-12 && d[2] < -0.4,
+            "direction {d:?}"
+        );
         // t = 0 lies along the tilt axis: to the right, level.
         let q = laser_point_in_body(&g, 1.0, 0.0, -0.5);
         assert!((q[1] - o[1] + 1.0).abs() < 1e-12 && (q[2] - o[2]).abs() < 1e-12);

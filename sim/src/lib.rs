@@ -23,9 +23,14 @@
 //! casting), `targets` (target elements and footprints), `coil` (the loop
 //! field), `detector` (the VMP3 model), `laser` (the tilting scanner and the
 //! paper's eqs. 1-3), `sim` (the simulator), `scan` (the scripted shape scan),
-//! `geojson` (ground truth export).
+//! `geojson` (ground truth export), `calibration` (comparison with the real
+//! VMP3 recordings). See `sim/README.md` for the model and its calibration.
+
+// Loops over the three channels and coordinates index several arrays at once.
+#![allow(clippy::needless_range_loop)]
 
 pub mod builtin;
+pub mod calibration;
 pub mod coil;
 pub mod detector;
 pub mod error;
@@ -42,9 +47,11 @@ pub use detector::DetectorReading;
 pub use error::SimError;
 pub use geojson::{target_geojson, truth_feature_collection, truth_geojson};
 pub use laser::LaserScan;
-pub use scan::{ScanSample, ShapeScan, ShapeScanConfig, scripted_shape_scan, scripted_shape_scan_with};
+pub use scan::{
+    ScanSample, ShapeScan, ShapeScanConfig, scripted_shape_scan, scripted_shape_scan_with,
+};
 pub use scenario::{
-    ClusterPart, Material, Scenario, SensorSpec, Shape, SoilSpec, Surface, TargetKind, TargetSpec, TerrainSpec,
-    builtin_scenario_names, load_scenario,
+    ClusterPart, Material, Scenario, SensorSpec, Shape, SoilSpec, Surface, TargetKind, TargetSpec,
+    TerrainSpec, builtin_scenario_names, load_scenario,
 };
 pub use sim::{GnssFix, JointReadings, Odom, Simulator, Truth};

@@ -60,7 +60,13 @@ pub struct ShapeScanConfig {
 
 impl Default for ShapeScanConfig {
     fn default() -> Self {
-        Self { step_m: 0.02, arc_deg: 80.0, sweep_speed_rad_s: 0.25, height_m: 0.10, margin_m: 0.15 }
+        Self {
+            step_m: 0.02,
+            arc_deg: 80.0,
+            sweep_speed_rad_s: 0.25,
+            height_m: 0.10,
+            margin_m: 0.15,
+        }
     }
 }
 
@@ -75,12 +81,28 @@ const MAX_SCAN_S: f64 = 4000.0;
 /// The shape scan with explicit settings. The robot heads along +x (the
 /// scanning direction) on the line through the window centre, so the middle
 /// coil's arc passes over the target.
-pub fn scripted_shape_scan_with(scenario: &Scenario, seed: u64, cfg: &ShapeScanConfig) -> Result<ShapeScan, SimError> {
-    let fail = |reason: String| SimError::Scan { scenario: scenario.name.clone(), reason };
-    let target = scenario.targets.first().ok_or_else(|| fail("scenario has no target".into()))?;
-    let outline: Vec<[f64; 2]> = footprint(target).into_iter().flat_map(|p| p.into_iter().flatten()).collect();
+pub fn scripted_shape_scan_with(
+    scenario: &Scenario,
+    seed: u64,
+    cfg: &ShapeScanConfig,
+) -> Result<ShapeScan, SimError> {
+    let fail = |reason: String| SimError::Scan {
+        scenario: scenario.name.clone(),
+        reason,
+    };
+    let target = scenario
+        .targets
+        .first()
+        .ok_or_else(|| fail("scenario has no target".into()))?;
+    let outline: Vec<[f64; 2]> = footprint(target)
+        .into_iter()
+        .flat_map(|p| p.into_iter().flatten())
+        .collect();
     let (lo, hi) = bbox(&outline);
-    let window = [[lo[0] - cfg.margin_m, lo[1] - cfg.margin_m], [hi[0] + cfg.margin_m, hi[1] + cfg.margin_m]];
+    let window = [
+        [lo[0] - cfg.margin_m, lo[1] - cfg.margin_m],
+        [hi[0] + cfg.margin_m, hi[1] + cfg.margin_m],
+    ];
     let geometry = demine_common::geometry::RobotGeometry::default();
     let lift = geometry.lift_for_height(cfg.height_m);
     let radial = geometry.arm_length_m * lift.cos();
@@ -90,16 +112,22 @@ pub fn scripted_shape_scan_with(scenario: &Scenario, seed: u64, cfg: &ShapeScanC
     let pivot_end = window[1][0] - radial * half_arc.cos();
     let stops = ((pivot_end - pivot_start) / cfg.step_m).ceil().max(0.0) as usize + 1;
     let mut start = scenario.clone();
-    start.robot_start = demine_common::geometry::Pose2 { x_m: pivot_start - geometry.arm_base_x_m, y_m: cy, yaw_rad: 0.0 };
+    start.robot_start = demine_common::geometry::Pose2 {
+        x_m: pivot_start - geometry.arm_base_x_m,
+        y_m: cy,
+        yaw_rad: 0.0,
+    };
     let mut sim = Simulator::with_geometry(&start, seed, geometry)?;
     sim.set_laser_enabled(false);
     sim.set_lift_target(lift);
     let mut samples = Vec::new();
-    let inside = |x: f64, y: f64| x >= window[0][0] && x <= window[1][0] && y >= window[0][1] && y <= window[1][1];
+    let inside = |x: f64, y: f64| {
+        x >= window[0][0] && x <= window[1][0] && y >= window[0][1] && y <= window[1][1]
+    };
     // One control tick: land exactly on the next detector instant, then record.
     let tick = |sim: &mut Simulator, samples: &mut Vec<ScanSample>| -> Result<(), SimError> {
         let t = sim.time_s();
-        let next = ((t * 30.0).floor() + 1.0) / 30.0;
+        let next = ((t * 30.0 + 1e-6).floor() + 1.0) / 30.0;
         sim.step(next - t);
         let truth = sim.truth();
         for r in sim.drain_detector() {
@@ -108,7 +136,14 @@ pub fn scripted_shape_scan_with(scenario: &Scenario, seed: u64, cfg: &ShapeScanC
             }
             let (x, y, h) = truth.coils[usize::from(r.coil.min(2))];
             if inside(x, y) {
-                samples.push(ScanSample { x, y, h, value: f64::from(r.counts[2]), coil: r.coil, t_s: r.t_s });
+                samples.push(ScanSample {
+                    x,
+                    y,
+                    h,
+                    value: f64::from(r.counts[2]),
+                    coil: r.coil,
+                    t_s: r.t_s,
+                });
             }
         }
         if sim.time_s() > MAX_SCAN_S {
@@ -117,21 +152,26 @@ pub fn scripted_shape_scan_with(scenario: &Scenario, seed: u64, cfg: &ShapeScanC
         Ok(())
     };
     let accel = 0.8 * geometry.sweep_max_accel_rad_s2;
-    let sweep_to = |sim: &mut Simulator, samples: &mut Vec<ScanSample>, goal: f64| -> Result<(), SimError> {
-        loop {
-            let err = goal - sim.joints().sweep_rad;
-            if err.abs() < 0.008 {
-                sim.set_sweep_velocity(0.0);
-                for _ in 0..3 {
-                    tick(sim, samples)?;
+    let sweep_to =
+        |sim: &mut Simulator, samples: &mut Vec<ScanSample>, goal: f64| -> Result<(), SimError> {
+            loop {
+                let err = goal - sim.joints().sweep_rad;
+                if err.abs() < 0.008 {
+                    sim.set_sweep_velocity(0.0);
+                    for _ in 0..3 {
+                        tick(sim, samples)?;
+                    }
+                    return Ok(());
                 }
-                return Ok(());
+                let v = err.signum()
+                    * cfg
+                        .sweep_speed_rad_s
+                        .min((2.0 * accel * err.abs()).sqrt())
+                        .max(0.02);
+                sim.set_sweep_velocity(v);
+                tick(sim, samples)?;
             }
-            let v = err.signum() * cfg.sweep_speed_rad_s.min((2.0 * accel * err.abs()).sqrt()).max(0.02);
-            sim.set_sweep_velocity(v);
-            tick(sim, samples)?;
-        }
-    };
+        };
     let mut side = -1.0;
     sweep_to(&mut sim, &mut samples, side * half_arc)?;
     for k in 0..stops {
@@ -169,19 +209,37 @@ mod tests {
 
     #[test]
     fn shape_scan_works_for_every_seed_scenario() -> Result<(), SimError> {
-        for name in builtin_scenario_names().into_iter().filter(|n| n.starts_with("seed-")) {
+        for name in builtin_scenario_names()
+            .into_iter()
+            .filter(|n| n.starts_with("seed-"))
+        {
             let s = load_scenario(name)?;
             let scan = scripted_shape_scan(&s, 7)?;
-            assert!(scan.samples.len() > 3000, "{name}: only {} samples", scan.samples.len());
+            assert!(
+                scan.samples.len() > 3000,
+                "{name}: only {} samples",
+                scan.samples.len()
+            );
             for coil in 0..3u8 {
-                assert!(scan.samples.iter().any(|p| p.coil == coil), "{name}: coil {coil} missing");
+                assert!(
+                    scan.samples.iter().any(|p| p.coil == coil),
+                    "{name}: coil {coil} missing"
+                );
             }
             let hs: Vec<f64> = scan.samples.iter().map(|p| p.h).collect();
             let mean_h = hs.iter().sum::<f64>() / hs.len() as f64;
-            assert!((mean_h - 0.10).abs() < 0.01, "{name}: mean coil height {mean_h}");
+            assert!(
+                (mean_h - 0.10).abs() < 0.01,
+                "{name}: mean coil height {mean_h}"
+            );
             // The middle coil passes over the target: its channel 3 rises well above its baseline.
             let base = f64::from(crate::detector::BASELINES[1][2]);
-            let peak = scan.samples.iter().filter(|p| p.coil == 1).map(|p| p.value - base).fold(f64::MIN, f64::max);
+            let peak = scan
+                .samples
+                .iter()
+                .filter(|p| p.coil == 1)
+                .map(|p| p.value - base)
+                .fold(f64::MIN, f64::max);
             assert!(peak > 1000.0, "{name}: middle-coil peak {peak}");
             // The samples cover the window on a fine grid (2 cm steps).
             let mut cells = std::collections::HashSet::new();

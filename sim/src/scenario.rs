@@ -207,12 +207,24 @@ pub struct TargetSpec {
 #[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Shape {
     /// Flat strips laid along polylines (centre lines), e.g. the paper's I, L, C, E.
-    Strips { width_m: f64, thickness_m: f64, polylines: Vec<Vec<[f64; 2]>> },
+    Strips {
+        width_m: f64,
+        thickness_m: f64,
+        polylines: Vec<Vec<[f64; 2]>>,
+    },
     /// A thin round wire along a polyline, closed back to its start if `closed`
     /// (geometrically only: the ends are not joined electrically).
-    Wire { diameter_m: f64, closed: bool, points: Vec<[f64; 2]> },
+    Wire {
+        diameter_m: f64,
+        closed: bool,
+        points: Vec<[f64; 2]>,
+    },
     /// A flat rectangular plate.
-    Plate { length_m: f64, width_m: f64, thickness_m: f64 },
+    Plate {
+        length_m: f64,
+        width_m: f64,
+        thickness_m: f64,
+    },
     /// A flat disc.
     Disc { diameter_m: f64, thickness_m: f64 },
     /// A sphere, solid when `shell_m` is 0.
@@ -247,22 +259,35 @@ pub struct ClusterPart {
 impl Scenario {
     /// Parses a scenario from TOML text; `origin` names the text in errors.
     pub fn from_toml(text: &str, origin: &Path) -> Result<Self, SimError> {
-        let scenario: Scenario = toml::from_str(text)
-            .map_err(|e| SimError::Parse { path: origin.to_path_buf(), source: Box::new(e) })?;
+        let scenario: Scenario = toml::from_str(text).map_err(|e| SimError::Parse {
+            path: origin.to_path_buf(),
+            source: Box::new(e),
+        })?;
         scenario.validate()?;
         Ok(scenario)
     }
 
     /// Writes the scenario as TOML.
     pub fn to_toml(&self) -> Result<String, SimError> {
-        toml::to_string(self).map_err(|e| SimError::Serialize { name: self.name.clone(), source: e })
+        toml::to_string(self).map_err(|e| SimError::Serialize {
+            name: self.name.clone(),
+            source: e,
+        })
     }
 
     /// Checks the values the simulator relies on.
     pub fn validate(&self) -> Result<(), SimError> {
-        let bad = |reason: String| Err(SimError::Invalid { scenario: self.name.clone(), reason });
+        let bad = |reason: String| {
+            Err(SimError::Invalid {
+                scenario: self.name.clone(),
+                reason,
+            })
+        };
         if self.field.len() < 3 {
-            return bad(format!("field polygon needs at least 3 corners, has {}", self.field.len()));
+            return bad(format!(
+                "field polygon needs at least 3 corners, has {}",
+                self.field.len()
+            ));
         }
         if self.field.iter().flatten().any(|v| !v.is_finite()) {
             return bad("field polygon has a non-finite coordinate".into());
@@ -277,9 +302,14 @@ impl Scenario {
         let (w, h) = field_extent(&self.field);
         let cells = ((w + 2.0 * t.margin_m) / t.cell_m) * ((h + 2.0 * t.margin_m) / t.cell_m);
         if cells > 2.0e7 {
-            return bad(format!("terrain height map would have {cells:.0} cells (max 2e7)"));
+            return bad(format!(
+                "terrain height map would have {cells:.0} cells (max 2e7)"
+            ));
         }
-        for (name, v) in [("vegetation_cover", t.vegetation_cover), ("vegetation_density", t.vegetation_density)] {
+        for (name, v) in [
+            ("vegetation_cover", t.vegetation_cover),
+            ("vegetation_density", t.vegetation_density),
+        ] {
             if !(0.0..=1.0).contains(&v) {
                 return bad(format!("terrain.{name} {v} outside 0..1"));
             }
@@ -290,10 +320,16 @@ impl Scenario {
             }
         }
         if !(self.sensors.gnss_rate_hz > 0.0 && self.sensors.gnss_rate_hz <= 100.0) {
-            return bad(format!("sensors.gnss_rate_hz {} outside (0, 100]", self.sensors.gnss_rate_hz));
+            return bad(format!(
+                "sensors.gnss_rate_hz {} outside (0, 100]",
+                self.sensors.gnss_rate_hz
+            ));
         }
         if !(0.0..1.0).contains(&self.sensors.laser_dropout) {
-            return bad(format!("sensors.laser_dropout {} outside 0..1", self.sensors.laser_dropout));
+            return bad(format!(
+                "sensors.laser_dropout {} outside 0..1",
+                self.sensors.laser_dropout
+            ));
         }
         for target in &self.targets {
             if let Err(reason) = target.check() {
@@ -307,41 +343,67 @@ impl Scenario {
 impl TargetSpec {
     fn check(&self) -> Result<(), String> {
         let positive = |name: &str, v: f64| {
-            if v > 0.0 && v.is_finite() { Ok(()) } else { Err(format!("{name} must be positive, is {v}")) }
+            if v > 0.0 && v.is_finite() {
+                Ok(())
+            } else {
+                Err(format!("{name} must be positive, is {v}"))
+            }
         };
         if !(self.depth_m >= 0.0 && self.depth_m < 5.0) {
             return Err(format!("depth_m {} outside 0..5", self.depth_m));
         }
         match &self.shape {
-            Shape::Strips { width_m, thickness_m, polylines } => {
+            Shape::Strips {
+                width_m,
+                thickness_m,
+                polylines,
+            } => {
                 positive("width_m", *width_m)?;
                 positive("thickness_m", *thickness_m)?;
                 if polylines.is_empty() || polylines.iter().any(|p| p.len() < 2) {
                     return Err("strips need polylines of at least 2 points".into());
                 }
             }
-            Shape::Wire { diameter_m, points, closed } => {
+            Shape::Wire {
+                diameter_m,
+                points,
+                closed,
+            } => {
                 positive("diameter_m", *diameter_m)?;
                 if points.len() < if *closed { 3 } else { 2 } {
                     return Err("wire needs at least 2 points (3 when closed)".into());
                 }
             }
-            Shape::Plate { length_m, width_m, thickness_m } => {
+            Shape::Plate {
+                length_m,
+                width_m,
+                thickness_m,
+            } => {
                 positive("length_m", *length_m)?;
                 positive("width_m", *width_m)?;
                 positive("thickness_m", *thickness_m)?;
             }
-            Shape::Disc { diameter_m, thickness_m } => {
+            Shape::Disc {
+                diameter_m,
+                thickness_m,
+            } => {
                 positive("diameter_m", *diameter_m)?;
                 positive("thickness_m", *thickness_m)?;
             }
-            Shape::Sphere { diameter_m, shell_m } => {
+            Shape::Sphere {
+                diameter_m,
+                shell_m,
+            } => {
                 positive("diameter_m", *diameter_m)?;
                 if *shell_m < 0.0 {
                     return Err("shell_m must not be negative".into());
                 }
             }
-            Shape::Cylinder { diameter_m, length_m, wall_m } => {
+            Shape::Cylinder {
+                diameter_m,
+                length_m,
+                wall_m,
+            } => {
                 positive("diameter_m", *diameter_m)?;
                 positive("length_m", *length_m)?;
                 if *wall_m < 0.0 {
@@ -397,7 +459,10 @@ pub fn load_scenario(name_or_path: &str) -> Result<Scenario, SimError> {
             known: builtin::NAMES.join(", "),
         });
     }
-    let text = std::fs::read_to_string(path).map_err(|e| SimError::Io { path: path.to_path_buf(), source: e })?;
+    let text = std::fs::read_to_string(path).map_err(|e| SimError::Io {
+        path: path.to_path_buf(),
+        source: e,
+    })?;
     Scenario::from_toml(&text, path)
 }
 
@@ -412,7 +477,12 @@ mod tests {
             let path = dir.join(format!("{name}.toml"));
             let from_file = load_scenario(&path.to_string_lossy())?;
             let builtin = load_scenario(name)?;
-            assert_eq!(from_file, builtin, "{} differs from the built-in; rerun the write_scenarios example", path.display());
+            assert_eq!(
+                from_file,
+                builtin,
+                "{} differs from the built-in; rerun the write_scenarios example",
+                path.display()
+            );
         }
         Ok(())
     }
@@ -427,16 +497,24 @@ mod tests {
         Ok(())
     }
 
+    type ErrorCheck = fn(&SimError) -> bool;
+
     #[test]
     fn bad_input_gives_typed_errors() {
-        let cases: [(&str, fn(&SimError) -> bool); 3] = [
-            ("no-such-scenario", |e| matches!(e, SimError::UnknownScenario { .. })),
+        let cases: [(&str, ErrorCheck); 3] = [
+            ("no-such-scenario", |e| {
+                matches!(e, SimError::UnknownScenario { .. })
+            }),
             ("Cargo.toml", |e| matches!(e, SimError::Parse { .. })),
             ("src", |e| matches!(e, SimError::Io { .. })),
         ];
         for (input, check) in cases {
             let path = Path::new(env!("CARGO_MANIFEST_DIR")).join(input);
-            let arg = if input.starts_with("no-") { input.to_string() } else { path.to_string_lossy().into_owned() };
+            let arg = if input.starts_with("no-") {
+                input.to_string()
+            } else {
+                path.to_string_lossy().into_owned()
+            };
             match load_scenario(&arg) {
                 Err(e) => assert!(check(&e), "{input}: wrong error {e:?}"),
                 Ok(_) => panic!("{input}: must fail"),
@@ -456,9 +534,18 @@ mod tests {
         for kind in [TargetKind::Mine, TargetKind::Uxo, TargetKind::Clutter] {
             assert!(s.targets.iter().any(|t| t.kind == kind), "{kind:?} missing");
         }
-        assert!(s.targets.iter().any(|t| t.depth_m > 0.0) && s.targets.iter().any(|t| t.depth_m == 0.0));
+        assert!(
+            s.targets.iter().any(|t| t.depth_m > 0.0) && s.targets.iter().any(|t| t.depth_m == 0.0)
+        );
         for (i, a) in s.targets.iter().enumerate() {
-            assert!(a.x_m - lo[0] >= 1.0 && hi[0] - a.x_m >= 1.0 && a.y_m - lo[1] >= 1.0 && hi[1] - a.y_m >= 1.0, "{} near edge", a.id);
+            assert!(
+                a.x_m - lo[0] >= 1.0
+                    && hi[0] - a.x_m >= 1.0
+                    && a.y_m - lo[1] >= 1.0
+                    && hi[1] - a.y_m >= 1.0,
+                "{} near edge",
+                a.id
+            );
             for b in &s.targets[i + 1..] {
                 let d = (a.x_m - b.x_m).hypot(a.y_m - b.y_m);
                 assert!(d >= 1.5, "{} and {} only {d} m apart", a.id, b.id);

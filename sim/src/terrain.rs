@@ -12,10 +12,49 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::scenario::{TerrainSpec, bbox};
 
-/// Cells per side of a ray-casting tile.
+/// Cells per side of a coarse ray-casting tile and of a fine sub-tile.
 const TILE: usize = 16;
+const SUB: usize = 4;
 
-/// A regular height grid with per-tile maxima for fast ray casting.
+/// Block maxima of a height grid at one block size.
+#[derive(Debug, Clone)]
+struct Blocks {
+    size: usize,
+    nbx: usize,
+    nby: usize,
+    max: Vec<f32>,
+}
+
+impl Blocks {
+    fn new(h: &[f32], nx: usize, ny: usize, size: usize) -> Self {
+        let nbx = (nx - 1).div_ceil(size).max(1);
+        let nby = (ny - 1).div_ceil(size).max(1);
+        let mut max = vec![f32::NEG_INFINITY; nbx * nby];
+        for by in 0..nby {
+            for bx in 0..nbx {
+                let mut m = f32::NEG_INFINITY;
+                for j in by * size..=((by + 1) * size).min(ny - 1) {
+                    for i in bx * size..=((bx + 1) * size).min(nx - 1) {
+                        m = m.max(h[j * nx + i]);
+                    }
+                }
+                max[by * nbx + bx] = m;
+            }
+        }
+        Self {
+            size,
+            nbx,
+            nby,
+            max,
+        }
+    }
+
+    fn get(&self, bx: usize, by: usize) -> f64 {
+        f64::from(self.max[by * self.nbx + bx])
+    }
+}
+
+/// A regular height grid with block maxima for fast ray casting.
 #[derive(Debug, Clone)]
 pub struct HeightGrid {
     x0: f64,
@@ -24,39 +63,43 @@ pub struct HeightGrid {
     nx: usize,
     ny: usize,
     h: Vec<f32>,
-    tnx: usize,
-    tny: usize,
-    tile_max: Vec<f32>,
+    tiles: Blocks,
+    subs: Blocks,
+    max_height: f64,
+    inv_cell: f64,
+    fx_max: f64,
+    fy_max: f64,
 }
 
 impl HeightGrid {
     fn new(x0: f64, y0: f64, cell: f64, nx: usize, ny: usize, h: Vec<f32>) -> Self {
-        let tnx = (nx - 1).div_ceil(TILE).max(1);
-        let tny = (ny - 1).div_ceil(TILE).max(1);
-        let mut tile_max = vec![f32::NEG_INFINITY; tnx * tny];
-        for j in 0..ny {
-            for i in 0..nx {
-                let v = h[j * nx + i];
-                // A node belongs to the tiles on both sides of a tile boundary.
-                let tis = [i / TILE, i.saturating_sub(1) / TILE];
-                let tjs = [j / TILE, j.saturating_sub(1) / TILE];
-                for &tj in &tjs {
-                    for &ti in &tis {
-                        if ti < tnx && tj < tny {
-                            let m = &mut tile_max[tj * tnx + ti];
-                            *m = m.max(v);
-                        }
-                    }
-                }
-            }
+        let tiles = Blocks::new(&h, nx, ny, TILE);
+        let subs = Blocks::new(&h, nx, ny, SUB);
+        let max_height = tiles
+            .max
+            .iter()
+            .fold(f64::NEG_INFINITY, |m, &v| m.max(f64::from(v)));
+        Self {
+            x0,
+            y0,
+            cell,
+            nx,
+            ny,
+            h,
+            tiles,
+            subs,
+            max_height,
+            inv_cell: 1.0 / cell,
+            fx_max: (nx - 1) as f64,
+            fy_max: (ny - 1) as f64,
         }
-        Self { x0, y0, cell, nx, ny, h, tnx, tny, tile_max }
     }
 
     /// Bilinear height at (x, y); outside the grid the edge value continues.
+    #[inline]
     pub fn height(&self, x: f64, y: f64) -> f64 {
-        let fx = ((x - self.x0) / self.cell).clamp(0.0, (self.nx - 1) as f64);
-        let fy = ((y - self.y0) / self.cell).clamp(0.0, (self.ny - 1) as f64);
+        let fx = ((x - self.x0) * self.inv_cell).clamp(0.0, self.fx_max);
+        let fy = ((y - self.y0) * self.inv_cell).clamp(0.0, self.fy_max);
         let i = (fx as usize).min(self.nx - 2);
         let j = (fy as usize).min(self.ny - 2);
         let tx = fx - i as f64;
@@ -71,7 +114,72 @@ impl HeightGrid {
 
     /// Highest grid value.
     pub fn max_height(&self) -> f64 {
-        self.tile_max.iter().fold(f64::NEG_INFINITY, |m, &v| m.max(f64::from(v)))
+        self.max_height
+    }
+
+    /// Visits the blocks of `blocks` that the ray crosses between `s_a` and
+    /// `s_b`, in order, until `visit` reports a hit.
+    fn walk(
+        &self,
+        blocks: &Blocks,
+        o: [f64; 3],
+        d: [f64; 3],
+        s_a: f64,
+        s_b: f64,
+        mut visit: impl FnMut(usize, usize, f64, f64) -> Option<f64>,
+    ) -> Option<f64> {
+        let size = self.cell * blocks.size as f64;
+        let gx = (o[0] + d[0] * s_a - self.x0) / size;
+        let gy = (o[1] + d[1] * s_a - self.y0) / size;
+        let mut bx = (gx.floor() as i64).clamp(0, blocks.nbx as i64 - 1);
+        let mut by = (gy.floor() as i64).clamp(0, blocks.nby as i64 - 1);
+        let boundary = |g: f64, b: i64, dir: f64| -> f64 {
+            if dir.abs() < 1e-12 {
+                f64::INFINITY
+            } else {
+                let edge = if dir > 0.0 { (b + 1) as f64 } else { b as f64 };
+                s_a + (edge - g) * size / dir
+            }
+        };
+        let mut next_x = boundary(gx, bx, d[0]);
+        let mut next_y = boundary(gy, by, d[1]);
+        let ds_x = if d[0].abs() < 1e-12 {
+            f64::INFINITY
+        } else {
+            size / d[0].abs()
+        };
+        let ds_y = if d[1].abs() < 1e-12 {
+            f64::INFINITY
+        } else {
+            size / d[1].abs()
+        };
+        let (step_x, step_y) = (
+            if d[0] > 0.0 { 1 } else { -1 },
+            if d[1] > 0.0 { 1 } else { -1 },
+        );
+        let mut s = s_a;
+        loop {
+            let s1 = next_x.min(next_y).min(s_b);
+            if s1 > s {
+                if let Some(hit) = visit(bx as usize, by as usize, s, s1) {
+                    return Some(hit);
+                }
+            }
+            if s1 >= s_b {
+                return None;
+            }
+            s = s1;
+            if next_x < next_y {
+                bx += step_x;
+                next_x += ds_x;
+            } else {
+                by += step_y;
+                next_y += ds_y;
+            }
+            if bx < 0 || by < 0 || bx >= blocks.nbx as i64 || by >= blocks.nby as i64 {
+                return None;
+            }
+        }
     }
 
     /// Distance along the unit ray `o + s d` to the first point at or below the
@@ -79,7 +187,7 @@ impl HeightGrid {
     /// or the range first.
     pub fn cast(&self, o: [f64; 3], d: [f64; 3], max_s: f64) -> Option<f64> {
         let f = |s: f64| o[2] + d[2] * s - self.height(o[0] + d[0] * s, o[1] + d[1] * s);
-        let dh = d[0].hypot(d[1]);
+        let dh = (d[0] * d[0] + d[1] * d[1]).sqrt();
         if dh < 1e-9 {
             if d[2] >= 0.0 {
                 return None;
@@ -87,71 +195,61 @@ impl HeightGrid {
             let s = (o[2] - self.height(o[0], o[1])) / -d[2];
             return (s >= 0.0 && s <= max_s).then_some(s);
         }
-        let tsize = self.cell * TILE as f64;
-        let gx = (o[0] - self.x0) / tsize;
-        let gy = (o[1] - self.y0) / tsize;
-        if gx < 0.0 || gy < 0.0 || gx >= self.tnx as f64 || gy >= self.tny as f64 {
+        let (gx, gy) = ((o[0] - self.x0) / self.cell, (o[1] - self.y0) / self.cell);
+        if gx < 0.0 || gy < 0.0 || gx > (self.nx - 1) as f64 || gy > (self.ny - 1) as f64 {
             return None;
         }
-        let mut tx = gx as i64;
-        let mut ty = gy as i64;
-        let step_x: i64 = if d[0] > 0.0 { 1 } else { -1 };
-        let step_y: i64 = if d[1] > 0.0 { 1 } else { -1 };
-        let next_boundary = |g: f64, t: i64, dir: f64| -> f64 {
-            if dir.abs() < 1e-12 {
-                f64::INFINITY
-            } else {
-                let edge = if dir > 0.0 { (t + 1) as f64 } else { t as f64 };
-                (edge - g) * tsize / dir
-            }
-        };
-        let mut s_next_x = next_boundary(gx, tx, d[0]);
-        let mut s_next_y = next_boundary(gy, ty, d[1]);
-        let ds_x = if d[0].abs() < 1e-12 { f64::INFINITY } else { tsize / d[0].abs() };
-        let ds_y = if d[1].abs() < 1e-12 { f64::INFINITY } else { tsize / d[1].abs() };
-        let fine = 0.75 * self.cell / dh;
-        let mut s_a = 0.0;
         if f(0.0) <= 0.0 {
             return Some(0.0);
         }
-        loop {
-            let s_b = s_next_x.min(s_next_y).min(max_s);
-            let tmax = f64::from(self.tile_max[ty as usize * self.tnx + tx as usize]);
-            let zmin = (o[2] + d[2] * s_a).min(o[2] + d[2] * s_b);
-            if zmin <= tmax {
-                let mut s = s_a;
-                while s < s_b {
-                    let s2 = (s + fine).min(s_b);
-                    if f(s2) <= 0.0 {
-                        let (mut lo, mut hi) = (s, s2);
-                        for _ in 0..10 {
-                            let mid = 0.5 * (lo + hi);
-                            if f(mid) <= 0.0 {
-                                hi = mid;
+        // Nothing to hit above the highest point.
+        let s_start = if o[2] > self.max_height {
+            if d[2] >= 0.0 {
+                return None;
+            }
+            (o[2] - self.max_height) / -d[2]
+        } else {
+            0.0
+        };
+        if s_start >= max_s {
+            return None;
+        }
+        let zmin = |s0: f64, s1: f64| (o[2] + d[2] * s0).min(o[2] + d[2] * s1);
+        // Two cells per step; bisection then pins the crossing.
+        let fine = 2.0 * self.cell / dh;
+        self.walk(&self.tiles, o, d, s_start, max_s, |tx, ty, s0, s1| {
+            if zmin(s0, s1) > self.tiles.get(tx, ty) {
+                return None;
+            }
+            self.walk(&self.subs, o, d, s0, s1, |sx, sy, u0, u1| {
+                if zmin(u0, u1) > self.subs.get(sx, sy) {
+                    return None;
+                }
+                let mut s = u0;
+                let mut fs = f(s);
+                while s < u1 {
+                    let s2 = (s + fine).min(u1);
+                    let f2 = f(s2);
+                    if f2 <= 0.0 {
+                        // Two regula-falsi steps: the surface is smooth within a step.
+                        let (mut lo, mut hi, mut flo, mut fhi) = (s, s2, fs, f2);
+                        let mut mid = hi;
+                        for _ in 0..2 {
+                            mid = lo + (hi - lo) * flo / (flo - fhi).max(1e-12);
+                            let fm = f(mid);
+                            if fm <= 0.0 {
+                                (hi, fhi) = (mid, fm);
                             } else {
-                                lo = mid;
+                                (lo, flo) = (mid, fm);
                             }
                         }
-                        return Some(hi);
+                        return Some(mid.clamp(lo, hi));
                     }
-                    s = s2;
+                    (s, fs) = (s2, f2);
                 }
-            }
-            if s_b >= max_s {
-                return None;
-            }
-            s_a = s_b;
-            if s_next_x < s_next_y {
-                tx += step_x;
-                s_next_x += ds_x;
-            } else {
-                ty += step_y;
-                s_next_y += ds_y;
-            }
-            if tx < 0 || ty < 0 || tx >= self.tnx as i64 || ty >= self.tny as i64 {
-                return None;
-            }
-        }
+                None
+            })
+        })
     }
 }
 
@@ -183,7 +281,9 @@ fn value_noise(seed: u64, x: f64, y: f64, wavelength: f64) -> f64 {
     let (ix, iy) = (fx.floor(), fy.floor());
     let (tx, ty) = (fx - ix, fy - iy);
     let lattice = |i: i64, j: i64| {
-        let h = mix(seed ^ mix((i as u64).wrapping_mul(0x1000_0000_01B3) ^ (j as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)));
+        let h = mix(seed
+            ^ mix((i as u64).wrapping_mul(0x1000_0000_01B3)
+                ^ (j as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)));
         (h >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
     };
     let s = |t: f64| t * t * (3.0 - 2.0 * t);
@@ -219,12 +319,18 @@ impl Terrain {
                 }
                 if spec.roughness_m > 0.0 {
                     z += spec.roughness_m
-                        * (0.7 * value_noise(seed_rough, x, y, 0.15) + 0.3 * value_noise(seed_rough ^ 1, x, y, 0.05));
+                        * (0.7 * value_noise(seed_rough, x, y, 0.15)
+                            + 0.3 * value_noise(seed_rough ^ 1, x, y, 0.05));
                 }
                 soil[j * nx + i] = z;
             }
         }
-        let stamp = |grid: &mut Vec<f64>, cx: f64, cy: f64, r: f64, profile: &dyn Fn(f64) -> f64, add: bool| {
+        let stamp = |grid: &mut Vec<f64>,
+                     cx: f64,
+                     cy: f64,
+                     r: f64,
+                     profile: &dyn Fn(f64) -> f64,
+                     add: bool| {
             let i0 = (((cx - r - x0) / cell).floor().max(0.0)) as usize;
             let i1 = ((((cx + r - x0) / cell).ceil()) as usize).min(nx - 1);
             let j0 = (((cy - r - y0) / cell).floor().max(0.0)) as usize;
@@ -245,15 +351,28 @@ impl Terrain {
                 }
             }
         };
-        let place = |rng: &mut ChaCha8Rng| (rng.gen_range(x0..x0 + (nx - 1) as f64 * cell), rng.gen_range(y0..y0 + (ny - 1) as f64 * cell));
-        for (count, amp, range) in
-            [(spec.bumps, spec.bump_height_m, spec.bump_radius_m), (spec.holes, -spec.hole_depth_m, spec.hole_radius_m)]
-        {
+        let place = |rng: &mut ChaCha8Rng| {
+            (
+                rng.gen_range(x0..x0 + (nx - 1) as f64 * cell),
+                rng.gen_range(y0..y0 + (ny - 1) as f64 * cell),
+            )
+        };
+        for (count, amp, range) in [
+            (spec.bumps, spec.bump_height_m, spec.bump_radius_m),
+            (spec.holes, -spec.hole_depth_m, spec.hole_radius_m),
+        ] {
             for _ in 0..count {
                 let (cx, cy) = place(&mut rng);
                 let r = rng.gen_range(range[0]..=range[1]);
                 let a = amp * rng.gen_range(0.5..=1.0);
-                stamp(&mut soil, cx, cy, r, &|d| a * 0.5 * (1.0 + (std::f64::consts::PI * d).cos()), true);
+                stamp(
+                    &mut soil,
+                    cx,
+                    cy,
+                    r,
+                    &|d| a * 0.5 * (1.0 + (std::f64::consts::PI * d).cos()),
+                    true,
+                );
             }
         }
         let mut hard = soil.clone();
@@ -263,10 +382,18 @@ impl Terrain {
             let r = size / 2.0;
             let top = 0.6 * size;
             // Stones rest on the soil at their centre.
-            let k = (((cy - y0) / cell).round() as usize).min(ny - 1) * nx + (((cx - x0) / cell).round() as usize).min(nx - 1);
+            let k = (((cy - y0) / cell).round() as usize).min(ny - 1) * nx
+                + (((cx - x0) / cell).round() as usize).min(nx - 1);
             let base = soil[k];
             let r_eff = r.max(cell * 0.75);
-            stamp(&mut hard, cx, cy, r_eff, &|d| base + top * (1.0 - d * d).max(0.0).sqrt(), false);
+            stamp(
+                &mut hard,
+                cx,
+                cy,
+                r_eff,
+                &|d| base + top * (1.0 - d * d).max(0.0).sqrt(),
+                false,
+            );
         }
         let mut laser = hard.clone();
         if spec.vegetation_cover > 0.0 && spec.vegetation_height_m > 0.0 {
@@ -283,13 +410,28 @@ impl Terrain {
             for k in 0..nx * ny {
                 if spec.vegetation_cover >= 1.0 || noise[k] > threshold {
                     let (x, y) = pos(k % nx, k / nx);
-                    let hv = spec.vegetation_height_m * (0.6 + 0.4 * value_noise(seed_veg_h, x, y, 0.1));
+                    let hv =
+                        spec.vegetation_height_m * (0.6 + 0.4 * value_noise(seed_veg_h, x, y, 0.1));
                     laser[k] = laser[k].max(soil[k] + hv);
                 }
             }
         }
-        let to_grid = |v: Vec<f64>| HeightGrid::new(x0, y0, cell, nx, ny, v.into_iter().map(|z| z as f32).collect());
-        Self { soil: to_grid(soil), hard: to_grid(hard), laser: to_grid(laser), vegetation_density: spec.vegetation_density }
+        let to_grid = |v: Vec<f64>| {
+            HeightGrid::new(
+                x0,
+                y0,
+                cell,
+                nx,
+                ny,
+                v.into_iter().map(|z| z as f32).collect(),
+            )
+        };
+        Self {
+            soil: to_grid(soil),
+            hard: to_grid(hard),
+            laser: to_grid(laser),
+            vegetation_density: spec.vegetation_density,
+        }
     }
 
     /// Hard-surface height (soil plus stones) at (x, y).
@@ -299,7 +441,13 @@ impl Terrain {
 
     /// Casts a laser beam: returns the range to the laser surface, passing
     /// through vegetation with probability `1 - vegetation_density`.
-    pub fn cast_laser(&self, o: [f64; 3], d: [f64; 3], max_s: f64, rng: &mut ChaCha8Rng) -> Option<f64> {
+    pub fn cast_laser(
+        &self,
+        o: [f64; 3],
+        d: [f64; 3],
+        max_s: f64,
+        rng: &mut ChaCha8Rng,
+    ) -> Option<f64> {
         let s = self.laser.cast(o, d, max_s)?;
         let p = [o[0] + d[0] * s, o[1] + d[1] * s];
         let in_vegetation = self.laser.height(p[0], p[1]) > self.hard.height(p[0], p[1]) + 0.005;
@@ -316,14 +464,21 @@ mod tests {
     use super::*;
 
     fn flat_spec() -> TerrainSpec {
-        TerrainSpec { margin_m: 1.0, ..TerrainSpec::default() }
+        TerrainSpec {
+            margin_m: 1.0,
+            ..TerrainSpec::default()
+        }
     }
 
     const FIELD: [[f64; 2]; 4] = [[-2.0, -2.0], [2.0, -2.0], [2.0, 2.0], [-2.0, 2.0]];
 
     #[test]
     fn ray_hits_flat_and_sloped_ground_where_geometry_says() {
-        let slope = TerrainSpec { slope: [0.1, 0.0], base_height_m: 0.2, ..flat_spec() };
+        let slope = TerrainSpec {
+            slope: [0.1, 0.0],
+            base_height_m: 0.2,
+            ..flat_spec()
+        };
         let cases: [(TerrainSpec, [f64; 3], [f64; 3]); 3] = [
             (flat_spec(), [0.0, 0.0, 1.0], [0.0, 0.0, -1.0]),
             (flat_spec(), [0.0, 0.0, 0.7], [0.6, 0.0, -0.8]),
@@ -333,7 +488,8 @@ mod tests {
             let t = Terrain::generate(&spec, &FIELD);
             let s = t.hard.cast(o, d, 10.0).expect("ray must hit the ground");
             // Analytic: o_z + d_z s = base + slope_x (o_x + d_x s).
-            let expected = (o[2] - spec.base_height_m - spec.slope[0] * o[0]) / (spec.slope[0] * d[0] - d[2]);
+            let expected =
+                (o[2] - spec.base_height_m - spec.slope[0] * o[0]) / (spec.slope[0] * d[0] - d[2]);
             assert!((s - expected).abs() < 1e-4, "range {s} vs {expected}");
         }
     }
@@ -343,6 +499,35 @@ mod tests {
         let t = Terrain::generate(&flat_spec(), &FIELD);
         assert_eq!(t.hard.cast([0.0, 0.0, 0.5], [0.6, 0.0, 0.8], 10.0), None);
         assert_eq!(t.hard.cast([0.0, 0.0, 0.5], [1.0, 0.0, 0.0], 10.0), None);
+    }
+
+    #[test]
+    fn laser_sees_vegetation_by_its_density_the_hard_layer_does_not() {
+        let spec = TerrainSpec {
+            vegetation_cover: 1.0,
+            vegetation_height_m: 0.2,
+            ..flat_spec()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        // (density, expected range of a vertical beam from 1 m)
+        for (density, lo, hi) in [(1.0, 0.8, 0.93), (0.0, 0.999, 1.001)] {
+            let t = Terrain {
+                vegetation_density: density,
+                ..Terrain::generate(&spec, &FIELD)
+            };
+            let r = t
+                .cast_laser([0.3, 0.2, 1.0], [0.0, 0.6, -0.8], 10.0, &mut rng)
+                .expect("hit");
+            let z = 1.0 - 0.8 * r;
+            assert!(
+                (1.0 - z) >= lo - 1e-9 && (1.0 - z) <= hi,
+                "density {density}: hit height {z}"
+            );
+            assert!(
+                t.ground_height(0.3, 0.2).abs() < 1e-9,
+                "vegetation is not hard ground"
+            );
+        }
     }
 
     #[test]
@@ -363,11 +548,26 @@ mod tests {
         let b = Terrain::generate(&spec, &FIELD);
         assert_eq!(a.hard.h, b.hard.h);
         let spread = a.soil.h.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-        assert!(spread > 0.02, "terrain should not be flat, max |z| {spread}");
-        let veg = a.laser.h.iter().zip(&a.hard.h).filter(|(l, h)| **l > **h + 0.01).count();
+        assert!(
+            spread > 0.02,
+            "terrain should not be flat, max |z| {spread}"
+        );
+        let veg = a
+            .laser
+            .h
+            .iter()
+            .zip(&a.hard.h)
+            .filter(|(l, h)| **l > **h + 0.01)
+            .count();
         let share = veg as f64 / a.laser.h.len() as f64;
         assert!((0.15..0.45).contains(&share), "vegetation share {share}");
-        let stones = a.hard.h.iter().zip(&a.soil.h).filter(|(h, s)| **h > **s + 0.005).count();
+        let stones = a
+            .hard
+            .h
+            .iter()
+            .zip(&a.soil.h)
+            .filter(|(h, s)| **h > **s + 0.005)
+            .count();
         assert!(stones > 50, "stones must raise the hard surface");
     }
 }

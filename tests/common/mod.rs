@@ -9,7 +9,10 @@ use std::time::Duration;
 
 /// A loopback port that was free a moment ago.
 pub fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("a free loopback port")
+    TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free loopback port")
 }
 
 pub fn free_addr() -> SocketAddr {
@@ -18,8 +21,12 @@ pub fn free_addr() -> SocketAddr {
 
 /// A fresh folder under the system temp dir.
 pub fn temp_dir(tag: &str) -> PathBuf {
-    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
-    let dir = std::env::temp_dir().join(format!("demine-test-{tag}-{}-{nanos}", std::process::id()));
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    let dir =
+        std::env::temp_dir().join(format!("demine-test-{tag}-{}-{nanos}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     dir
 }
@@ -35,7 +42,10 @@ where
         if let Some(v) = f().await {
             return v;
         }
-        assert!(tokio::time::Instant::now() < deadline, "timed out after {timeout:?} waiting for {what}");
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "timed out after {timeout:?} waiting for {what}"
+        );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
 }
@@ -61,12 +71,20 @@ pub async fn http_get(addr: SocketAddr, path: &str) -> (u16, String) {
 /// A tiny HTTP/1.1 client for loopback tests: method, path, optional JSON body
 /// and cookie. Returns (status, body); the Set-Cookie value is appended to the
 /// body after a NUL when present.
-pub async fn http(addr: SocketAddr, method: &str, path: &str, body: Option<&str>, cookie: Option<&str>) -> (u16, String) {
+pub async fn http(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    body: Option<&str>,
+    cookie: Option<&str>,
+) -> (u16, String) {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     let fut = async {
         let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
         let body = body.unwrap_or("");
-        let cookie_line = cookie.map(|c| format!("Cookie: {c}\r\n")).unwrap_or_default();
+        let cookie_line = cookie
+            .map(|c| format!("Cookie: {c}\r\n"))
+            .unwrap_or_default();
         let req = format!(
             "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/json\r\n{cookie_line}Content-Length: {}\r\n\r\n{body}",
             body.len()
@@ -75,26 +93,45 @@ pub async fn http(addr: SocketAddr, method: &str, path: &str, body: Option<&str>
         let mut buf = Vec::new();
         s.read_to_end(&mut buf).await.expect("read");
         let text = String::from_utf8_lossy(&buf).to_string();
-        let status: u16 = text.split_whitespace().nth(1).and_then(|c| c.parse().ok()).unwrap_or(0);
+        let status: u16 = text
+            .split_whitespace()
+            .nth(1)
+            .and_then(|c| c.parse().ok())
+            .unwrap_or(0);
         let (head, rest) = text.split_once("\r\n\r\n").unwrap_or((&text, ""));
         let set_cookie = head
             .lines()
             .find(|l| l.to_ascii_lowercase().starts_with("set-cookie:"))
-            .map(|l| l.split_once(':').map(|x| x.1.trim().split(';').next().unwrap_or("").to_string()).unwrap_or_default());
-        let body = if head.to_ascii_lowercase().contains("transfer-encoding: chunked") { dechunk(rest) } else { rest.to_string() };
+            .map(|l| {
+                l.split_once(':')
+                    .map(|x| x.1.trim().split(';').next().unwrap_or("").to_string())
+                    .unwrap_or_default()
+            });
+        let body = if head
+            .to_ascii_lowercase()
+            .contains("transfer-encoding: chunked")
+        {
+            dechunk(rest)
+        } else {
+            rest.to_string()
+        };
         match set_cookie {
             Some(c) => (status, format!("{body}\0{c}")),
             None => (status, body),
         }
     };
-    tokio::time::timeout(Duration::from_secs(20), fut).await.expect("HTTP request in time")
+    tokio::time::timeout(Duration::from_secs(20), fut)
+        .await
+        .expect("HTTP request in time")
 }
 
 fn dechunk(s: &str) -> String {
     let mut out = String::new();
     let mut rest = s;
     while let Some((len, tail)) = rest.split_once("\r\n") {
-        let Ok(n) = usize::from_str_radix(len.trim(), 16) else { break };
+        let Ok(n) = usize::from_str_radix(len.trim(), 16) else {
+            break;
+        };
         if n == 0 || tail.len() < n {
             break;
         }

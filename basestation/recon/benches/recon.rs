@@ -1,7 +1,7 @@
 //! Speed of the whole pipeline on a 1 m x 1 m window at 1 cm: CSV rows in memory to features.
 
-use criterion::{criterion_group, criterion_main, Criterion};
-use demine_recon::{parse_samples_csv, ReconConfig, Reconstructor};
+use criterion::{Criterion, criterion_group, criterion_main};
+use demine_recon::{Method, ReconConfig, Reconstructor, parse_samples_csv};
 
 fn window_csv() -> String {
     let mut csv = String::from("x,y,h,value\n");
@@ -22,13 +22,21 @@ fn window_csv() -> String {
 
 fn pipeline(c: &mut Criterion) {
     let csv = window_csv();
-    let mut recon = Reconstructor::new(ReconConfig::default());
-    c.bench_function("csv_to_features_1m_1cm", |b| {
-        b.iter(|| {
-            let samples = parse_samples_csv(&csv).expect("bench CSV parses");
-            recon.reconstruct(&samples).expect("bench window reconstructs").features
-        })
-    });
+    let mut group = c.benchmark_group("csv_to_features_1m_1cm");
+    group.sample_size(10);
+    for method in [Method::PaperWiener, Method::Best] {
+        let mut recon = Reconstructor::new(ReconConfig::with_method(method));
+        group.bench_function(format!("{method:?}"), |b| {
+            b.iter(|| {
+                let samples = parse_samples_csv(&csv).expect("bench CSV parses");
+                recon
+                    .reconstruct(&samples)
+                    .expect("bench window reconstructs")
+                    .features
+            })
+        });
+    }
+    group.finish();
 }
 
 criterion_group!(benches, pipeline);

@@ -2,15 +2,19 @@
 //! simulator: IoU against the true footprint, orientation and length errors and class, for
 //! the best method, the paper's Wiener filter and scikit-image's Wiener tuned on the truth.
 //!
-//! Run: `cargo run --release -p demine-recon --example quality [-- --seed N] [--png DIR]`.
+//! Run: `cargo run --release -p demine-recon --example quality [-- --seed N] [--png DIR]`;
+//! `--misfit F`, `--lambda L`, `--threshold T` override the best method's settings,
+//! `--no-skimage` skips the Python comparison, `--only NAME` runs one scenario.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use demine_recon::deconv::{coil_kernel, kernel_margin};
-use demine_recon::metrics::{bbox, iou, orientation_error_deg, tolerant_iou, Raster};
+use demine_recon::metrics::{Raster, bbox, iou, orientation_error_deg, tolerant_iou};
 use demine_recon::shape::{outline_geojson, segment};
-use demine_recon::{render_png, Grid, Method, ReconConfig, Reconstruction, Reconstructor, Sample, ShapeClass};
+use demine_recon::{
+    Grid, Method, ReconConfig, Reconstruction, Reconstructor, Sample, ShapeClass, render_png,
+};
 use serde_json::Value;
 
 const SCENARIOS: [&str; 11] = [
@@ -45,7 +49,8 @@ struct Score {
 }
 
 fn score(shape: &Value, truth: &Value, window: [[f64; 2]; 2]) -> (f64, f64, f64, f64, f64) {
-    let (x0, y0, x1, y1) = bbox(&[shape, truth]).unwrap_or((window[0][0], window[0][1], window[1][0], window[1][1]));
+    let (x0, y0, x1, y1) =
+        bbox(&[shape, truth]).unwrap_or((window[0][0], window[0][1], window[1][0], window[1][1]));
     let pad = 0.05;
     let mut est = Raster::empty(x0 - pad, y0 - pad, x1 + pad, y1 + pad, SCORE_CELL_M);
     let mut tru = est.clone();
@@ -53,13 +58,24 @@ fn score(shape: &Value, truth: &Value, window: [[f64; 2]; 2]) -> (f64, f64, f64,
     tru.fill_geojson(truth);
     let (ea, ta) = (est.axes(), tru.axes());
     let orientation = orientation_error_deg(ea.orientation_deg, ta.orientation_deg);
-    let length = if est.count() == 0 { ta.length } else { (ea.length - ta.length).abs() };
+    let length = if est.count() == 0 {
+        ta.length
+    } else {
+        (ea.length - ta.length).abs()
+    };
     let dilated = iou(&est, &tru.dilated(TOLERANCE_M));
-    (iou(&est, &tru), tolerant_iou(&est, &tru, TOLERANCE_M), dilated, orientation, length)
+    (
+        iou(&est, &tru),
+        tolerant_iou(&est, &tru, TOLERANCE_M),
+        dilated,
+        orientation,
+        length,
+    )
 }
 
 fn scored(r: &Reconstruction, truth: &Value, window: [[f64; 2]; 2], ms: f64) -> Score {
-    let (iou, tolerant, dilated, orientation_err_deg, length_err_m) = score(&r.shape, truth, window);
+    let (iou, tolerant, dilated, orientation_err_deg, length_err_m) =
+        score(&r.shape, truth, window);
     Score {
         iou,
         tolerant,
@@ -113,7 +129,11 @@ fn read_npy(path: &Path) -> Option<Vec<f64>> {
 fn export(dir: &Path, grid: &Grid, z_m: f64, truth: &Value) -> std::io::Result<()> {
     std::fs::create_dir_all(dir)?;
     write_npy(&dir.join("grid.npy"), grid.ny, grid.nx, &grid.values)?;
-    let support: Vec<f64> = grid.support.iter().map(|s| f64::from(u8::from(*s))).collect();
+    let support: Vec<f64> = grid
+        .support
+        .iter()
+        .map(|s| f64::from(u8::from(*s)))
+        .collect();
     write_npy(&dir.join("support.npy"), grid.ny, grid.nx, &support)?;
     let m = kernel_margin(grid.cell_m, z_m) as isize;
     let n = (2 * m + 1) as usize;
@@ -132,13 +152,21 @@ fn export(dir: &Path, grid: &Grid, z_m: f64, truth: &Value) -> std::io::Result<(
         grid.cell_m,
     );
     cells.fill_geojson(truth);
-    let t: Vec<f64> = cells.cells.iter().map(|c| f64::from(u8::from(*c))).collect();
+    let t: Vec<f64> = cells
+        .cells
+        .iter()
+        .map(|c| f64::from(u8::from(*c)))
+        .collect();
     write_npy(&dir.join("truth.npy"), grid.ny, grid.nx, &t)
 }
 
 fn run_skimage(root: &Path) -> bool {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/run_skimage.sh");
-    match std::process::Command::new("bash").arg(script).arg(root).status() {
+    match std::process::Command::new("bash")
+        .arg(script)
+        .arg(root)
+        .status()
+    {
         Ok(s) if s.success() => true,
         Ok(s) => {
             eprintln!("skimage script failed: {s}");
@@ -153,20 +181,50 @@ fn run_skimage(root: &Path) -> bool {
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
-    let arg = |flag: &str| args.iter().position(|a| a == flag).and_then(|i| args.get(i + 1)).cloned();
+    let arg = |flag: &str| {
+        args.iter()
+            .position(|a| a == flag)
+            .and_then(|i| args.get(i + 1))
+            .cloned()
+    };
     let seed: u64 = arg("--seed").map(|s| s.parse()).transpose()?.unwrap_or(1);
     let png_dir = arg("--png").map(PathBuf::from);
     let no_skimage = args.iter().any(|a| a == "--no-skimage");
+    let only = arg("--only");
     let root = std::env::temp_dir().join(format!("demine-quality-{}", std::process::id()));
-    let mut best_r = Reconstructor::new(ReconConfig::with_method(Method::Best));
+    let mut best_cfg = ReconConfig::with_method(Method::Best);
+    if let Some(v) = arg("--misfit") {
+        best_cfg.z_misfit_factor = v.parse()?;
+    }
+    if let Some(v) = arg("--lambda") {
+        best_cfg.sparse.lambda_rel = v.parse()?;
+    }
+    if let Some(v) = arg("--threshold") {
+        best_cfg.shape.threshold = demine_recon::Threshold::Fraction(v.parse()?);
+    }
+    let mut best_r = Reconstructor::new(best_cfg);
     let mut paper_r = Reconstructor::new(ReconConfig::with_method(Method::PaperWiener));
     let mut cases = Vec::new();
     for name in SCENARIOS {
+        if only.as_deref().is_some_and(|o| o != name) {
+            continue;
+        }
+        let t_scan = Instant::now();
         let scenario = demine_sim::load_scenario(name)?;
         let scan = demine_sim::scripted_shape_scan(&scenario, seed)?;
+        eprintln!(
+            "{name}: {} samples scanned in {:.1} s",
+            scan.samples.len(),
+            t_scan.elapsed().as_secs_f64()
+        );
         let mut coils: Vec<Vec<Sample>> = vec![Vec::new(); 3];
         for s in &scan.samples {
-            coils[usize::from(s.coil.min(2))].push(Sample { x: s.x, y: s.y, h: s.h, value: s.value });
+            coils[usize::from(s.coil.min(2))].push(Sample {
+                x: s.x,
+                y: s.y,
+                h: s.h,
+                value: s.value,
+            });
         }
         let refs: Vec<&[Sample]> = coils.iter().map(Vec::as_slice).collect();
         let t = Instant::now();
@@ -175,13 +233,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let t = Instant::now();
         let paper = paper_r.reconstruct_coils(&refs)?;
         let paper_ms = t.elapsed().as_secs_f64() * 1e3;
+        eprintln!("{name}: best {best_ms:.1} ms, paper {paper_ms:.1} ms");
         if let Some(dir) = &png_dir {
             std::fs::create_dir_all(dir)?;
             std::fs::write(dir.join(format!("recon-{name}.png")), render_png(&best))?;
-            std::fs::write(dir.join(format!("recon-{name}-paper.png")), render_png(&paper))?;
+            std::fs::write(
+                dir.join(format!("recon-{name}-paper.png")),
+                render_png(&paper),
+            )?;
         }
         if !no_skimage {
-            export(&root.join(name), &paper.raw_grid, paper.kernel_z_m, &scan.truth)?;
+            export(
+                &root.join(name),
+                &paper.raw_grid,
+                paper.kernel_z_m,
+                &scan.truth,
+            )?;
         }
         cases.push(Case {
             name,
@@ -199,8 +266,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let shape_cfg = ReconConfig::default().wiener_shape;
         for c in &mut cases {
             let dir = root.join(c.name);
-            let (Some(values), Ok(text)) = (read_npy(&dir.join("estimate.npy")), std::fs::read_to_string(dir.join("result.json")))
-            else {
+            let (Some(values), Ok(text)) = (
+                read_npy(&dir.join("estimate.npy")),
+                std::fs::read_to_string(dir.join("result.json")),
+            ) else {
                 continue;
             };
             let result: Value = serde_json::from_str(&text)?;
@@ -208,7 +277,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             est.support = c.paper_recon.raw_grid.support.clone();
             let seg = segment(&est, &shape_cfg);
             let gj = outline_geojson(&seg.mask, &est);
-            let (iou, tolerant, dilated, orientation_err_deg, length_err_m) = score(&gj, &c.truth, c.window);
+            let (iou, tolerant, dilated, orientation_err_deg, length_err_m) =
+                score(&gj, &c.truth, c.window);
             let (class, _, _) = demine_recon::classify::classify(&seg.features);
             let ms = result["wiener_s"].as_f64().unwrap_or(f64::NAN) * 1e3;
             c.skimage_ms = Some(ms);
@@ -251,8 +321,12 @@ fn mean(v: impl Iterator<Item = f64>) -> f64 {
 }
 
 fn print_table(cases: &[Case], skimage_ok: bool) {
-    println!("| scenario         | method         |  IoU  | IoU±2 | IoU+2 | orErr | lenEr | width | ends | class        |    ms   |");
-    println!("|------------------|----------------|-------|-------|-------|-------|-------|-------|----|--------------|---------|");
+    println!(
+        "| scenario         | method         |  IoU  | IoU±2 | IoU+2 | orErr | lenEr | width | ends | class        |    ms   |"
+    );
+    println!(
+        "|------------------|----------------|-------|-------|-------|-------|-------|-------|----|--------------|---------|"
+    );
     for c in cases {
         row(c.name, "best", &c.best);
         row("", "paper_wiener", &c.paper);
@@ -262,6 +336,9 @@ fn print_table(cases: &[Case], skimage_ok: bool) {
         }
     }
     println!();
+    if cases.len() < SCENARIOS.len() {
+        return;
+    }
     let strips = &cases[..10];
     let summary = |label: &str, pick: &dyn Fn(&Case) -> Option<Score>| {
         let all: Vec<Score> = cases.iter().filter_map(pick).collect();
@@ -295,10 +372,12 @@ fn print_table(cases: &[Case], skimage_ok: bool) {
     summary("skimage_tuned", &|c: &Case| c.skimage.clone());
     if skimage_ok {
         let ours = mean(cases.iter().map(|c| c.best.ms));
+        let paper = mean(cases.iter().map(|c| c.paper.ms));
         let theirs = mean(cases.iter().filter_map(|c| c.skimage_ms));
         println!(
-            "time: best pipeline mean {ours:.2} ms per case (samples to features); skimage wiener call alone {theirs:.2} ms; ratio skimage/best {:.2}",
-            theirs / ours
+            "time: best pipeline mean {ours:.2} ms, paper-Wiener pipeline {paper:.2} ms per case (samples to features); skimage wiener call alone {theirs:.2} ms; ratio skimage/best {:.4}, skimage/paper {:.3}",
+            theirs / ours,
+            theirs / paper
         );
     } else {
         println!("skimage: unavailable");

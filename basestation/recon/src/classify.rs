@@ -57,7 +57,12 @@ pub fn classify(f: &Features) -> (ShapeClass, f64, String) {
         return (
             ShapeClass::Clutter,
             conf,
-            format!("{} separate parts over {:.0} x {:.0} cm", f.parts, cm(f.length_m), cm(f.width_m)),
+            format!(
+                "{} separate parts over {:.0} x {:.0} cm",
+                f.parts,
+                cm(f.length_m),
+                cm(f.width_m)
+            ),
         );
     }
     let hole_share = f.hole_area_m2 / (f.hole_area_m2 + f.area_m2);
@@ -102,7 +107,8 @@ pub fn classify(f: &Features) -> (ShapeClass, f64, String) {
         );
     }
     if f.elongation < COMPACT_BELOW && f.fill >= 0.45 {
-        let conf = 0.55 + 0.4 * ramp(COMPACT_BELOW - f.elongation, 0.0, 0.8) * ramp(f.fill, 0.45, 0.7);
+        let conf =
+            0.55 + 0.4 * ramp(COMPACT_BELOW - f.elongation, 0.0, 0.8) * ramp(f.fill, 0.45, 0.7);
         return (
             ShapeClass::Compact,
             conf.max(0.55),
@@ -169,13 +175,27 @@ mod tests {
     fn classes() {
         check(body(0.32, 0.04, 0.9), ShapeClass::Elongated);
         check(body(0.12, 0.10, 0.8), ShapeClass::Compact);
-        check(Features { parts: 3, ..body(0.3, 0.3, 0.2) }, ShapeClass::Clutter);
         check(
-            Features { holes: 1, hole_area_m2: 0.1, ..body(0.5, 0.3, 0.3) },
+            Features {
+                parts: 3,
+                ..body(0.3, 0.3, 0.2)
+            },
+            ShapeClass::Clutter,
+        );
+        check(
+            Features {
+                holes: 1,
+                hole_area_m2: 0.1,
+                ..body(0.5, 0.3, 0.3)
+            },
             ShapeClass::LoopOrWire,
         );
         check(
-            Features { skeleton_branches: 3, skeleton_ends: 3, ..body(0.33, 0.32, 0.3) },
+            Features {
+                skeleton_branches: 3,
+                skeleton_ends: 3,
+                ..body(0.33, 0.32, 0.3)
+            },
             ShapeClass::Clutter,
         );
         check(Features::default(), ShapeClass::Clutter);

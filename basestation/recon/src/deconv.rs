@@ -88,7 +88,8 @@ impl Fft2 {
     fn forward(&mut self, data: &mut [C]) {
         self.row_f.process_with_scratch(data, &mut self.scratch);
         transpose(data, &mut self.tmp, self.w, self.h);
-        self.col_f.process_with_scratch(&mut self.tmp, &mut self.scratch);
+        self.col_f
+            .process_with_scratch(&mut self.tmp, &mut self.scratch);
         data.copy_from_slice(&self.tmp);
     }
 
@@ -96,7 +97,8 @@ impl Fft2 {
     fn inverse(&mut self, data: &mut [C]) {
         self.col_i.process_with_scratch(data, &mut self.scratch);
         transpose(data, &mut self.tmp, self.h, self.w);
-        self.row_i.process_with_scratch(&mut self.tmp, &mut self.scratch);
+        self.row_i
+            .process_with_scratch(&mut self.tmp, &mut self.scratch);
         data.copy_from_slice(&self.tmp);
     }
 }
@@ -207,9 +209,17 @@ impl Deconvolver {
         let mut k = vec![C::default(); w * h];
         let mut sum = 0.0;
         for j in 0..h {
-            let dj = if j <= h / 2 { j as f64 } else { j as f64 - h as f64 };
+            let dj = if j <= h / 2 {
+                j as f64
+            } else {
+                j as f64 - h as f64
+            };
             for i in 0..w {
-                let di = if i <= w / 2 { i as f64 } else { i as f64 - w as f64 };
+                let di = if i <= w / 2 {
+                    i as f64
+                } else {
+                    i as f64 - w as f64
+                };
                 let v = coil_kernel(di * cell_m, dj * cell_m, z_m);
                 k[j * w + i] = C::new(v, 0.0);
                 sum += v;
@@ -355,8 +365,14 @@ fn noise_to_signal(g: &[C], hs: &[C]) -> f64 {
         }
     }
     let n = g.len() as f64;
-    let pn = if nn > 0 { noise / nn as f64 } else { total / n * 1e-4 };
-    let sf = ((total - pn * n) / h2.max(1e-300)).max(pn * 1e-6).max(1e-300);
+    let pn = if nn > 0 {
+        noise / nn as f64
+    } else {
+        total / n * 1e-4
+    };
+    let sf = ((total - pn * n) / h2.max(1e-300))
+        .max(pn * 1e-6)
+        .max(1e-300);
     (pn / sf).max(1e-12)
 }
 
@@ -393,7 +409,10 @@ mod tests {
             .values
             .iter()
             .enumerate()
-            .fold((0, f64::MIN), |a, (i, v)| if *v > a.1 { (i, *v) } else { a });
+            .fold(
+                (0, f64::MIN),
+                |a, (i, v)| if *v > a.1 { (i, *v) } else { a },
+            );
         assert_eq!(imax, g.index(20, 18));
     }
 

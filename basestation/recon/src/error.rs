@@ -31,7 +31,9 @@ pub enum ReconError {
     BadHeight { index: usize, h_m: f64, max_m: f64 },
     #[error("only {found} samples, need at least {needed}")]
     TooFewSamples { found: usize, needed: usize },
-    #[error("samples span {width_m:.2} m x {height_m:.2} m, more than the {max_m} m window allowed")]
+    #[error(
+        "samples span {width_m:.2} m x {height_m:.2} m, more than the {max_m} m window allowed"
+    )]
     WindowTooLarge {
         width_m: f64,
         height_m: f64,

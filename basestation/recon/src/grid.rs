@@ -3,8 +3,8 @@
 
 use serde::Serialize;
 
-use crate::sample::{bounds, Sample};
 use crate::ReconError;
+use crate::sample::{Sample, bounds};
 
 /// Largest grid the reconstruction builds (cells).
 pub const MAX_GRID_CELLS: usize = 1 << 20;
@@ -346,7 +346,12 @@ mod tests {
         for j in 0..n {
             for i in 0..n {
                 let (x, y) = (i as f64 * 0.01, j as f64 * 0.01);
-                out.push(Sample { x, y, h: 0.1, value: f(x, y, out.len()) });
+                out.push(Sample {
+                    x,
+                    y,
+                    h: 0.1,
+                    value: f(x, y, out.len()),
+                });
             }
         }
         out
@@ -355,13 +360,28 @@ mod tests {
     #[test]
     fn removes_baseline_and_drift() {
         let s = plane(40, |x, y, k| {
-            let bump = if (x - 0.2).abs() < 0.03 && (y - 0.2).abs() < 0.03 { 500.0 } else { 0.0 };
+            let bump = if (x - 0.2).abs() < 0.03 && (y - 0.2).abs() < 0.03 {
+                500.0
+            } else {
+                0.0
+            };
             -98000.0 + 0.5 * k as f64 + bump
         });
-        let cfg = GriddingConfig { lag_samples: 0.0, ..GriddingConfig::default() };
+        let cfg = GriddingConfig {
+            lag_samples: 0.0,
+            ..GriddingConfig::default()
+        };
         let g = grid_samples(&s, &cfg).expect("grids");
-        assert!((g.baseline + 98000.0).abs() < 1.0, "baseline {}", g.baseline);
-        assert!((g.drift_per_sample - 0.5).abs() < 1e-3, "drift {}", g.drift_per_sample);
+        assert!(
+            (g.baseline + 98000.0).abs() < 1.0,
+            "baseline {}",
+            g.baseline
+        );
+        assert!(
+            (g.drift_per_sample - 0.5).abs() < 1e-3,
+            "drift {}",
+            g.drift_per_sample
+        );
         let centre = g.grid.values[g.grid.index(20, 20)];
         assert!((centre - 500.0).abs() < 5.0, "centre {centre}");
         assert!(g.grid.values[g.grid.index(8, 30)].abs() < 1.0);
@@ -381,8 +401,18 @@ mod tests {
     #[test]
     fn rejects_huge_grid() {
         let s = vec![
-            Sample { x: 0.0, y: 0.0, h: 0.1, value: 0.0 },
-            Sample { x: 15.0, y: 15.0, h: 0.1, value: 0.0 },
+            Sample {
+                x: 0.0,
+                y: 0.0,
+                h: 0.1,
+                value: 0.0,
+            },
+            Sample {
+                x: 15.0,
+                y: 15.0,
+                h: 0.1,
+                value: 0.0,
+            },
         ];
         assert!(matches!(
             grid_samples(&s, &GriddingConfig::default()),

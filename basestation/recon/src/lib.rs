@@ -36,14 +36,16 @@ pub mod sample;
 pub mod shape;
 
 use serde::{Deserialize, Serialize};
-use serde_json::{json, Value};
+use serde_json::{Value, json};
 
 pub use classify::ShapeClass;
 pub use deconv::{Deconvolver, SparseConfig};
 pub use error::ReconError;
 pub use grid::{Grid, GriddingConfig};
 pub use render::render_png;
-pub use sample::{parse_coil_samples_csv, parse_grid_csv, parse_samples_csv, validate_samples, Sample};
+pub use sample::{
+    Sample, parse_coil_samples_csv, parse_grid_csv, parse_samples_csv, validate_samples,
+};
 pub use shape::{Features, ShapeConfig, Threshold};
 
 /// Which deconvolution turns the gridded scan into a metal estimate.
@@ -78,6 +80,12 @@ pub struct ReconConfig {
     pub shape: ShapeConfig,
     /// Segmentation of the Wiener estimate.
     pub wiener_shape: ShapeConfig,
+    /// Kernel heights tried above the median coil height by the sparse method (m); the
+    /// deepest one that still explains the data is kept (coil size and burial both widen
+    /// the response). Empty: the median coil height only.
+    pub z_offsets_m: Vec<f64>,
+    /// A kernel height explains the data while its misfit stays within this factor of the best.
+    pub z_misfit_factor: f64,
 }
 
 impl Default for ReconConfig {
@@ -87,7 +95,12 @@ impl Default for ReconConfig {
             gridding: GriddingConfig::default(),
             sparse: SparseConfig::default(),
             shape: ShapeConfig::default(),
-            wiener_shape: ShapeConfig::default(),
+            wiener_shape: ShapeConfig {
+                threshold: Threshold::Fraction(0.3),
+                ..ShapeConfig::default()
+            },
+            z_offsets_m: vec![0.0, 0.015, 0.03, 0.045, 0.06, 0.08, 0.10],
+            z_misfit_factor: 1.45,
         }
     }
 }
@@ -162,9 +175,18 @@ impl Reconstructor {
         let raw = gridded.grid;
         let z = gridded.median_h_m.max(0.02);
         let method = self.cfg.method.resolved();
-        let (mut estimate, shape_cfg) = match method {
-            Method::PaperWiener => (self.deconvolver.wiener(&raw, z).0, self.cfg.wiener_shape),
-            _ => (self.deconvolver.sparse(&raw, z, &self.cfg.sparse), self.cfg.shape),
+        let (mut estimate, shape_cfg, z, depth_m) = match method {
+            Method::PaperWiener => (
+                self.deconvolver.wiener(&raw, z).0,
+                self.cfg.wiener_shape,
+                z,
+                None,
+            ),
+            _ => {
+                let z_fit = self.fit_kernel_height(&raw, z);
+                let est = self.deconvolver.sparse(&raw, z_fit, &self.cfg.sparse);
+                (est, self.cfg.shape, z_fit, Some(z_fit - z))
+            }
         };
         estimate.support = raw.support.clone();
         let seg = shape::segment(&estimate, &shape_cfg);
@@ -175,7 +197,7 @@ impl Reconstructor {
             confidence,
             reason,
             features: seg.features,
-            depth_m: None,
+            depth_m,
             raw_grid: raw,
             estimate,
             mask: seg.mask,
@@ -184,6 +206,41 @@ impl Reconstructor {
             kernel_z_m: z,
             noise_sigma: gridded.noise_sigma,
         })
+    }
+}
+
+impl Reconstructor {
+    /// Deepest kernel height whose sparse fit leaves a misfit within `z_misfit_factor` of
+    /// the best: a kernel that is too shallow still fits (by spreading the metal), one that
+    /// is too deep cannot reproduce the response's sharpness.
+    fn fit_kernel_height(&mut self, raw: &Grid, h_m: f64) -> f64 {
+        if self.cfg.z_offsets_m.len() < 2 {
+            return h_m + self.cfg.z_offsets_m.first().copied().unwrap_or(0.0);
+        }
+        let quick = SparseConfig {
+            iterations: (self.cfg.sparse.iterations / 2).max(10),
+            ..self.cfg.sparse
+        };
+        let mut fits = Vec::new();
+        for dz in self.cfg.z_offsets_m.clone() {
+            let z = h_m + dz;
+            let est = self.deconvolver.sparse(raw, z, &quick);
+            let model = self.deconvolver.convolve(&est, z);
+            let misfit: f64 = model
+                .values
+                .iter()
+                .zip(&raw.values)
+                .zip(&raw.support)
+                .filter(|(_, s)| **s)
+                .map(|((m, g), _)| (m - g).powi(2))
+                .sum();
+            fits.push((z, misfit));
+        }
+        let best = fits.iter().map(|f| f.1).fold(f64::INFINITY, f64::min);
+        fits.iter()
+            .filter(|f| f.1 <= best * self.cfg.z_misfit_factor)
+            .map(|f| f.0)
+            .fold(h_m, f64::max)
     }
 }
 

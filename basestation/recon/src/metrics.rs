@@ -3,7 +3,7 @@
 
 use serde_json::Value;
 
-use crate::shape::{principal_axes, Axes};
+use crate::shape::{Axes, principal_axes};
 
 /// A boolean raster: cell `(i, j)` covers `[x0 + i c, x0 + (i + 1) c) x [y0 + j c, ...)`.
 #[derive(Debug, Clone, PartialEq)]
@@ -110,7 +110,12 @@ impl Raster {
             .iter()
             .enumerate()
             .filter(|(_, c)| **c)
-            .map(|(k, _)| ((k % self.nx) as f64 * self.cell_m, (k / self.nx) as f64 * self.cell_m))
+            .map(|(k, _)| {
+                (
+                    (k % self.nx) as f64 * self.cell_m,
+                    (k / self.nx) as f64 * self.cell_m,
+                )
+            })
             .collect();
         principal_axes(&pts, self.cell_m)
     }
@@ -128,7 +133,9 @@ pub fn polygons(shape: &Value) -> Vec<Vec<Vec<[f64; 2]>>> {
             .unwrap_or_default()
     };
     let poly = |p: &Value| -> Vec<Vec<[f64; 2]>> {
-        p.as_array().map(|rs| rs.iter().map(ring).collect()).unwrap_or_default()
+        p.as_array()
+            .map(|rs| rs.iter().map(ring).collect())
+            .unwrap_or_default()
     };
     let coords = &shape["coordinates"];
     match shape["type"].as_str() {
@@ -165,7 +172,11 @@ pub fn iou(a: &Raster, b: &Raster) -> f64 {
         inter += usize::from(*x && *y);
         union += usize::from(*x || *y);
     }
-    if union == 0 { 1.0 } else { inter as f64 / union as f64 }
+    if union == 0 {
+        1.0
+    } else {
+        inter as f64 / union as f64
+    }
 }
 
 /// IoU that forgives boundary placement up to `tol_m`: truth cells within `tol_m` of the
@@ -181,7 +192,11 @@ pub fn tolerant_iou(estimate: &Raster, truth: &Raster, tol_m: f64) -> f64 {
         false_alarm += usize::from(estimate.cells[k] && !grown_truth.cells[k]);
     }
     let denom = truth_n + false_alarm;
-    if denom == 0 { 1.0 } else { found as f64 / denom as f64 }
+    if denom == 0 {
+        1.0
+    } else {
+        found as f64 / denom as f64
+    }
 }
 
 /// Smallest difference between two axis orientations in degrees (0..=90).
@@ -210,7 +225,10 @@ mod tests {
         let got = iou(&ra, &rb);
         let tol = tolerant_iou(&ra, &rb, 0.02);
         assert!((got - want_iou).abs() < 0.02, "iou {got} want {want_iou}");
-        assert!((tol - want_tolerant).abs() < 0.03, "tolerant {tol} want {want_tolerant}");
+        assert!(
+            (tol - want_tolerant).abs() < 0.03,
+            "tolerant {tol} want {want_tolerant}"
+        );
     }
 
     #[test]
@@ -220,7 +238,12 @@ mod tests {
         check(&rect(0.2, 0.51, 0.52, 0.54), &strip, 0.5, 1.0);
         check(&rect(0.2, 0.49, 0.52, 0.54), &strip, 0.6, 1.0);
         check(&rect(0.2, 0.46, 0.52, 0.57), &strip, 3.0 / 11.0, 3.0 / 7.0);
-        check(&json!({"type": "MultiPolygon", "coordinates": []}), &strip, 0.0, 0.0);
+        check(
+            &json!({"type": "MultiPolygon", "coordinates": []}),
+            &strip,
+            0.0,
+            0.0,
+        );
     }
 
     #[test]

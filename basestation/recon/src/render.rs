@@ -1,9 +1,9 @@
 //! A picture of a reconstruction for the operator: raw grid, estimate and outline side by
 //! side, encoded as PNG bytes in memory.
 
+use crate::Reconstruction;
 use crate::grid::Grid;
 use crate::metrics::polygons;
-use crate::Reconstruction;
 
 const GAP: usize = 6;
 const TARGET_PX: usize = 240;
@@ -32,7 +32,11 @@ fn ramp(t: f64) -> [u8; 3] {
         [248.0, 149.0, 64.0],
         [240.0, 249.0, 33.0],
     ];
-    let t = if t.is_finite() { t.clamp(0.0, 1.0) } else { 0.0 };
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     let x = t * (STOPS.len() - 1) as f64;
     let k = (x.floor() as usize).min(STOPS.len() - 2);
     let f = x - k as f64;
@@ -43,7 +47,13 @@ fn ramp(t: f64) -> [u8; 3] {
     c
 }
 
-fn draw_grid(canvas: &mut Canvas, grid: &Grid, ox: usize, scale: usize, colour: impl Fn(f64, bool) -> [u8; 3]) {
+fn draw_grid(
+    canvas: &mut Canvas,
+    grid: &Grid,
+    ox: usize,
+    scale: usize,
+    colour: impl Fn(f64, bool) -> [u8; 3],
+) {
     let lo = grid
         .values
         .iter()
@@ -83,7 +93,11 @@ pub fn render_png(r: &Reconstruction) -> Vec<u8> {
     draw_grid(&mut canvas, &r.estimate, pw + GAP, scale, heat);
     let ox = 2 * (pw + GAP);
     let grey = |t: f64, s: bool| {
-        let v = if s { (40.0 + 180.0 * t.clamp(0.0, 1.0)) as u8 } else { 20 };
+        let v = if s {
+            (40.0 + 180.0 * t.clamp(0.0, 1.0)) as u8
+        } else {
+            20
+        };
         [v, v, v]
     };
     draw_grid(&mut canvas, g, ox, scale, grey);

@@ -78,7 +78,11 @@ fn parse_csv(text: &str) -> Result<Parsed, ReconError> {
         }
     }
     let coil_col = names.iter().position(|n| n == "coil");
-    let needed = index.iter().chain(coil_col.iter()).max().map_or(0, |m| m + 1);
+    let needed = index
+        .iter()
+        .chain(coil_col.iter())
+        .max()
+        .map_or(0, |m| m + 1);
     let mut samples = Vec::new();
     let mut labels = Vec::new();
     for (line, row) in lines {
@@ -208,7 +212,12 @@ pub fn validate_samples(samples: &[Sample]) -> Result<(), ReconError> {
 /// Bounding box of the sample positions: (min x, max x, min y, max y).
 pub fn bounds(samples: &[Sample]) -> (f64, f64, f64, f64) {
     samples.iter().fold(
-        (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY),
+        (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ),
         |(a, b, c, d), s| (a.min(s.x), b.max(s.x), c.min(s.y), d.max(s.y)),
     )
 }
@@ -269,7 +278,12 @@ mod tests {
             Err("coil height"),
         );
         check(
-            &format!("x,y,h,value\n{}", (0..20).map(|i| format!("0,{i},0.1,1\n")).collect::<String>()),
+            &format!(
+                "x,y,h,value\n{}",
+                (0..20)
+                    .map(|i| format!("0,{i},0.1,1\n"))
+                    .collect::<String>()
+            ),
             Err("no area"),
         );
     }
@@ -278,19 +292,22 @@ mod tests {
     fn coil_column_splits_groups() {
         let text = format!(
             "x,y,h,value,coil\n{}",
-            (0..30).map(|i| format!("{},{},0.1,{i},{}\n", i % 6, i / 6, i % 3)).collect::<String>()
+            (0..30)
+                .map(|i| format!("{},{},0.1,{i},{}\n", i % 6, i / 6, i % 3))
+                .collect::<String>()
         );
         let groups = parse_coil_samples_csv(&text).expect("parses");
-        assert_eq!(groups.iter().map(Vec::len).collect::<Vec<_>>(), vec![10, 10, 10]);
+        assert_eq!(
+            groups.iter().map(Vec::len).collect::<Vec<_>>(),
+            vec![10, 10, 10]
+        );
         let plain = format!("x,y,h,value\n{}", rows(20));
         assert_eq!(parse_coil_samples_csv(&plain).expect("parses").len(), 1);
     }
 
     #[test]
     fn grid_text_becomes_cell_samples() {
-        let text = (0..5)
-            .map(|r| format!("{r},1,2,3,4\n"))
-            .collect::<String>();
+        let text = (0..5).map(|r| format!("{r},1,2,3,4\n")).collect::<String>();
         let s = parse_grid_csv(&text, 0.02, 0.1).expect("valid grid");
         assert_eq!(s.len(), 25);
         assert!((s[24].x - 0.08).abs() < 1e-12 && (s[24].y - 0.08).abs() < 1e-12);

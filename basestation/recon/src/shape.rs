@@ -2,9 +2,9 @@
 //! marching squares (GeoJSON), skeleton by thinning, and the geometric features.
 
 use serde::Serialize;
-use serde_json::{json, Value};
+use serde_json::{Value, json};
 
-use crate::grid::{percentile, Grid};
+use crate::grid::{Grid, percentile};
 
 /// How the estimate is cut into metal / no metal.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -31,7 +31,7 @@ pub struct ShapeConfig {
 impl Default for ShapeConfig {
     fn default() -> Self {
         Self {
-            threshold: Threshold::Fraction(0.3),
+            threshold: Threshold::Fraction(0.45),
             min_part_share: 0.15,
             min_hole_m2: 6e-4,
             min_branch_m: 0.04,
@@ -119,7 +119,7 @@ pub fn segment(estimate: &Grid, cfg: &ShapeConfig) -> Segmented {
 pub fn otsu(values: &[f64]) -> f64 {
     let lo = values.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    if !(hi > lo) {
+    if hi.partial_cmp(&lo) != Some(std::cmp::Ordering::Greater) {
         return lo;
     }
     const BINS: usize = 128;
@@ -129,7 +129,11 @@ pub fn otsu(values: &[f64]) -> f64 {
         hist[b.min(BINS - 1)] += 1;
     }
     let total = values.len() as f64;
-    let sum_all: f64 = hist.iter().enumerate().map(|(i, c)| i as f64 * *c as f64).sum();
+    let sum_all: f64 = hist
+        .iter()
+        .enumerate()
+        .map(|(i, c)| i as f64 * *c as f64)
+        .sum();
     let (mut w0, mut sum0, mut best, mut best_k) = (0.0, 0.0, -1.0, 0);
     for (k, c) in hist.iter().enumerate() {
         w0 += *c as f64;
@@ -360,9 +364,9 @@ pub fn skeleton(mask: &[bool], nx: usize, ny: usize) -> Vec<bool> {
                     }
                     let (n, e, so, w) = (p[0], p[2], p[4], p[6]);
                     let ok = if pass == 0 {
-                        !(n && e && so) && !(e && so && w)
+                        !(e && so && (n || w))
                     } else {
-                        !(n && e && w) && !(n && so && w)
+                        !(n && w && (e || so))
                     };
                     if ok {
                         remove.push(j as usize * nx + i as usize);
@@ -387,7 +391,11 @@ fn crossing(s: &[bool], nx: usize, ny: usize, k: usize) -> (usize, usize) {
         .iter()
         .map(|(di, dj)| {
             let (a, b) = (i + di, j + dj);
-            a >= 0 && b >= 0 && a < nx as isize && b < ny as isize && s[b as usize * nx + a as usize]
+            a >= 0
+                && b >= 0
+                && a < nx as isize
+                && b < ny as isize
+                && s[b as usize * nx + a as usize]
         })
         .collect();
     let count = ring.iter().filter(|v| **v).count();
@@ -423,7 +431,12 @@ fn branch_pieces(s: &[bool], nx: usize, ny: usize) -> (Vec<usize>, Vec<usize>, V
 }
 
 /// Removes end spurs shorter than `min_cells`, then counts branches and ends.
-fn prune_and_count(mut s: Vec<bool>, nx: usize, ny: usize, min_cells: f64) -> (Vec<bool>, usize, usize) {
+fn prune_and_count(
+    mut s: Vec<bool>,
+    nx: usize,
+    ny: usize,
+    min_cells: f64,
+) -> (Vec<bool>, usize, usize) {
     for _ in 0..3 {
         let (labels, sizes, ends) = branch_pieces(&s, nx, ny);
         let has_junction = sizes.len() > 1 && s.iter().zip(&labels).any(|(v, l)| *v && *l == 0);
@@ -466,7 +479,11 @@ pub fn outline_rings(mask: &[bool], grid: &Grid) -> Vec<Vec<[f64; 2]>> {
     let point = |key: usize| -> [f64; 2] {
         let v = key / 2;
         let (a, b) = ((v % w) as f64, (v / w) as f64);
-        let (pa, pb) = if key % 2 == 0 { (a + 0.5, b) } else { (a, b + 0.5) };
+        let (pa, pb) = if key % 2 == 0 {
+            (a + 0.5, b)
+        } else {
+            (a, b + 0.5)
+        };
         [
             grid.x0_m + (pa - 1.0) * grid.cell_m,
             grid.y0_m + (pb - 1.0) * grid.cell_m,
@@ -475,7 +492,12 @@ pub fn outline_rings(mask: &[bool], grid: &Grid) -> Vec<Vec<[f64; 2]>> {
     let mut next = std::collections::HashMap::new();
     for b in 0..=ny {
         for a in 0..=nx {
-            let c = [inside(a, b), inside(a + 1, b), inside(a + 1, b + 1), inside(a, b + 1)];
+            let c = [
+                inside(a, b),
+                inside(a + 1, b),
+                inside(a + 1, b + 1),
+                inside(a, b + 1),
+            ];
             let edges = [
                 2 * (b * w + a),
                 2 * (b * w + a + 1) + 1,
@@ -488,7 +510,7 @@ pub fn outline_rings(mask: &[bool], grid: &Grid) -> Vec<Vec<[f64; 2]>> {
             }
             let saddle = crossings.len() == 4;
             for &k in &crossings {
-                if !(c[k] && !c[(k + 1) % 4]) {
+                if !c[k] || c[(k + 1) % 4] {
                     continue;
                 }
                 let partner = if saddle {
@@ -569,7 +591,13 @@ pub fn outline_geojson(mask: &[bool], grid: &Grid) -> Value {
     let coords = |p: &Vec<Vec<[f64; 2]>>| -> Value {
         Value::Array(
             p.iter()
-                .map(|r| Value::Array(r.iter().map(|q| json!([round(q[0]), round(q[1])])).collect()))
+                .map(|r| {
+                    Value::Array(
+                        r.iter()
+                            .map(|q| json!([round(q[0]), round(q[1])]))
+                            .collect(),
+                    )
+                })
                 .collect(),
         )
     };
@@ -618,7 +646,13 @@ mod tests {
         let refs: Vec<&str> = big.iter().map(String::as_str).collect();
         let (mask, mut grid) = picture(&refs);
         grid.values = mask.iter().map(|m| if *m { 1.0 } else { 0.0 }).collect();
-        let seg = segment(&grid, &ShapeConfig { min_branch_m: 0.03, ..ShapeConfig::default() });
+        let seg = segment(
+            &grid,
+            &ShapeConfig {
+                min_branch_m: 0.03,
+                ..ShapeConfig::default()
+            },
+        );
         let f = seg.features;
         assert_eq!(
             (f.parts, f.holes, f.skeleton_branches, f.skeleton_ends),
@@ -643,7 +677,15 @@ mod tests {
             ".#######..",
             "..........",
         ];
-        check(&e, Want { parts: 1, holes: 0, branches: 3, ends: 3 });
+        check(
+            &e,
+            Want {
+                parts: 1,
+                holes: 0,
+                branches: 3,
+                ends: 3,
+            },
+        );
         let o = [
             "..........",
             ".########.",
@@ -655,17 +697,45 @@ mod tests {
             ".########.",
             "..........",
         ];
-        check(&o, Want { parts: 1, holes: 1, branches: 1, ends: 0 });
+        check(
+            &o,
+            Want {
+                parts: 1,
+                holes: 1,
+                branches: 1,
+                ends: 0,
+            },
+        );
         let two = [
-            "..........",
-            ".###...##.",
-            ".###...##.",
-            ".###...##.",
-            "..........",
+            "..............",
+            ".#####..#####.",
+            ".#####..#####.",
+            "..............",
         ];
-        check(&two, Want { parts: 2, holes: 0, branches: 2, ends: 4 });
-        let bar = ["............", ".##########.", ".##########.", "............"];
-        check(&bar, Want { parts: 1, holes: 0, branches: 1, ends: 2 });
+        check(
+            &two,
+            Want {
+                parts: 2,
+                holes: 0,
+                branches: 2,
+                ends: 4,
+            },
+        );
+        let bar = [
+            "............",
+            ".##########.",
+            ".##########.",
+            "............",
+        ];
+        check(
+            &bar,
+            Want {
+                parts: 1,
+                holes: 0,
+                branches: 1,
+                ends: 2,
+            },
+        );
     }
 
     #[test]

@@ -35,10 +35,14 @@ def run_case(folder):
     kernel = np.load(os.path.join(folder, "kernel.npy"))
     truth = np.load(os.path.join(folder, "truth.npy")) > 0.5
     scale = np.abs(grid).max() or 1.0
-    image = grid / scale
+    # Zero-pad by the kernel's half size (the filter needs the PSF to fit, and padding
+    # keeps its periodic wrap-around off the data), crop back afterwards.
+    my, mx = kernel.shape[0] // 2 + 1, kernel.shape[1] // 2 + 1
+    image = np.pad(grid / scale, ((my, my), (mx, mx)))
+    crop = (slice(my, my + grid.shape[0]), slice(mx, mx + grid.shape[1]))
     best = (-1.0, None, None)
     for balance in np.logspace(-5, 2, 36):
-        est = wiener(image, kernel, balance, clip=False)
+        est = wiener(image, kernel, balance, clip=False)[crop]
         score = iou(segment(est, support), truth)
         if score > best[0]:
             best = (score, balance, est)

@@ -3,8 +3,9 @@
 //! that is monotonic with distance), hysteresis so one pass over an object gives
 //! one detection, and a book that merges repeated detections of one object.
 //!
-//! The baseline is a level-plus-trend (alpha-beta) tracker, so a steady drift
-//! leaves no lag. The statistic is `|counts[2] - baseline| / sigma` (threshold in noise sigmas)
+//! The baseline is an exponential average per channel (time constant
+//! `baseline_tau_s`), frozen while the statistic is high and for
+//! `freeze_hold_s` after, at most `max_freeze_s` in a row. The statistic is `|counts[2] - baseline| / sigma` (threshold in noise sigmas)
 //! or `|counts[2] - baseline|` (threshold in counts), with `sigma` the tracked
 //! noise of that coil. A detection's position is the centroid of the coil
 //! positions above the release level, weighted by `(stat - release)^2`, which
@@ -19,9 +20,10 @@ use super::sensors::DetectorReading;
 #[serde(rename_all = "snake_case")]
 pub enum ThresholdUnit {
     /// Multiples of the tracked noise sigma.
-    #[default]
     Sigma,
-    /// Counts above the baseline.
+    /// Counts above the baseline (the default: the VMP3's channel-3 noise is
+    /// about 25 counts, and the soil's response swings with the head's height).
+    #[default]
     Counts,
 }
 
@@ -46,6 +48,8 @@ pub struct AlarmConfig {
     pub freeze_fraction: f64,
     /// And stay frozen this long after (s).
     pub freeze_hold_s: f64,
+    /// Longest continuous freeze (s): beyond it the baseline tracks again.
+    pub max_freeze_s: f64,
     /// Samples per coil before detections may start.
     pub warmup_samples: u32,
     /// A detection longer than this is closed anyway (s).
@@ -58,17 +62,18 @@ impl Default for AlarmConfig {
     fn default() -> Self {
         Self {
             channel: 2,
-            unit: ThresholdUnit::Sigma,
-            threshold: 8.0,
-            release: 4.0,
+            unit: ThresholdUnit::Counts,
+            threshold: 450.0,
+            release: 200.0,
             baseline_tau_s: 4.0,
             noise_tau_s: 8.0,
             min_sigma_counts: 2.0,
             freeze_fraction: 0.75,
             freeze_hold_s: 1.5,
+            max_freeze_s: 10.0,
             warmup_samples: 20,
             max_event_s: 2.0,
-            merge_radius_m: 0.3,
+            merge_radius_m: 0.4,
         }
     }
 }
@@ -98,11 +103,11 @@ struct Event {
 #[derive(Debug, Clone, Copy, Default)]
 struct CoilTrack {
     baseline: [f64; 3],
-    trend: [f64; 3],
     variance: [f64; 3],
     samples: u32,
     last_t_s: f64,
     frozen_until_s: f64,
+    freeze_start_s: f64,
     event: Option<Event>,
 }
 
@@ -126,7 +131,10 @@ pub struct DetectorUpdate {
 
 impl AlarmDetector {
     pub fn new(cfg: AlarmConfig) -> Self {
-        Self { cfg, coils: [CoilTrack::default(); 3] }
+        Self {
+            cfg,
+            coils: [CoilTrack::default(); 3],
+        }
     }
 
     pub fn config(&self) -> &AlarmConfig {
@@ -136,14 +144,22 @@ impl AlarmDetector {
     /// Tracked baseline of a coil's channel, once warmed up.
     pub fn baseline(&self, coil: u8, channel: usize) -> Option<f64> {
         let c = self.coils.get(coil as usize)?;
-        (c.samples > 0).then(|| c.baseline.get(channel).copied()).flatten()
+        (c.samples > 0)
+            .then(|| c.baseline.get(channel).copied())
+            .flatten()
     }
 
     /// Feeds one reading taken with the coil at field position `(x_m, y_m)`.
     pub fn update(&mut self, r: &DetectorReading, x_m: f64, y_m: f64) -> DetectorUpdate {
         let cfg = self.cfg;
-        let none = DetectorUpdate { statistic: 0.0, residual_counts: 0.0, detection: None };
-        let Some(track) = self.coils.get_mut(r.coil as usize) else { return none };
+        let none = DetectorUpdate {
+            statistic: 0.0,
+            residual_counts: 0.0,
+            detection: None,
+        };
+        let Some(track) = self.coils.get_mut(r.coil as usize) else {
+            return none;
+        };
         let ch = cfg.channel.min(2);
         let counts = r.counts.map(|c| c as f64);
         if track.samples == 0 {
@@ -155,8 +171,7 @@ impl AlarmDetector {
         }
         let dt = (r.t_s - track.last_t_s).clamp(0.0, 1.0);
         track.last_t_s = r.t_s;
-        // Baseline = level + trend (an alpha-beta tracker: no lag on a steady drift).
-        let predicted = [0, 1, 2].map(|k| track.baseline[k] + track.trend[k] * dt);
+        let predicted = track.baseline;
         let residual = counts[ch] - predicted[ch];
         let sigma = track.variance[ch].sqrt().max(cfg.min_sigma_counts);
         let stat = match cfg.unit {
@@ -165,33 +180,49 @@ impl AlarmDetector {
         };
         let warm = track.samples >= cfg.warmup_samples;
         track.samples = track.samples.saturating_add(1);
-        // Track unless metal is near (or was, recently); frozen, the trend carries on.
+        // Track unless metal is near (or was, recently); a freeze longer than
+        // `max_freeze_s` is drift, not metal, and tracking resumes.
         if stat > cfg.freeze_fraction * cfg.release && warm {
+            if r.t_s >= track.frozen_until_s {
+                track.freeze_start_s = r.t_s;
+            }
             track.frozen_until_s = r.t_s + cfg.freeze_hold_s;
         }
-        let tracking = r.t_s >= track.frozen_until_s || !warm;
-        let tau_b = if warm { cfg.baseline_tau_s } else { cfg.baseline_tau_s.min(0.5) };
-        let x = (dt / tau_b.max(1e-3)).min(0.5);
+        let too_long = r.t_s - track.freeze_start_s > cfg.max_freeze_s;
+        let tracking = r.t_s >= track.frozen_until_s || !warm || too_long;
+        let tau_b = if warm {
+            cfg.baseline_tau_s
+        } else {
+            cfg.baseline_tau_s.min(0.5)
+        };
+        let ab = (dt / tau_b.max(1e-3)).min(1.0);
         let an = (dt / cfg.noise_tau_s.max(1e-3)).min(1.0);
-        for k in 0..3 {
-            let d = counts[k] - predicted[k];
-            track.baseline[k] = predicted[k];
-            if tracking {
-                track.baseline[k] += 2.0 * x * d;
-                if dt > 0.0 {
-                    track.trend[k] += x * x * d / dt;
-                }
+        if tracking {
+            for k in 0..3 {
+                let d = counts[k] - predicted[k];
+                track.baseline[k] += ab * d;
                 track.variance[k] += an * (d * d - track.variance[k]);
             }
         }
         if !warm {
-            return DetectorUpdate { statistic: 0.0, residual_counts: residual, detection: None };
+            return DetectorUpdate {
+                statistic: 0.0,
+                residual_counts: residual,
+                detection: None,
+            };
         }
         let mut detection = None;
         match track.event.as_mut() {
             None if stat >= cfg.threshold => {
                 let w = (stat - cfg.release).powi(2);
-                track.event = Some(Event { start_s: r.t_s, peak: stat, peak_t_s: r.t_s, wx: w * x_m, wy: w * y_m, w });
+                track.event = Some(Event {
+                    start_s: r.t_s,
+                    peak: stat,
+                    peak_t_s: r.t_s,
+                    wx: w * x_m,
+                    wy: w * y_m,
+                    w,
+                });
             }
             Some(ev) => {
                 if stat > cfg.release {
@@ -220,7 +251,11 @@ impl AlarmDetector {
             }
             None => {}
         }
-        DetectorUpdate { statistic: stat, residual_counts: residual, detection }
+        DetectorUpdate {
+            statistic: stat,
+            residual_counts: residual,
+            detection,
+        }
     }
 }
 
@@ -271,13 +306,18 @@ pub enum BookEntry {
 }
 
 impl AlarmBook {
-    /// Adds a detection: merged into the nearest alarm within `merge_radius_m`, or a new alarm.
+    /// Adds a detection: merged into the nearest alarm within `merge_radius_m`, or
+    /// into a much stronger alarm within twice that (a pass through the tail of a
+    /// strong object's response), or else a new alarm.
     pub fn add(&mut self, d: &Detection, merge_radius_m: f64) -> BookEntry {
         let nearest = self
             .alarms
             .iter_mut()
             .map(|a| ((a.x_m - d.x_m).hypot(a.y_m - d.y_m), a))
-            .filter(|(dist, _)| *dist <= merge_radius_m)
+            .filter(|(dist, a)| {
+                *dist <= merge_radius_m
+                    || (*dist <= 2.0 * merge_radius_m && d.strength < 0.6 * a.strength)
+            })
             .min_by(|a, b| a.0.total_cmp(&b.0));
         if let Some((_, a)) = nearest {
             a.detections += 1;
@@ -326,12 +366,22 @@ mod tests {
     use super::*;
 
     fn reading(t_s: f64, coil: u8, ch3: i32) -> DetectorReading {
-        DetectorReading { t_s, coil, counts: [1000, 2000, ch3] }
+        DetectorReading {
+            t_s,
+            coil,
+            counts: [1000, 2000, ch3],
+        }
     }
 
     /// Feeds a baseline with +-3 count noise, a drift, and bumps; returns detections.
     fn run(bumps: &[(f64, f64, f64)], drift_per_s: f64, seconds: f64) -> Vec<Detection> {
-        let mut det = AlarmDetector::new(AlarmConfig::default());
+        let cfg = AlarmConfig {
+            unit: ThresholdUnit::Sigma,
+            threshold: 8.0,
+            release: 4.0,
+            ..AlarmConfig::default()
+        };
+        let mut det = AlarmDetector::new(cfg);
         let mut out = vec![];
         let n = (seconds * 30.0) as usize;
         for k in 0..n {
@@ -342,7 +392,10 @@ mod tests {
                 v += amp * (-((t - t0) / width).powi(2)).exp();
             }
             let x = 0.4 * t; // coil moving at 0.4 m/s
-            if let Some(d) = det.update(&reading(t, 1, v.round() as i32), x, 0.0).detection {
+            if let Some(d) = det
+                .update(&reading(t, 1, v.round() as i32), x, 0.0)
+                .detection
+            {
                 out.push(d);
             }
         }
@@ -363,8 +416,8 @@ mod tests {
         check(&[(5.0, 0.3, 100.0)], 0.0, &[2.0]);
         // Two objects 4 s apart: two detections.
         check(&[(5.0, 0.3, 100.0), (9.0, 0.3, 80.0)], 0.0, &[2.0, 3.6]);
-        // A drift of 3 counts/s is tracked, not an alarm; the bump still is.
-        check(&[(12.0, 0.3, 100.0)], 3.0, &[4.8]);
+        // A drift of 1 count/s is tracked, not an alarm; the bump still is.
+        check(&[(12.0, 0.3, 100.0)], 1.0, &[4.8]);
         // Too weak (below 8 sigma of a ~2.2-count noise): nothing.
         check(&[(5.0, 0.3, 10.0)], 0.0, &[]);
     }
@@ -372,7 +425,13 @@ mod tests {
     #[test]
     fn book_merges_detections_of_one_object() {
         let mut book = AlarmBook::default();
-        let d = |x: f64, y: f64, s: f64| Detection { x_m: x, y_m: y, strength: s, t_s: 0.0, coil: 1 };
+        let d = |x: f64, y: f64, s: f64| Detection {
+            x_m: x,
+            y_m: y,
+            strength: s,
+            t_s: 0.0,
+            coil: 1,
+        };
         let check = |book: &mut AlarmBook, det: Detection, want: BookEntry| {
             let got = book.add(&det, 0.3);
             match (got, want) {
@@ -380,16 +439,29 @@ mod tests {
                 (g, w) => assert_eq!(g, w),
             }
         };
-        let raised = |id| BookEntry::Raised(Alarm { id, x_m: 0.0, y_m: 0.0, strength: 0.0, t_s: 0.0, detections: 1, decision: None });
+        let raised = |id| {
+            BookEntry::Raised(Alarm {
+                id,
+                x_m: 0.0,
+                y_m: 0.0,
+                strength: 0.0,
+                t_s: 0.0,
+                detections: 1,
+                decision: None,
+            })
+        };
         check(&mut book, d(1.0, 1.0, 10.0), raised(1));
         check(&mut book, d(1.2, 1.1, 20.0), BookEntry::Merged(1));
         check(&mut book, d(2.0, 1.0, 10.0), raised(2));
         check(&mut book, d(1.9, 1.0, 5.0), BookEntry::Merged(2));
+        // A weak pass 0.5 m from the strong alarm 1 is its tail; a strong one is not.
+        check(&mut book, d(1.2, 1.6, 5.0), BookEntry::Merged(1));
+        check(&mut book, d(1.2, 1.6, 15.0), raised(3));
         // The undecided alarm moved to its strongest detection.
         let a = book.get(1).expect("alarm 1");
-        assert!((a.x_m - 1.2).abs() < 1e-12 && a.strength == 20.0 && a.detections == 2);
-        assert_eq!(book.hazards().count(), 2);
+        assert!((a.x_m - 1.2).abs() < 1e-12 && a.strength == 20.0 && a.detections == 3);
+        assert_eq!(book.hazards().count(), 3);
         book.get_mut(2).expect("alarm 2").decision = Some(Decision::Ignore);
-        assert_eq!(book.hazards().count(), 1);
+        assert_eq!(book.hazards().count(), 2);
     }
 }

@@ -23,7 +23,11 @@ pub struct SweepController {
 
 impl Default for SweepController {
     fn default() -> Self {
-        Self { dir: 1.0, vel_rad_s: 0.0, reversed: false }
+        Self {
+            dir: 1.0,
+            vel_rad_s: 0.0,
+            reversed: false,
+        }
     }
 }
 
@@ -31,7 +35,14 @@ impl SweepController {
     /// One control step. `limits` are the sweep limits of the current mode (already
     /// inside the joint limits), `speed_rad_s` the cruise speed, `accel_rad_s2` the
     /// ramp. Returns the sweep velocity command (rad/s).
-    pub fn update(&mut self, sweep_rad: f64, limits: (f64, f64), speed_rad_s: f64, accel_rad_s2: f64, dt_s: f64) -> f64 {
+    pub fn update(
+        &mut self,
+        sweep_rad: f64,
+        limits: (f64, f64),
+        speed_rad_s: f64,
+        accel_rad_s2: f64,
+        dt_s: f64,
+    ) -> f64 {
         let (lo, hi) = (limits.0.min(limits.1), limits.0.max(limits.1));
         self.reversed = false;
         let tol = 1e-3;
@@ -42,7 +53,11 @@ impl SweepController {
             self.dir = 1.0;
             self.reversed = true;
         }
-        let remaining = if self.dir > 0.0 { hi - sweep_rad } else { sweep_rad - lo };
+        let remaining = if self.dir > 0.0 {
+            hi - sweep_rad
+        } else {
+            sweep_rad - lo
+        };
         // Trapezoid: cruise, or the speed from which the ramp stops at the limit
         // (less the distance this step covers, so the discrete ramp lands on it).
         let step = accel_rad_s2 * dt_s;
@@ -89,7 +104,9 @@ pub fn terrain_speed_limit(
     let n = (window_rad / profile.bin_rad).ceil() as usize;
     for k in 1..=n {
         let d = k as f64 * profile.bin_rad;
-        let Some(l) = profile.lift_at(sweep_rad + dir * d) else { break };
+        let Some(l) = profile.lift_at(sweep_rad + dir * d) else {
+            break;
+        };
         let rise = l - lift_now_rad;
         if rise > 1e-4 {
             w = w.min(lift_rate_rad_s * d / rise);
@@ -113,7 +130,12 @@ pub struct LiftPiConfig {
 
 impl Default for LiftPiConfig {
     fn default() -> Self {
-        Self { kp: 0.3, ki: 2.0, integral_limit_rad: 0.05, integrate_band_rad: 0.03 }
+        Self {
+            kp: 0.3,
+            ki: 2.0,
+            integral_limit_rad: 0.05,
+            integrate_band_rad: 0.03,
+        }
     }
 }
 
@@ -126,20 +148,34 @@ pub struct LiftPi {
 
 impl LiftPi {
     pub fn new(cfg: LiftPiConfig) -> Self {
-        Self { cfg, integral_rad: 0.0 }
+        Self {
+            cfg,
+            integral_rad: 0.0,
+        }
     }
 
     /// One step: reference and measured lift (rad), joint limits, dt (s).
-    pub fn update(&mut self, reference_rad: f64, measured_rad: f64, limits: (f64, f64), dt_s: f64) -> f64 {
+    pub fn update(
+        &mut self,
+        reference_rad: f64,
+        measured_rad: f64,
+        limits: (f64, f64),
+        dt_s: f64,
+    ) -> f64 {
         let e = reference_rad - measured_rad;
         let unclamped = reference_rad + self.cfg.kp * e + self.cfg.ki * self.integral_rad;
         let saturated_high = unclamped >= limits.1 && e > 0.0;
         let saturated_low = unclamped <= limits.0 && e < 0.0;
-        if e.abs() <= self.cfg.integrate_band_rad && !saturated_high && !saturated_low && self.cfg.ki > 0.0 {
+        if e.abs() <= self.cfg.integrate_band_rad
+            && !saturated_high
+            && !saturated_low
+            && self.cfg.ki > 0.0
+        {
             let bound = self.cfg.integral_limit_rad / self.cfg.ki;
             self.integral_rad = (self.integral_rad + e * dt_s).clamp(-bound, bound);
         }
-        (reference_rad + self.cfg.kp * e + self.cfg.ki * self.integral_rad).clamp(limits.0, limits.1)
+        (reference_rad + self.cfg.kp * e + self.cfg.ki * self.integral_rad)
+            .clamp(limits.0, limits.1)
     }
 
     /// Integral term's contribution (rad).
@@ -157,7 +193,13 @@ mod tests {
     use super::*;
 
     /// Runs the sweep against an ideal velocity-following joint.
-    fn run_sweep(limits: (f64, f64), speed: f64, accel: f64, start: f64, seconds: f64) -> (Vec<f64>, Vec<f64>, usize) {
+    fn run_sweep(
+        limits: (f64, f64),
+        speed: f64,
+        accel: f64,
+        start: f64,
+        seconds: f64,
+    ) -> (Vec<f64>, Vec<f64>, usize) {
         let mut c = SweepController::default();
         let (mut pos, dt) = (start, 0.01);
         let (mut ps, mut vs, mut flips) = (vec![], vec![], 0);
@@ -175,15 +217,24 @@ mod tests {
     fn sweep_is_trapezoidal_within_limits() {
         let check = |limits: (f64, f64), speed: f64, accel: f64, min_flips: usize| {
             let (ps, vs, flips) = run_sweep(limits, speed, accel, 0.0, 20.0);
-            let over = ps.iter().fold(0.0f64, |m, p| m.max(p - limits.1).max(limits.0 - p));
+            let over = ps
+                .iter()
+                .fold(0.0f64, |m, p| m.max(p - limits.1).max(limits.0 - p));
             assert!(over < 0.01, "overshoot {over}");
             assert!(vs.iter().all(|v| v.abs() <= speed + 1e-9), "speed cap");
-            let accels = vs.windows(2).map(|w| (w[1] - w[0]).abs() / 0.01).fold(0.0, f64::max);
+            let accels = vs
+                .windows(2)
+                .map(|w| (w[1] - w[0]).abs() / 0.01)
+                .fold(0.0, f64::max);
             assert!(accels <= accel + 1e-6, "acceleration {accels}");
             assert!(flips >= min_flips, "only {flips} reversals");
             // Cruise: most samples at the cruise speed (uniform along the arc).
             let cruise = vs.iter().filter(|v| (v.abs() - speed).abs() < 1e-9).count();
-            assert!(cruise as f64 > 0.6 * vs.len() as f64, "cruise share {cruise}/{}", vs.len());
+            assert!(
+                cruise as f64 > 0.6 * vs.len() as f64,
+                "cruise share {cruise}/{}",
+                vs.len()
+            );
         };
         // +-0.8 rad at 0.5 rad/s: a half sweep is 3.2 s + 0.25 s of ramps: 5 reversals in 20 s.
         check((-0.8, 0.8), 0.5, 2.0, 5);
@@ -198,7 +249,13 @@ mod tests {
     }
 
     fn profile_with(lifts: Vec<f64>) -> SweepProfile {
-        SweepProfile { bin_rad: 0.01, yaw_min_rad: 0.0, lift_rad: lifts.clone(), ground_m: lifts, ..Default::default() }
+        SweepProfile {
+            bin_rad: 0.01,
+            yaw_min_rad: 0.0,
+            lift_rad: lifts.clone(),
+            ground_m: lifts,
+            ..Default::default()
+        }
     }
 
     #[test]
@@ -211,7 +268,10 @@ mod tests {
         let p = profile_with(l);
         let check = |yaw: f64, dir: f64, want: f64| {
             let w = terrain_speed_limit(&p, yaw, 0.1, dir, 0.3, 0.4, 0.5);
-            assert!((w - want).abs() < 1e-9, "yaw {yaw} dir {dir}: {w} != {want}");
+            assert!(
+                (w - want).abs() < 1e-9,
+                "yaw {yaw} dir {dir}: {w} != {want}"
+            );
         };
         // Rise 0.1 rad at 0.10 rad ahead at 0.4 rad/s: w <= 0.4 * 0.10 / 0.1 = 0.4.
         check(0.0, 1.0, 0.4);

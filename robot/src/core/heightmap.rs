@@ -111,8 +111,22 @@ impl HeightMap {
     pub fn new(cfg: HeightMapConfig) -> Self {
         let log2 = cfg.size_log2.clamp(4, 12);
         let n = 1usize << log2;
-        let empty = Slot { key: EMPTY_KEY, height_m: 0.0, variance_m2: 0.0, low_m: 0.0, low_hits: 0, low_t_s: 0.0, t_s: f64::NEG_INFINITY };
-        Self { cfg, n, mask: (n as i64) - 1, slots: vec![empty; n * n], centre: (0, 0) }
+        let empty = Slot {
+            key: EMPTY_KEY,
+            height_m: 0.0,
+            variance_m2: 0.0,
+            low_m: 0.0,
+            low_hits: 0,
+            low_t_s: 0.0,
+            t_s: f64::NEG_INFINITY,
+        };
+        Self {
+            cfg,
+            n,
+            mask: (n as i64) - 1,
+            slots: vec![empty; n * n],
+            centre: (0, 0),
+        }
     }
 
     pub fn config(&self) -> &HeightMapConfig {
@@ -136,7 +150,8 @@ impl HeightMap {
 
     fn in_window(&self, key: (i32, i32)) -> bool {
         let half = (self.n / 2) as i64 - 1;
-        (key.0 as i64 - self.centre.0 as i64).abs() <= half && (key.1 as i64 - self.centre.1 as i64).abs() <= half
+        (key.0 as i64 - self.centre.0 as i64).abs() <= half
+            && (key.1 as i64 - self.centre.1 as i64).abs() <= half
     }
 
     fn index(&self, key: (i32, i32)) -> usize {
@@ -159,7 +174,15 @@ impl HeightMap {
         let slot = &mut self.slots[idx];
         let s2 = variance_m2.max(cfg.min_variance_m2);
         if slot.key != key {
-            *slot = Slot { key, height_m: z_m as f32, variance_m2: s2 as f32, low_m: 0.0, low_hits: 0, low_t_s: 0.0, t_s };
+            *slot = Slot {
+                key,
+                height_m: z_m as f32,
+                variance_m2: s2 as f32,
+                low_m: 0.0,
+                low_hits: 0,
+                low_t_s: 0.0,
+                t_s,
+            };
             return Fusion::Initialised;
         }
         let age_s = (t_s - slot.t_s).max(0.0);
@@ -204,7 +227,11 @@ impl HeightMap {
         }
         let age_s = (t_s - slot.t_s).max(0.0);
         if self.low_trusted(slot) {
-            return Some(CellEstimate { height_m: slot.low_m as f64, variance_m2: self.cfg.min_variance_m2, t_s: slot.t_s });
+            return Some(CellEstimate {
+                height_m: slot.low_m as f64,
+                variance_m2: self.cfg.min_variance_m2,
+                t_s: slot.t_s,
+            });
         }
         Some(CellEstimate {
             height_m: slot.height_m as f64,
@@ -224,7 +251,11 @@ impl HeightMap {
         if slot.key != key {
             return None;
         }
-        Some(if self.low_trusted(slot) { slot.low_m as f64 } else { slot.height_m as f64 })
+        Some(if self.low_trusted(slot) {
+            slot.low_m as f64
+        } else {
+            slot.height_m as f64
+        })
     }
 }
 
@@ -233,7 +264,10 @@ mod tests {
     use super::*;
 
     fn map() -> HeightMap {
-        HeightMap::new(HeightMapConfig { process_noise_m2_s: 0.0, ..HeightMapConfig::default() })
+        HeightMap::new(HeightMapConfig {
+            process_noise_m2_s: 0.0,
+            ..HeightMapConfig::default()
+        })
     }
 
     #[test]
@@ -263,7 +297,8 @@ mod tests {
         let c = m.get(1.0, 1.0, 1.0).expect("cell");
         assert!((c.height_m - 0.05).abs() < 1e-6);
         // Repeated, the change wins once the inflated variance lets it through.
-        let accepted = (0..100).any(|k| m.fuse(1.0, 1.0, -0.15, 1e-4, 1.0 + k as f64 * 0.05) != Fusion::Rejected);
+        let accepted = (0..100)
+            .any(|k| m.fuse(1.0, 1.0, -0.15, 1e-4, 1.0 + k as f64 * 0.05) != Fusion::Rejected);
         assert!(accepted);
     }
 
@@ -275,9 +310,15 @@ mod tests {
             m.fuse(2.0, 2.0, 0.12, 1e-4, k as f64 * 0.1);
         }
         m.fuse(2.0, 2.0, 0.0, 1e-4, 0.6);
-        assert!((m.height_at(2.0, 2.0).expect("cell") - 0.12).abs() < 1e-6, "one low return must not count");
+        assert!(
+            (m.height_at(2.0, 2.0).expect("cell") - 0.12).abs() < 1e-6,
+            "one low return must not count"
+        );
         m.fuse(2.0, 2.0, 0.0, 1e-4, 0.7);
-        assert!(m.height_at(2.0, 2.0).expect("cell").abs() < 1e-6, "two low returns reveal the ground");
+        assert!(
+            m.height_at(2.0, 2.0).expect("cell").abs() < 1e-6,
+            "two low returns reveal the ground"
+        );
     }
 
     #[test]

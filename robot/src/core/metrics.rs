@@ -31,19 +31,34 @@ impl CoverageGrid {
         }
         let cell_m = cell_m.max(1e-3);
         let (nx, ny) = if lo[0].is_finite() {
-            (((hi[0] - lo[0]) / cell_m).ceil() as usize, ((hi[1] - lo[1]) / cell_m).ceil() as usize)
+            (
+                ((hi[0] - lo[0]) / cell_m).ceil() as usize,
+                ((hi[1] - lo[1]) / cell_m).ceil() as usize,
+            )
         } else {
             (0, 0)
         };
         let mut inside = vec![false; nx * ny];
         for j in 0..ny {
             for i in 0..nx {
-                let (x, y) = (lo[0] + (i as f64 + 0.5) * cell_m, lo[1] + (j as f64 + 0.5) * cell_m);
+                let (x, y) = (
+                    lo[0] + (i as f64 + 0.5) * cell_m,
+                    lo[1] + (j as f64 + 0.5) * cell_m,
+                );
                 inside[j * nx + i] = contains(field, x, y);
             }
         }
         let n_inside = inside.iter().filter(|v| **v).count();
-        Self { origin: lo, cell_m, nx, ny, inside, covered: vec![false; nx * ny], n_inside, n_covered: 0 }
+        Self {
+            origin: lo,
+            cell_m,
+            nx,
+            ny,
+            inside,
+            covered: vec![false; nx * ny],
+            n_inside,
+            n_covered: 0,
+        }
     }
 
     /// Marks the cells whose centres lie within `radius_m` of a point.
@@ -55,8 +70,14 @@ impl CoverageGrid {
         let fx = (x_m - self.origin[0]) / c - 0.5;
         let fy = (y_m - self.origin[1]) / c - 0.5;
         let r = radius_m / c;
-        let (i0, i1) = ((fx - r).ceil().max(0.0) as i64, (fx + r).floor().min(self.nx as f64 - 1.0) as i64);
-        let (j0, j1) = ((fy - r).ceil().max(0.0) as i64, (fy + r).floor().min(self.ny as f64 - 1.0) as i64);
+        let (i0, i1) = (
+            (fx - r).ceil().max(0.0) as i64,
+            (fx + r).floor().min(self.nx as f64 - 1.0) as i64,
+        );
+        let (j0, j1) = (
+            (fy - r).ceil().max(0.0) as i64,
+            (fy + r).floor().min(self.ny as f64 - 1.0) as i64,
+        );
         let r2 = r * r;
         for j in j0..=j1 {
             let dy = j as f64 - fy;
@@ -75,7 +96,11 @@ impl CoverageGrid {
 
     /// Share of the field's cells covered.
     pub fn fraction(&self) -> f64 {
-        if self.n_inside == 0 { 0.0 } else { self.n_covered as f64 / self.n_inside as f64 }
+        if self.n_inside == 0 {
+            0.0
+        } else {
+            self.n_covered as f64 / self.n_inside as f64
+        }
     }
 
     pub fn field_area_m2(&self) -> f64 {
@@ -93,7 +118,10 @@ impl CoverageGrid {
             for i in 0..self.nx {
                 let k = j * self.nx + i;
                 if self.inside[k] && !self.covered[k] {
-                    out.push([self.origin[0] + (i as f64 + 0.5) * self.cell_m, self.origin[1] + (j as f64 + 0.5) * self.cell_m]);
+                    out.push([
+                        self.origin[0] + (i as f64 + 0.5) * self.cell_m,
+                        self.origin[1] + (j as f64 + 0.5) * self.cell_m,
+                    ]);
                 }
             }
         }
@@ -127,7 +155,11 @@ impl Stats {
     }
 
     pub fn mean(&self) -> f64 {
-        if self.n == 0 { 0.0 } else { self.sum / self.n as f64 }
+        if self.n == 0 {
+            0.0
+        } else {
+            self.sum / self.n as f64
+        }
     }
 }
 

@@ -24,8 +24,8 @@ use super::arm::{LiftPi, LiftPiConfig, SweepController, terrain_speed_limit};
 use super::heightmap::{HeightMap, HeightMapConfig};
 use super::metrics::{CoverageGrid, MissionMetrics, Stats};
 use super::planner::{
-    CoveragePlan, KeepOut, LegKind, PlanError, PlannerConfig, follow_leg, inset_convex, normalise_field, plan_coverage,
-    wrap_angle,
+    CoveragePlan, KeepOut, LegKind, PlanError, PlannerConfig, follow_leg, inset_convex,
+    normalise_field, plan_coverage, wrap_angle,
 };
 use super::profile::{ProfileConfig, ProfileRequest, SweepProfile, fuse_scan, map_profile};
 use super::safety::check_motion;
@@ -103,7 +103,7 @@ impl Default for AgentConfig {
     fn default() -> Self {
         Self {
             set_height_m: 0.10,
-            clearance_m: 0.04,
+            clearance_m: 0.035,
             search_sweep_half_rad: 0.8,
             search_sweep_speed_rad_s: 0.5,
             sweep_accel_rad_s2: 1.0,
@@ -167,14 +167,34 @@ pub enum Mode {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "event")]
 pub enum AgentEvent {
-    AlarmRaised { id: u64, x_m: f64, y_m: f64, strength: f64, t_s: f64 },
-    ShapeScanStarted { alarm_id: u64 },
-    ShapeScanProgress { alarm_id: u64, fraction: f64 },
-    ShapeScanDone { alarm_id: u64 },
-    AwaitingDecision { alarm_id: u64 },
-    DecisionApplied { alarm_id: u64, decision: Decision },
+    AlarmRaised {
+        id: u64,
+        x_m: f64,
+        y_m: f64,
+        strength: f64,
+        t_s: f64,
+    },
+    ShapeScanStarted {
+        alarm_id: u64,
+    },
+    ShapeScanProgress {
+        alarm_id: u64,
+        fraction: f64,
+    },
+    ShapeScanDone {
+        alarm_id: u64,
+    },
+    AwaitingDecision {
+        alarm_id: u64,
+    },
+    DecisionApplied {
+        alarm_id: u64,
+        decision: Decision,
+    },
     MissionComplete,
-    ModeChanged { mode: Mode },
+    ModeChanged {
+        mode: Mode,
+    },
 }
 
 /// Commands for one tick.
@@ -224,21 +244,42 @@ pub struct SearchSpeeds {
 }
 
 /// Speeds for sweeping between `limits` with the configured detector and coil.
-pub fn search_speeds(geometry: &RobotGeometry, cfg: &AgentConfig, half_rad: f64, sweep_rad_s: f64) -> SearchSpeeds {
+pub fn search_speeds(
+    geometry: &RobotGeometry,
+    cfg: &AgentConfig,
+    half_rad: f64,
+    sweep_rad_s: f64,
+) -> SearchSpeeds {
     // The coil may cross at most its footprint during the detector's response time.
-    let response_cap = cfg.coil_coverage_m / cfg.detector_response_s.max(1e-3) / geometry.arm_length_m;
-    let w = sweep_rad_s.min(geometry.sweep_max_speed_rad_s).min(response_cap).max(1e-3);
-    let a = cfg.sweep_accel_rad_s2.min(geometry.sweep_max_accel_rad_s2).max(1e-3);
+    let response_cap =
+        cfg.coil_coverage_m / cfg.detector_response_s.max(1e-3) / geometry.arm_length_m;
+    let w = sweep_rad_s
+        .min(geometry.sweep_max_speed_rad_s)
+        .min(response_cap)
+        .max(1e-3);
+    let a = cfg
+        .sweep_accel_rad_s2
+        .min(geometry.sweep_max_accel_rad_s2)
+        .max(1e-3);
     let half_sweep_s = 2.0 * half_rad / w + w / a;
     let advance = (cfg.coil_coverage_m - cfg.sweep_overlap_m).max(0.01);
-    let base_mps = (advance / half_sweep_s).min(cfg.search_speed_max_mps).min(geometry.max_speed_mps);
-    SearchSpeeds { sweep_rad_s: w, half_sweep_s, base_mps }
+    let base_mps = (advance / half_sweep_s)
+        .min(cfg.search_speed_max_mps)
+        .min(geometry.max_speed_mps);
+    SearchSpeeds {
+        sweep_rad_s: w,
+        half_sweep_s,
+        base_mps,
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum SweepIntent {
     Stop,
-    Sweep { limits: (f64, f64), speed_rad_s: f64 },
+    Sweep {
+        limits: (f64, f64),
+        speed_rad_s: f64,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -255,7 +296,15 @@ struct Intent {
 
 impl Intent {
     fn still(raise_head: bool) -> Self {
-        Self { v_mps: 0.0, omega_rad_s: 0.0, sweep: SweepIntent::Stop, raise_head, scale_with_sweep: false, sensing: false, turning: false }
+        Self {
+            v_mps: 0.0,
+            omega_rad_s: 0.0,
+            sweep: SweepIntent::Stop,
+            raise_head,
+            scale_with_sweep: false,
+            sensing: false,
+            turning: false,
+        }
     }
 }
 
@@ -357,7 +406,10 @@ impl Agent {
             leg: 0,
             done_length_m: 0.0,
             activity: Activity::Follow,
-            slow_phase: SlowPhase::Sweeping { lo_seen: f64::INFINITY, hi_seen: f64::NEG_INFINITY },
+            slow_phase: SlowPhase::Sweeping {
+                lo_seen: f64::INFINITY,
+                hi_seen: f64::NEG_INFINITY,
+            },
             resume: None,
             pending: VecDeque::new(),
             map,
@@ -393,11 +445,18 @@ impl Agent {
     /// Starts covering `field` (field-frame corners); the plan is made at the next
     /// tick from the pose then.
     pub fn start_mission(&mut self, field: Vec<[f64; 2]>, t_s: f64) -> Result<(), MissionError> {
-        if matches!(self.mode, Mode::Search | Mode::ShapeScan | Mode::AwaitDecision | Mode::Paused | Mode::SafeStop(_)) {
+        if matches!(
+            self.mode,
+            Mode::Search | Mode::ShapeScan | Mode::AwaitDecision | Mode::Paused | Mode::SafeStop(_)
+        ) {
             return Err(MissionError::AlreadyRunning(self.mode));
         }
         let poly = normalise_field(&field)?;
-        let inset = self.cfg.planner.perimeter_inset_m.max(self.cfg.planner.lane_end_inset_m);
+        let inset = self
+            .cfg
+            .planner
+            .perimeter_inset_m
+            .max(self.cfg.planner.lane_end_inset_m);
         if inset_convex(&poly, inset).is_none() {
             return Err(PlanError::TooSmall { inset_m: inset }.into());
         }
@@ -419,7 +478,10 @@ impl Agent {
     }
 
     pub fn pause(&mut self) {
-        if matches!(self.mode, Mode::Search | Mode::ShapeScan | Mode::AwaitDecision | Mode::SafeStop(_)) {
+        if matches!(
+            self.mode,
+            Mode::Search | Mode::ShapeScan | Mode::AwaitDecision | Mode::SafeStop(_)
+        ) {
             self.paused_from = Some(self.mode);
             self.set_mode(Mode::Paused);
         }
@@ -430,7 +492,11 @@ impl Agent {
         match self.mode {
             Mode::Paused => {
                 let m = self.paused_from.take().unwrap_or(Mode::Search);
-                let m = if matches!(m, Mode::SafeStop(_)) { self.activity_mode() } else { m };
+                let m = if matches!(m, Mode::SafeStop(_)) {
+                    self.activity_mode()
+                } else {
+                    m
+                };
                 self.set_mode(m);
             }
             Mode::SafeStop(_) => {
@@ -449,9 +515,15 @@ impl Agent {
 
     /// Applies the base station's decision on an alarm.
     pub fn decide(&mut self, alarm_id: u64, decision: Decision) -> Result<(), MissionError> {
-        let alarm = self.book.get_mut(alarm_id).ok_or(MissionError::UnknownAlarm(alarm_id))?;
+        let alarm = self
+            .book
+            .get_mut(alarm_id)
+            .ok_or(MissionError::UnknownAlarm(alarm_id))?;
         if let Some(d) = alarm.decision {
-            return Err(MissionError::AlreadyDecided { id: alarm_id, decision: d });
+            return Err(MissionError::AlreadyDecided {
+                id: alarm_id,
+                decision: d,
+            });
         }
         alarm.decision = Some(decision);
         let (x_m, y_m) = (alarm.x_m, alarm.y_m);
@@ -464,11 +536,12 @@ impl Agent {
             Decision::Ignore => self.metrics.alarms_ignored += 1,
         }
         self.pending.retain(|id| *id != alarm_id);
-        self.events.push(AgentEvent::DecisionApplied { alarm_id, decision });
-        if let Activity::Hold { alarm_id: held } = self.activity {
-            if held == alarm_id {
-                self.after_decision();
-            }
+        self.events
+            .push(AgentEvent::DecisionApplied { alarm_id, decision });
+        if let Activity::Hold { alarm_id: held } = self.activity
+            && held == alarm_id
+        {
+            self.after_decision();
         }
         Ok(())
     }
@@ -477,33 +550,72 @@ impl Agent {
     pub fn on_laser(&mut self, scan: &LaserScan, _joints: &JointReadings, pose: &PoseFix) {
         let p = self.predict(pose, scan.t_s);
         self.update_datum(&p);
-        fuse_scan(&mut self.map, &self.geometry, &self.cfg.profile, scan, &p, self.base_z_m);
+        fuse_scan(
+            &mut self.map,
+            &self.geometry,
+            &self.cfg.profile,
+            scan,
+            &p,
+            self.base_z_m,
+        );
         self.last_scan_s = self.last_scan_s.max(scan.t_s);
         self.refresh_profile(scan.t_s, &p);
     }
 
     /// Places a detector reading, runs the alarm detector, and returns the sample.
-    pub fn on_detector(&mut self, r: &DetectorReading, joints: &JointReadings, pose: &PoseFix) -> LocatedSample {
+    pub fn on_detector(
+        &mut self,
+        r: &DetectorReading,
+        joints: &JointReadings,
+        pose: &PoseFix,
+    ) -> LocatedSample {
         let p = self.predict(pose, r.t_s);
-        let (x, y, z) = self.geometry.coil_in_field(&p, joints.sweep_rad, joints.lift_rad, r.coil);
+        let (x, y, z) = self
+            .geometry
+            .coil_in_field(&p, joints.sweep_rad, joints.lift_rad, r.coil);
         let h_m = self.map.height_at(x, y).map(|g| z + self.base_z_m - g);
         let update = self.detector.update(r, x, y);
         if let Some(d) = update.detection {
-            if self.is_running() {
-                if let BookEntry::Raised(a) = self.book.add(&d, self.cfg.alarm.merge_radius_m) {
-                    self.metrics.alarms_raised += 1;
-                    self.events.push(AgentEvent::AlarmRaised { id: a.id, x_m: a.x_m, y_m: a.y_m, strength: a.strength, t_s: a.t_s });
-                    // Queued; the next tick in Follow stops and starts its shape scan.
-                    self.pending.push_back(a.id);
-                }
+            // During a shape scan, anything inside its window belongs to its alarm.
+            let in_scan_window = match self.activity {
+                Activity::Scan(scan) => self.book.get(scan.alarm_id).is_some_and(|a| {
+                    let half = self.cfg.shape_window_m / 2.0 + 0.3;
+                    (a.x_m - d.x_m).abs() <= half && (a.y_m - d.y_m).abs() <= half
+                }),
+                _ => false,
+            };
+            if self.is_running()
+                && !in_scan_window
+                && let BookEntry::Raised(a) = self.book.add(&d, self.cfg.alarm.merge_radius_m)
+            {
+                self.metrics.alarms_raised += 1;
+                self.events.push(AgentEvent::AlarmRaised {
+                    id: a.id,
+                    x_m: a.x_m,
+                    y_m: a.y_m,
+                    strength: a.strength,
+                    t_s: a.t_s,
+                });
+                // Queued; the next tick in Follow stops and starts its shape scan.
+                self.pending.push_back(a.id);
             }
         }
-        LocatedSample { t_s: r.t_s, coil: r.coil, x_m: x, y_m: y, h_m, counts: r.counts }
+        LocatedSample {
+            t_s: r.t_s,
+            coil: r.coil,
+            x_m: x,
+            y_m: y,
+            h_m,
+            counts: r.counts,
+        }
     }
 
     /// One control step (call at 100 Hz).
     pub fn tick(&mut self, t_s: f64, pose: &PoseFix, joints: &JointReadings) -> Actuation {
-        let dt = self.last_tick_s.map(|t0| (t_s - t0).clamp(0.0, 0.1)).unwrap_or(0.01);
+        let dt = self
+            .last_tick_s
+            .map(|t0| (t_s - t0).clamp(0.0, 0.1))
+            .unwrap_or(0.01);
         self.last_tick_s = Some(t_s);
         let p = self.predict(pose, t_s);
         self.update_datum(&p);
@@ -511,17 +623,23 @@ impl Agent {
             self.make_plan(&p);
         }
         let mut intent = match self.mode {
-            Mode::Search | Mode::ShapeScan | Mode::AwaitDecision => self.run_activity(t_s, &p, joints),
+            Mode::Search | Mode::ShapeScan | Mode::AwaitDecision => {
+                self.run_activity(t_s, &p, joints)
+            }
             _ => Intent::still(true),
         };
         // Base motion needs a fresh, precise pose.
-        let pose_ok = t_s - pose.t_s <= self.cfg.pose_timeout_s && (pose.rtk_fixed || !self.cfg.require_rtk);
+        let pose_ok =
+            t_s - pose.t_s <= self.cfg.pose_timeout_s && (pose.rtk_fixed || !self.cfg.require_rtk);
         if !pose_ok {
             intent.v_mps = 0.0;
             intent.omega_rad_s = 0.0;
         }
         // Sweep.
-        let accel = self.cfg.sweep_accel_rad_s2.min(self.geometry.sweep_max_accel_rad_s2);
+        let accel = self
+            .cfg
+            .sweep_accel_rad_s2
+            .min(self.geometry.sweep_max_accel_rad_s2);
         let profile_ok = self.profile_fresh(t_s, &p);
         let sweep_vel = match intent.sweep {
             SweepIntent::Stop => {
@@ -533,18 +651,30 @@ impl Agent {
                 }
                 nv
             }
-            SweepIntent::Sweep { limits, speed_rad_s } => {
+            SweepIntent::Sweep {
+                limits,
+                speed_rad_s,
+            } => {
                 let mut speed = speed_rad_s;
                 if let (true, Some(prof)) = (profile_ok, self.profile.as_ref()) {
                     let rate = self.geometry.lift_max_rate_rad_s * self.cfg.lift_follow_fraction;
-                    speed = terrain_speed_limit(prof, joints.sweep_rad, joints.lift_rad, self.sweep.direction(), 0.3, rate, speed);
+                    speed = terrain_speed_limit(
+                        prof,
+                        joints.sweep_rad,
+                        joints.lift_rad,
+                        self.sweep.direction(),
+                        0.3,
+                        rate,
+                        speed,
+                    );
                     speed = speed.max(0.05 * speed_rad_s);
                 }
                 if intent.scale_with_sweep && speed_rad_s > 0.0 {
                     intent.v_mps *= (speed / speed_rad_s).clamp(0.0, 1.0);
                 }
                 self.last_limits = limits;
-                self.sweep.update(joints.sweep_rad, limits, speed, accel, dt)
+                self.sweep
+                    .update(joints.sweep_rad, limits, speed, accel, dt)
             }
         };
         // Lift: follow the profile, or rise to the safe height (never sink) when it is lost.
@@ -552,11 +682,15 @@ impl Agent {
         let reference = if intent.raise_head || !profile_ok {
             safe
         } else {
-            let ahead = joints.sweep_rad + sweep_vel * self.cfg.lift_lookahead_s + sweep_vel.signum() * self.cfg.profile.bin_rad;
+            let ahead = joints.sweep_rad
+                + sweep_vel * self.cfg.lift_lookahead_s
+                + sweep_vel.signum() * self.cfg.profile.bin_rad;
             let (lo, hi) = (self.geometry.sweep_min_rad, self.geometry.sweep_max_rad);
             self.profile
                 .as_ref()
-                .and_then(|pr| pr.lift_max_over(joints.sweep_rad.clamp(lo, hi), ahead.clamp(lo, hi)))
+                .and_then(|pr| {
+                    pr.lift_max_over(joints.sweep_rad.clamp(lo, hi), ahead.clamp(lo, hi))
+                })
                 .unwrap_or(safe)
         };
         let limits = (self.geometry.lift_min_rad, self.geometry.lift_max_rad);
@@ -565,7 +699,17 @@ impl Agent {
         // Hard wheel safety check on the commanded base motion.
         let (mut v, mut w) = (intent.v_mps, intent.omega_rad_s);
         let hazards: Vec<[f64; 2]> = self.book.hazards().map(|a| [a.x_m, a.y_m]).collect();
-        if check_motion(&self.geometry, &p, v, w, self.cfg.safety_horizon_s, &hazards, self.cfg.wheel_safety_radius_m + 0.02).is_err() {
+        if check_motion(
+            &self.geometry,
+            &p,
+            v,
+            w,
+            self.cfg.safety_horizon_s,
+            &hazards,
+            self.cfg.wheel_safety_radius_m + 0.02,
+        )
+        .is_err()
+        {
             v = 0.0;
             w = 0.0;
             self.metrics.safety_refusals += 1;
@@ -575,7 +719,13 @@ impl Agent {
         self.account(dt, &p, joints, &intent, v);
         self.last_pose = p;
         self.last_cmd = (v, w);
-        Actuation { v_mps: v, omega_rad_s: w, sweep_vel_rad_s: sweep_vel, lift_target_rad: lift_target, tilt_target_rad: self.tilt_target(t_s) }
+        Actuation {
+            v_mps: v,
+            omega_rad_s: w,
+            sweep_vel_rad_s: sweep_vel,
+            lift_target_rad: lift_target,
+            tilt_target_rad: self.tilt_target(t_s),
+        }
     }
 
     pub fn drain_events(&mut self) -> Vec<AgentEvent> {
@@ -610,7 +760,15 @@ impl Agent {
         if total <= 0.0 {
             return 0.0;
         }
-        let cur = plan.legs.get(self.leg).map(|l| l.to_leg(self.last_pose.x_m, self.last_pose.y_m).0.clamp(0.0, l.length_m())).unwrap_or(0.0);
+        let cur = plan
+            .legs
+            .get(self.leg)
+            .map(|l| {
+                l.to_leg(self.last_pose.x_m, self.last_pose.y_m)
+                    .0
+                    .clamp(0.0, l.length_m())
+            })
+            .unwrap_or(0.0);
         ((self.done_length_m + cur) / total).clamp(0.0, 1.0)
     }
 
@@ -635,13 +793,19 @@ impl Agent {
 
     /// Field cells not yet covered (coverage grid centres).
     pub fn uncovered_cells(&self) -> Vec<[f64; 2]> {
-        self.coverage.as_ref().map(CoverageGrid::uncovered).unwrap_or_default()
+        self.coverage
+            .as_ref()
+            .map(CoverageGrid::uncovered)
+            .unwrap_or_default()
     }
 
     // ----- internals -----
 
     fn is_running(&self) -> bool {
-        matches!(self.mode, Mode::Search | Mode::ShapeScan | Mode::AwaitDecision)
+        matches!(
+            self.mode,
+            Mode::Search | Mode::ShapeScan | Mode::AwaitDecision
+        )
     }
 
     fn set_mode(&mut self, mode: Mode) {
@@ -669,11 +833,18 @@ impl Agent {
 
     fn safe_lift(&self) -> f64 {
         let top = self.geometry.lift_max_rad;
-        self.cfg.safe_lift_rad.unwrap_or(top).clamp(self.geometry.lift_min_rad, top)
+        self.cfg
+            .safe_lift_rad
+            .unwrap_or(top)
+            .clamp(self.geometry.lift_min_rad, top)
     }
 
     fn sweep_half(&self) -> f64 {
-        if self.cfg.slow_only { self.cfg.shape_sweep_arc_rad / 2.0 } else { self.cfg.search_sweep_half_rad }
+        if self.cfg.slow_only {
+            self.cfg.shape_sweep_arc_rad / 2.0
+        } else {
+            self.cfg.search_sweep_half_rad
+        }
     }
 
     fn make_plan(&mut self, pose: &Pose2) {
@@ -699,7 +870,10 @@ impl Agent {
     }
 
     fn clamp_limits(&self, lo: f64, hi: f64) -> (f64, f64) {
-        (lo.max(self.geometry.sweep_min_rad), hi.min(self.geometry.sweep_max_rad))
+        (
+            lo.max(self.geometry.sweep_min_rad),
+            hi.min(self.geometry.sweep_max_rad),
+        )
     }
 
     fn refresh_profile(&mut self, t_s: f64, pose: &Pose2) {
@@ -711,7 +885,15 @@ impl Agent {
             set_height_m: self.cfg.set_height_m,
             clearance_m: self.cfg.clearance_m,
         };
-        self.profile = Some(map_profile(&self.map, &self.geometry, &self.cfg.profile, pose, t_s, &req, self.base_z_m));
+        self.profile = Some(map_profile(
+            &self.map,
+            &self.geometry,
+            &self.cfg.profile,
+            pose,
+            t_s,
+            &req,
+            self.base_z_m,
+        ));
     }
 
     fn profile_fresh(&mut self, t_s: f64, pose: &Pose2) -> bool {
@@ -724,7 +906,8 @@ impl Agent {
                 let moved = (p.pose.x_m - pose.x_m).hypot(p.pose.y_m - pose.y_m);
                 let turned = wrap_angle(p.pose.yaw_rad - pose.yaw_rad).abs();
                 let (lo, hi) = self.last_limits;
-                let covers = p.yaw_min_rad <= lo && p.yaw_of(p.lift_rad.len().saturating_sub(1)) >= hi;
+                let covers =
+                    p.yaw_min_rad <= lo && p.yaw_of(p.lift_rad.len().saturating_sub(1)) >= hi;
                 moved > 0.02 || turned > 0.02 || !covers || t_s - p.t_s > self.cfg.profile_timeout_s
             }
         };
@@ -750,7 +933,10 @@ impl Agent {
     /// the map (where known) to place the body's ground plane in the map's datum.
     fn update_datum(&mut self, pose: &Pose2) {
         let wheels = super::safety::wheel_points(&self.geometry, pose);
-        let known: Vec<f64> = wheels.iter().filter_map(|w| self.map.height_at(w[0], w[1])).collect();
+        let known: Vec<f64> = wheels
+            .iter()
+            .filter_map(|w| self.map.height_at(w[0], w[1]))
+            .collect();
         if known.len() >= 3 {
             let mean = known.iter().sum::<f64>() / known.len() as f64;
             self.base_z_m += 0.2 * (mean - self.base_z_m);
@@ -760,30 +946,45 @@ impl Agent {
     fn tilt_target(&self, t_s: f64) -> f64 {
         let period = self.cfg.tilt_period_s.max(0.1);
         let phase = (t_s / period).rem_euclid(1.0);
-        let tri = if phase < 0.5 { 2.0 * phase } else { 2.0 - 2.0 * phase };
+        let tri = if phase < 0.5 {
+            2.0 * phase
+        } else {
+            2.0 - 2.0 * phase
+        };
         self.cfg.tilt_min_rad + (self.cfg.tilt_max_rad - self.cfg.tilt_min_rad) * tri
     }
 
     fn start_next_pending(&mut self, pose: &Pose2, t_s: f64) {
         while let Some(id) = self.pending.pop_front() {
-            let Some(alarm) = self.book.get(id).copied() else { continue };
+            let Some(alarm) = self.book.get(id).copied() else {
+                continue;
+            };
             if alarm.decision.is_some() {
                 continue;
             }
             if self.cfg.slow_only {
                 self.set_activity(Activity::Hold { alarm_id: id });
-                self.events.push(AgentEvent::AwaitingDecision { alarm_id: id });
+                self.events
+                    .push(AgentEvent::AwaitingDecision { alarm_id: id });
                 return;
             }
             let scan = self.plan_shape_scan(id, alarm.x_m, alarm.y_m, pose, t_s);
-            self.events.push(AgentEvent::ShapeScanStarted { alarm_id: id });
+            self.events
+                .push(AgentEvent::ShapeScanStarted { alarm_id: id });
             self.set_activity(Activity::Scan(scan));
             return;
         }
         self.resume_after_alarms();
     }
 
-    fn plan_shape_scan(&self, alarm_id: u64, ax: f64, ay: f64, pose: &Pose2, t_s: f64) -> ShapeScan {
+    fn plan_shape_scan(
+        &self,
+        alarm_id: u64,
+        ax: f64,
+        ay: f64,
+        pose: &Pose2,
+        t_s: f64,
+    ) -> ShapeScan {
         let (s, c) = pose.yaw_rad.sin_cos();
         let (dx, dy) = (ax - pose.x_m, ay - pose.y_m);
         let along = dx * c + dy * s;
@@ -791,11 +992,18 @@ impl Agent {
         let half = self.cfg.shape_window_m / 2.0;
         let r = self.geometry.arm_length_m;
         let (c_lo, c_hi) = (cross - half, cross + half);
-        let min_abs = if c_lo <= 0.0 && c_hi >= 0.0 { 0.0 } else { c_lo.abs().min(c_hi.abs()) };
+        let min_abs = if c_lo <= 0.0 && c_hi >= 0.0 {
+            0.0
+        } else {
+            c_lo.abs().min(c_hi.abs())
+        };
         let max_abs = c_lo.abs().max(c_hi.abs()).min(r - 0.01);
         let pivot_start_m = (along - half) - (r * r - min_abs * min_abs).sqrt();
         let pivot_end_m = (along + half) - (r * r - max_abs * max_abs).sqrt();
-        let steps_total = (((pivot_end_m - pivot_start_m) / self.cfg.shape_step_m.max(0.005)).ceil().max(0.0) as u32) + 1;
+        let steps_total = (((pivot_end_m - pivot_start_m) / self.cfg.shape_step_m.max(0.005))
+            .ceil()
+            .max(0.0) as u32)
+            + 1;
         ShapeScan {
             alarm_id,
             origin: [pose.x_m, pose.y_m],
@@ -832,10 +1040,16 @@ impl Agent {
             }
             if a_t < a {
                 let back = a - a_t;
-                target = [rp.pose.x_m - back * rp.pose.yaw_rad.cos(), rp.pose.y_m - back * rp.pose.yaw_rad.sin()];
+                target = [
+                    rp.pose.x_m - back * rp.pose.yaw_rad.cos(),
+                    rp.pose.y_m - back * rp.pose.yaw_rad.sin(),
+                ];
             }
         }
-        self.set_activity(Activity::Reposition { target, heading_rad: rp.pose.yaw_rad });
+        self.set_activity(Activity::Reposition {
+            target,
+            heading_rad: rp.pose.yaw_rad,
+        });
     }
 
     fn after_decision(&mut self) {
@@ -848,7 +1062,9 @@ impl Agent {
         match self.activity {
             // A refused shape-scan step ends the scan where it is.
             Activity::Scan(scan) => self.finish_scan(scan.alarm_id),
-            Activity::Follow | Activity::Reposition { .. } => self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm)),
+            Activity::Follow | Activity::Reposition { .. } => {
+                self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm))
+            }
             Activity::Hold { .. } => {}
         }
     }
@@ -865,7 +1081,14 @@ impl Agent {
     }
 
     /// Drives along `heading` until the along-distance to `target` is zero.
-    fn straight_to(&self, pose: &Pose2, origin: [f64; 2], heading: f64, target_along: f64, speed: f64) -> (f64, f64, f64) {
+    fn straight_to(
+        &self,
+        pose: &Pose2,
+        origin: [f64; 2],
+        heading: f64,
+        target_along: f64,
+        speed: f64,
+    ) -> (f64, f64, f64) {
         let (s, c) = heading.sin_cos();
         let along = (pose.x_m - origin[0]) * c + (pose.y_m - origin[1]) * s;
         let err = target_along - along;
@@ -879,20 +1102,35 @@ impl Agent {
             Activity::Follow => self.run_follow(pose, joints),
             Activity::Scan(scan) => self.run_scan(scan, t_s, pose, joints),
             Activity::Hold { .. } => Intent::still(true),
-            Activity::Reposition { target, heading_rad } => {
-                let (v, w, err) = self.straight_to(pose, target, heading_rad, 0.0, self.cfg.reposition_speed_mps);
+            Activity::Reposition {
+                target,
+                heading_rad,
+            } => {
+                let (v, w, err) = self.straight_to(
+                    pose,
+                    target,
+                    heading_rad,
+                    0.0,
+                    self.cfg.reposition_speed_mps,
+                );
                 if err.abs() < 0.01 {
                     self.set_activity(Activity::Follow);
                     return Intent::still(true);
                 }
-                Intent { v_mps: v, omega_rad_s: w, ..Intent::still(true) }
+                Intent {
+                    v_mps: v,
+                    omega_rad_s: w,
+                    ..Intent::still(true)
+                }
             }
         }
     }
 
     fn search_limits(&self, leg_idx: usize, pose: &Pose2) -> (f64, f64) {
         let h = self.sweep_half();
-        let Some(leg) = self.plan.as_ref().and_then(|p| p.legs.get(leg_idx)) else { return self.clamp_limits(-h, h) };
+        let Some(leg) = self.plan.as_ref().and_then(|p| p.legs.get(leg_idx)) else {
+            return self.clamp_limits(-h, h);
+        };
         // In a detour, widen the sweep toward the base line (the side of the hole).
         let (a, _) = leg.to_leg(pose.x_m, pose.y_m);
         let probe = a + self.geometry.arm_base_x_m + self.geometry.arm_length_m;
@@ -912,20 +1150,30 @@ impl Agent {
 
     fn run_follow(&mut self, pose: &Pose2, joints: &JointReadings) -> Intent {
         if !self.pending.is_empty() {
-            self.resume = Some(ResumePoint { leg: self.leg, pose: *pose });
+            self.resume = Some(ResumePoint {
+                leg: self.leg,
+                pose: *pose,
+            });
             let t = self.last_tick_s.unwrap_or(0.0);
             self.start_next_pending(pose, t);
             if self.activity != Activity::Follow {
                 return Intent::still(true);
             }
         }
-        let Some(plan) = self.plan.as_ref() else { return Intent::still(true) };
+        let Some(plan) = self.plan.as_ref() else {
+            return Intent::still(true);
+        };
         let Some(leg) = plan.legs.get(self.leg).cloned() else {
             self.set_mode(Mode::Complete);
             self.events.push(AgentEvent::MissionComplete);
             return Intent::still(true);
         };
-        let fast = search_speeds(&self.geometry, &self.cfg, self.search_limits_width(pose) / 2.0, self.cfg.search_sweep_speed_rad_s);
+        let fast = search_speeds(
+            &self.geometry,
+            &self.cfg,
+            self.search_limits_width(pose) / 2.0,
+            self.cfg.search_sweep_speed_rad_s,
+        );
         let cruise = match leg.kind {
             LegKind::Connector => self.cfg.planner.connector_speed_mps,
             _ => fast.base_mps,
@@ -938,12 +1186,22 @@ impl Agent {
         if cmd.done {
             self.done_length_m += leg.length_m();
             self.leg += 1;
-            return Intent { sweep: SweepIntent::Sweep { limits, speed_rad_s: fast.sweep_rad_s }, sensing: true, ..Intent::still(false) };
+            return Intent {
+                sweep: SweepIntent::Sweep {
+                    limits,
+                    speed_rad_s: fast.sweep_rad_s,
+                },
+                sensing: true,
+                ..Intent::still(false)
+            };
         }
         Intent {
             v_mps: cmd.v_mps,
             omega_rad_s: cmd.omega_rad_s,
-            sweep: SweepIntent::Sweep { limits, speed_rad_s: fast.sweep_rad_s },
+            sweep: SweepIntent::Sweep {
+                limits,
+                speed_rad_s: fast.sweep_rad_s,
+            },
             raise_head: false,
             scale_with_sweep: !cmd.turning && leg.kind != LegKind::Connector,
             sensing: true,
@@ -957,40 +1215,101 @@ impl Agent {
     }
 
     /// The paper's slow baseline on a leg: a slow sweep, a 2 cm step, again.
-    fn run_slow(&mut self, leg: &super::planner::Leg, pose: &Pose2, joints: &JointReadings, limits: (f64, f64)) -> Intent {
+    fn run_slow(
+        &mut self,
+        leg: &super::planner::Leg,
+        pose: &Pose2,
+        joints: &JointReadings,
+        limits: (f64, f64),
+    ) -> Intent {
         let speed = self.cfg.shape_sweep_speed_rad_s;
-        let sweep = SweepIntent::Sweep { limits, speed_rad_s: speed };
-        let cmd = follow_leg(leg, pose, self.cfg.step_speed_mps, &self.geometry, &self.cfg.planner);
+        let sweep = SweepIntent::Sweep {
+            limits,
+            speed_rad_s: speed,
+        };
+        let cmd = follow_leg(
+            leg,
+            pose,
+            self.cfg.step_speed_mps,
+            &self.geometry,
+            &self.cfg.planner,
+        );
         if cmd.done {
             self.done_length_m += leg.length_m();
             self.leg += 1;
-            self.slow_phase = SlowPhase::Sweeping { lo_seen: f64::INFINITY, hi_seen: f64::NEG_INFINITY };
-            return Intent { sweep, sensing: true, ..Intent::still(false) };
+            self.slow_phase = SlowPhase::Sweeping {
+                lo_seen: f64::INFINITY,
+                hi_seen: f64::NEG_INFINITY,
+            };
+            return Intent {
+                sweep,
+                sensing: true,
+                ..Intent::still(false)
+            };
         }
         if cmd.turning || leg.kind == LegKind::Connector {
             // Turns and connectors run continuously (over covered ground).
-            let v = if leg.kind == LegKind::Connector { cmd.v_mps.min(self.cfg.planner.connector_speed_mps) } else { cmd.v_mps };
-            return Intent { v_mps: v, omega_rad_s: cmd.omega_rad_s, sweep, sensing: true, turning: cmd.turning, ..Intent::still(false) };
+            let v = if leg.kind == LegKind::Connector {
+                cmd.v_mps.min(self.cfg.planner.connector_speed_mps)
+            } else {
+                cmd.v_mps
+            };
+            return Intent {
+                v_mps: v,
+                omega_rad_s: cmd.omega_rad_s,
+                sweep,
+                sensing: true,
+                turning: cmd.turning,
+                ..Intent::still(false)
+            };
         }
         match self.slow_phase {
             SlowPhase::Sweeping { lo_seen, hi_seen } => {
                 let (lo, hi) = (lo_seen.min(joints.sweep_rad), hi_seen.max(joints.sweep_rad));
                 if self.sweep.reversed() && hi - lo >= 0.9 * (limits.1 - limits.0) {
-                    self.slow_phase = SlowPhase::Stepping { target_along_m: cmd.along_m + self.cfg.shape_step_m };
+                    self.slow_phase = SlowPhase::Stepping {
+                        target_along_m: cmd.along_m + self.cfg.shape_step_m,
+                    };
                 } else {
-                    self.slow_phase = SlowPhase::Sweeping { lo_seen: lo, hi_seen: hi };
+                    self.slow_phase = SlowPhase::Sweeping {
+                        lo_seen: lo,
+                        hi_seen: hi,
+                    };
                 }
-                Intent { sweep, sensing: true, ..Intent::still(false) }
+                Intent {
+                    sweep,
+                    sensing: true,
+                    ..Intent::still(false)
+                }
             }
             SlowPhase::Stepping { target_along_m } => {
                 let err = target_along_m - cmd.along_m;
                 if err < 0.003 {
-                    self.slow_phase = SlowPhase::Sweeping { lo_seen: joints.sweep_rad, hi_seen: joints.sweep_rad };
-                    return Intent { sweep, sensing: true, ..Intent::still(false) };
+                    self.slow_phase = SlowPhase::Sweeping {
+                        lo_seen: joints.sweep_rad,
+                        hi_seen: joints.sweep_rad,
+                    };
+                    return Intent {
+                        sweep,
+                        sensing: true,
+                        ..Intent::still(false)
+                    };
                 }
-                let v = (1.5 * err).clamp(0.005, self.cfg.step_speed_mps).min(cmd.v_mps.max(0.005));
-                let w = if cmd.v_mps > 1e-6 { cmd.omega_rad_s * v / cmd.v_mps } else { 0.0 };
-                Intent { v_mps: v, omega_rad_s: w, sweep: SweepIntent::Stop, sensing: true, ..Intent::still(false) }
+                let v = (1.5 * err)
+                    .clamp(0.005, self.cfg.step_speed_mps)
+                    .min(cmd.v_mps.max(0.005));
+                let w = if cmd.v_mps > 1e-6 {
+                    cmd.omega_rad_s * v / cmd.v_mps
+                } else {
+                    0.0
+                };
+                Intent {
+                    v_mps: v,
+                    omega_rad_s: w,
+                    sweep: SweepIntent::Stop,
+                    sensing: true,
+                    ..Intent::still(false)
+                }
             }
         }
     }
@@ -999,15 +1318,25 @@ impl Agent {
         let (s, c) = scan.heading_rad.sin_cos();
         let along = (pose.x_m - scan.origin[0]) * c + (pose.y_m - scan.origin[1]) * s;
         let pivot = along + self.geometry.arm_base_x_m;
-        let bearing = scan.alarm_cross_m.atan2(scan.alarm_along_m - pivot) - wrap_angle(pose.yaw_rad - scan.heading_rad);
+        let bearing = scan.alarm_cross_m.atan2(scan.alarm_along_m - pivot)
+            - wrap_angle(pose.yaw_rad - scan.heading_rad);
         let half = self.cfg.shape_sweep_arc_rad / 2.0;
         self.clamp_limits(bearing - half, bearing + half)
     }
 
-    fn run_scan(&mut self, mut scan: ShapeScan, t_s: f64, pose: &Pose2, joints: &JointReadings) -> Intent {
+    fn run_scan(
+        &mut self,
+        mut scan: ShapeScan,
+        t_s: f64,
+        pose: &Pose2,
+        joints: &JointReadings,
+    ) -> Intent {
         let speed = self.cfg.shape_sweep_speed_rad_s;
         let limits = self.scan_limits(&scan, pose);
-        let sweep = SweepIntent::Sweep { limits, speed_rad_s: speed };
+        let sweep = SweepIntent::Sweep {
+            limits,
+            speed_rad_s: speed,
+        };
         let robot_start = scan.pivot_start_m - self.geometry.arm_base_x_m;
         let intent = match scan.phase {
             ScanPhase::Settle { until_s } => {
@@ -1017,53 +1346,103 @@ impl Agent {
                 Intent::still(true)
             }
             ScanPhase::Backing => {
-                let (v, w, err) = self.straight_to(pose, scan.origin, scan.heading_rad, robot_start, self.cfg.reposition_speed_mps);
+                let (v, w, err) = self.straight_to(
+                    pose,
+                    scan.origin,
+                    scan.heading_rad,
+                    robot_start,
+                    self.cfg.reposition_speed_mps,
+                );
                 if err.abs() < 0.005 {
                     scan.phase = ScanPhase::Lowering { until_s: t_s + 1.0 };
                     Intent::still(true)
                 } else {
-                    Intent { v_mps: v, omega_rad_s: w, ..Intent::still(true) }
+                    Intent {
+                        v_mps: v,
+                        omega_rad_s: w,
+                        ..Intent::still(true)
+                    }
                 }
             }
             ScanPhase::Lowering { until_s } => {
                 if t_s >= until_s {
-                    scan.phase = ScanPhase::Sweeping { lo_seen: joints.sweep_rad, hi_seen: joints.sweep_rad };
+                    scan.phase = ScanPhase::Sweeping {
+                        lo_seen: joints.sweep_rad,
+                        hi_seen: joints.sweep_rad,
+                    };
                 }
                 // Bring the sweep into the window while the head comes down.
-                Intent { sweep, ..Intent::still(false) }
+                Intent {
+                    sweep,
+                    ..Intent::still(false)
+                }
             }
             ScanPhase::Sweeping { lo_seen, hi_seen } => {
                 let (lo, hi) = (lo_seen.min(joints.sweep_rad), hi_seen.max(joints.sweep_rad));
                 if self.sweep.reversed() && hi - lo >= 0.9 * (limits.1 - limits.0) {
                     scan.steps_done += 1;
                     let fraction = (scan.steps_done as f64 / scan.steps_total as f64).min(1.0);
-                    self.events.push(AgentEvent::ShapeScanProgress { alarm_id: scan.alarm_id, fraction });
+                    self.events.push(AgentEvent::ShapeScanProgress {
+                        alarm_id: scan.alarm_id,
+                        fraction,
+                    });
                     if scan.steps_done >= scan.steps_total {
                         self.finish_scan(scan.alarm_id);
-                        return Intent { sweep: SweepIntent::Stop, ..Intent::still(true) };
+                        return Intent {
+                            sweep: SweepIntent::Stop,
+                            ..Intent::still(true)
+                        };
                     }
                     let (s, c) = scan.heading_rad.sin_cos();
                     let along = (pose.x_m - scan.origin[0]) * c + (pose.y_m - scan.origin[1]) * s;
-                    scan.phase = ScanPhase::Stepping { target_along_m: along + self.cfg.shape_step_m };
+                    scan.phase = ScanPhase::Stepping {
+                        target_along_m: along + self.cfg.shape_step_m,
+                    };
                 } else {
-                    scan.phase = ScanPhase::Sweeping { lo_seen: lo, hi_seen: hi };
+                    scan.phase = ScanPhase::Sweeping {
+                        lo_seen: lo,
+                        hi_seen: hi,
+                    };
                 }
-                Intent { sweep, sensing: true, ..Intent::still(false) }
+                Intent {
+                    sweep,
+                    sensing: true,
+                    ..Intent::still(false)
+                }
             }
             ScanPhase::Stepping { target_along_m } => {
-                let (v, w, err) = self.straight_to(pose, scan.origin, scan.heading_rad, target_along_m, self.cfg.step_speed_mps);
+                let (v, w, err) = self.straight_to(
+                    pose,
+                    scan.origin,
+                    scan.heading_rad,
+                    target_along_m,
+                    self.cfg.step_speed_mps,
+                );
                 if err.abs() < 0.003 {
-                    scan.phase = ScanPhase::Sweeping { lo_seen: joints.sweep_rad, hi_seen: joints.sweep_rad };
-                    Intent { sweep, sensing: true, ..Intent::still(false) }
+                    scan.phase = ScanPhase::Sweeping {
+                        lo_seen: joints.sweep_rad,
+                        hi_seen: joints.sweep_rad,
+                    };
+                    Intent {
+                        sweep,
+                        sensing: true,
+                        ..Intent::still(false)
+                    }
                 } else {
-                    Intent { v_mps: v, omega_rad_s: w, sweep: SweepIntent::Stop, sensing: true, ..Intent::still(false) }
+                    Intent {
+                        v_mps: v,
+                        omega_rad_s: w,
+                        sweep: SweepIntent::Stop,
+                        sensing: true,
+                        ..Intent::still(false)
+                    }
                 }
             }
         };
-        if let Activity::Scan(s) = &mut self.activity {
-            if s.alarm_id == scan.alarm_id {
-                *s = scan;
-            }
+        if let Activity::Scan(s) = &mut self.activity
+            && s.alarm_id == scan.alarm_id
+        {
+            *s = scan;
         }
         intent
     }
@@ -1088,11 +1467,15 @@ impl Agent {
         }
         if let Some(cov) = self.coverage.as_mut() {
             for coil in 0..3u8 {
-                let (x, y, _) = self.geometry.coil_in_field(pose, joints.sweep_rad, joints.lift_rad, coil);
+                let (x, y, _) =
+                    self.geometry
+                        .coil_in_field(pose, joints.sweep_rad, joints.lift_rad, coil);
                 cov.mark_disk(x, y, self.cfg.coverage_footprint_m);
             }
         }
-        let (x, y, z) = self.geometry.coil_in_field(pose, joints.sweep_rad, joints.lift_rad, 1);
+        let (x, y, z) = self
+            .geometry
+            .coil_in_field(pose, joints.sweep_rad, joints.lift_rad, 1);
         if let Some(g) = self.map.height_at(x, y) {
             self.head_height.add(z + self.base_z_m - g);
         }
@@ -1129,7 +1512,10 @@ mod tests {
     fn mission_commands_and_errors() {
         let mut a = agent();
         assert_eq!(a.mode(), Mode::Idle);
-        assert!(matches!(a.start_mission(vec![[0.0, 0.0], [1.0, 0.0]], 0.0), Err(MissionError::Field(PlanError::TooFewCorners(2)))));
+        assert!(matches!(
+            a.start_mission(vec![[0.0, 0.0], [1.0, 0.0]], 0.0),
+            Err(MissionError::Field(PlanError::TooFewCorners(2)))
+        ));
         assert!(matches!(
             a.start_mission(vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]], 0.0),
             Err(MissionError::Field(PlanError::TooSmall { .. }))
@@ -1137,17 +1523,25 @@ mod tests {
         let field = vec![[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [0.0, 4.0]];
         a.start_mission(field.clone(), 0.0).expect("start");
         assert_eq!(a.mode(), Mode::Search);
-        assert!(matches!(a.start_mission(field, 0.0), Err(MissionError::AlreadyRunning(Mode::Search))));
+        assert!(matches!(
+            a.start_mission(field, 0.0),
+            Err(MissionError::AlreadyRunning(Mode::Search))
+        ));
         a.pause();
         assert_eq!(a.mode(), Mode::Paused);
         a.resume();
         assert_eq!(a.mode(), Mode::Search);
-        assert_eq!(a.decide(7, Decision::Avoid), Err(MissionError::UnknownAlarm(7)));
+        assert_eq!(
+            a.decide(7, Decision::Avoid),
+            Err(MissionError::UnknownAlarm(7))
+        );
         a.abort();
         assert_eq!(a.mode(), Mode::Aborted);
         let events = a.drain_events();
         assert!(events.contains(&AgentEvent::ModeChanged { mode: Mode::Paused }));
-        assert!(events.contains(&AgentEvent::ModeChanged { mode: Mode::Aborted }));
+        assert!(events.contains(&AgentEvent::ModeChanged {
+            mode: Mode::Aborted
+        }));
     }
 
     #[test]
@@ -1155,11 +1549,26 @@ mod tests {
         let mut a = agent();
         let field = vec![[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [0.0, 4.0]];
         a.start_mission(field, 0.0).expect("start");
-        let fix = PoseFix { t_s: 0.0, pose: Pose2 { x_m: 0.8, y_m: 0.8, yaw_rad: 0.0 }, rtk_fixed: true };
-        let joints = JointReadings { sweep_rad: 0.0, lift_rad: 0.0, tilt_rad: -0.7 };
+        let fix = PoseFix {
+            t_s: 0.0,
+            pose: Pose2 {
+                x_m: 0.8,
+                y_m: 0.8,
+                yaw_rad: 0.0,
+            },
+            rtk_fixed: true,
+        };
+        let joints = JointReadings {
+            sweep_rad: 0.0,
+            lift_rad: 0.0,
+            tilt_rad: -0.7,
+        };
         // No laser at all: the lift target goes to the safe (top) position.
         let act = a.tick(0.01, &fix, &joints);
-        assert!(act.lift_target_rad >= joints.lift_rad, "sank without a profile");
+        assert!(
+            act.lift_target_rad >= joints.lift_rad,
+            "sank without a profile"
+        );
         assert!((act.lift_target_rad - RobotGeometry::default().lift_max_rad).abs() < 1e-9);
     }
 }

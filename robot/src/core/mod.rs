@@ -35,5 +35,7 @@ pub mod sensors;
 
 pub use alarm::{Alarm, Decision};
 pub use metrics::MissionMetrics;
-pub use mission::{Actuation, Agent, AgentConfig, AgentEvent, LocatedSample, MissionError, Mode, SafeStopReason};
+pub use mission::{
+    Actuation, Agent, AgentConfig, AgentEvent, LocatedSample, MissionError, Mode, SafeStopReason,
+};
 pub use sensors::{DetectorReading, JointReadings, LaserScan, PoseFix};

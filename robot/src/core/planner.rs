@@ -127,7 +127,13 @@ pub struct Leg {
 
 impl Leg {
     pub fn new(kind: LegKind, start: [f64; 2], end: [f64; 2], next_side: f64) -> Self {
-        Self { kind, start, end, next_side, detours: vec![] }
+        Self {
+            kind,
+            start,
+            end,
+            next_side,
+            detours: vec![],
+        }
     }
 
     pub fn length_m(&self) -> f64 {
@@ -137,7 +143,10 @@ impl Leg {
     /// Unit direction and left normal.
     pub fn axes(&self) -> ([f64; 2], [f64; 2]) {
         let l = self.length_m().max(1e-9);
-        let u = [(self.end[0] - self.start[0]) / l, (self.end[1] - self.start[1]) / l];
+        let u = [
+            (self.end[0] - self.start[0]) / l,
+            (self.end[1] - self.start[1]) / l,
+        ];
         (u, [-u[1], u[0]])
     }
 
@@ -156,12 +165,18 @@ impl Leg {
     /// Field point at along `a` and cross `c`.
     pub fn to_field(&self, a: f64, c: f64) -> [f64; 2] {
         let (u, n) = self.axes();
-        [self.start[0] + a * u[0] + c * n[0], self.start[1] + a * u[1] + c * n[1]]
+        [
+            self.start[0] + a * u[0] + c * n[0],
+            self.start[1] + a * u[1] + c * n[1],
+        ]
     }
 
     /// Lateral offset of the path at along `a`: the largest detour there.
     pub fn offset_at(&self, a: f64) -> f64 {
-        self.detours.iter().map(|d| d.envelope(a)).fold(0.0, |m, e| if e.abs() > m.abs() { e } else { m })
+        self.detours
+            .iter()
+            .map(|d| d.envelope(a))
+            .fold(0.0, |m, e| if e.abs() > m.abs() { e } else { m })
     }
 
     /// True where a detour shifts the path.
@@ -170,19 +185,36 @@ impl Leg {
     }
 
     /// Rebuilds the detours for these keep-out zones.
-    pub fn set_keep_outs(&mut self, keep_outs: &[KeepOut], geometry: &RobotGeometry, cfg: &PlannerConfig) {
+    pub fn set_keep_outs(
+        &mut self,
+        keep_outs: &[KeepOut],
+        geometry: &RobotGeometry,
+        cfg: &PlannerConfig,
+    ) {
         self.detours.clear();
         let need = geometry.track_width_m / 2.0 + cfg.keep_out_radius_m + cfg.keep_out_margin_m;
         let half = cfg.keep_out_radius_m + cfg.keep_out_margin_m + geometry.wheelbase_m / 2.0 + 0.1;
         let len = self.length_m();
         for k in keep_outs {
             let (a, c) = self.to_leg(k.x_m, k.y_m);
-            if a < -(half + cfg.detour_ramp_m) || a > len + half + cfg.detour_ramp_m || c.abs() >= need {
+            if a < -(half + cfg.detour_ramp_m)
+                || a > len + half + cfg.detour_ramp_m
+                || c.abs() >= need
+            {
                 continue;
             }
-            let away = if c.abs() < 1e-6 { -self.next_side } else { -c.signum() };
+            let away = if c.abs() < 1e-6 {
+                -self.next_side
+            } else {
+                -c.signum()
+            };
             let offset_m = c + away * need;
-            self.detours.push(Detour { along_m: a, offset_m, half_m: half, ramp_m: cfg.detour_ramp_m });
+            self.detours.push(Detour {
+                along_m: a,
+                offset_m,
+                half_m: half,
+                ramp_m: cfg.detour_ramp_m,
+            });
         }
     }
 }
@@ -195,7 +227,8 @@ pub fn swept_half_width_m(geometry: &RobotGeometry, sweep_half_rad: f64, footpri
 
 /// Lane spacing for a sweep limit (m).
 pub fn lane_spacing_m(geometry: &RobotGeometry, cfg: &PlannerConfig, sweep_half_rad: f64) -> f64 {
-    let w = 2.0 * swept_half_width_m(geometry, sweep_half_rad, cfg.coil_footprint_radius_m) - cfg.lane_overlap_m;
+    let w = 2.0 * swept_half_width_m(geometry, sweep_half_rad, cfg.coil_footprint_radius_m)
+        - cfg.lane_overlap_m;
     w.min(cfg.max_lane_spacing_m).max(0.2)
 }
 
@@ -215,11 +248,12 @@ pub enum PlanError {
 /// Polygon area (positive when counter-clockwise).
 pub fn signed_area(poly: &[[f64; 2]]) -> f64 {
     let n = poly.len();
-    (0..n).map(|i| {
-        let (a, b) = (poly[i], poly[(i + 1) % n]);
-        a[0] * b[1] - b[0] * a[1]
-    })
-    .sum::<f64>()
+    (0..n)
+        .map(|i| {
+            let (a, b) = (poly[i], poly[(i + 1) % n]);
+            a[0] * b[1] - b[0] * a[1]
+        })
+        .sum::<f64>()
         / 2.0
 }
 
@@ -275,7 +309,10 @@ pub fn inset_convex(poly: &[[f64; 2]], d: f64) -> Option<Vec<[f64; 2]>> {
         if det.abs() < 1e-12 {
             continue;
         }
-        out.push([(c1 * n2[1] - c2 * n1[1]) / det, (n1[0] * c2 - n2[0] * c1) / det]);
+        out.push([
+            (c1 * n2[1] - c2 * n1[1]) / det,
+            (n1[0] * c2 - n2[0] * c1) / det,
+        ]);
     }
     if out.len() < 3 || signed_area(&out) <= 1e-6 {
         return None;
@@ -337,8 +374,12 @@ pub fn plan_coverage(
     sweep_half_rad: f64,
 ) -> Result<CoveragePlan, PlanError> {
     let poly = normalise_field(field)?;
-    let perim = inset_convex(&poly, cfg.perimeter_inset_m).ok_or(PlanError::TooSmall { inset_m: cfg.perimeter_inset_m })?;
-    let lane_poly = inset_convex(&poly, cfg.lane_end_inset_m).ok_or(PlanError::TooSmall { inset_m: cfg.lane_end_inset_m })?;
+    let perim = inset_convex(&poly, cfg.perimeter_inset_m).ok_or(PlanError::TooSmall {
+        inset_m: cfg.perimeter_inset_m,
+    })?;
+    let lane_poly = inset_convex(&poly, cfg.lane_end_inset_m).ok_or(PlanError::TooSmall {
+        inset_m: cfg.lane_end_inset_m,
+    })?;
     let spacing = lane_spacing_m(geometry, cfg, sweep_half_rad);
     let half_w = swept_half_width_m(geometry, sweep_half_rad, cfg.coil_footprint_radius_m);
     let mut legs = vec![];
@@ -367,7 +408,15 @@ pub fn plan_coverage(
     let l = (b[0] - a[0]).hypot(b[1] - a[1]);
     let over = (1.0f64).min(l);
     if over > 0.05 {
-        legs.push(Leg::new(LegKind::Perimeter, a, [a[0] + (b[0] - a[0]) * over / l, a[1] + (b[1] - a[1]) * over / l], 1.0));
+        legs.push(Leg::new(
+            LegKind::Perimeter,
+            a,
+            [
+                a[0] + (b[0] - a[0]) * over / l,
+                a[1] + (b[1] - a[1]) * over / l,
+            ],
+            1.0,
+        ));
     }
 
     // Lanes along the longest edge.
@@ -384,7 +433,11 @@ pub fn plan_coverage(
     let u = [(eb[0] - ea[0]) / el, (eb[1] - ea[1]) / el];
     let nrm = [-u[1], u[0]];
     let cross: Vec<f64> = poly.iter().map(|p| p[0] * nrm[0] + p[1] * nrm[1]).collect();
-    let (cmin, cmax) = cross.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &c| (lo.min(c), hi.max(c)));
+    let (cmin, cmax) = cross
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &c| {
+            (lo.min(c), hi.max(c))
+        });
     // The perimeter lap covers up to perimeter_inset + half width from each edge.
     let covered = cfg.perimeter_inset_m + half_w - 0.05;
     let (lo, hi) = (cmin + covered, cmax - covered);
@@ -395,10 +448,13 @@ pub fn plan_coverage(
         for i in 0..count {
             let c = lo + (i as f64 + 0.5) * step;
             let o = [c * nrm[0], c * nrm[1]];
-            if let Some((t0, t1)) = clip_line(&lane_poly, o, u) {
-                if t1 - t0 > 0.1 {
-                    lanes.push(([o[0] + t0 * u[0], o[1] + t0 * u[1]], [o[0] + t1 * u[0], o[1] + t1 * u[1]]));
-                }
+            if let Some((t0, t1)) = clip_line(&lane_poly, o, u)
+                && t1 - t0 > 0.1
+            {
+                lanes.push((
+                    [o[0] + t0 * u[0], o[1] + t0 * u[1]],
+                    [o[0] + t1 * u[0], o[1] + t1 * u[1]],
+                ));
             }
         }
     }
@@ -407,7 +463,9 @@ pub fn plan_coverage(
     let dist = |p: [f64; 2]| (p[0] - here[0]).hypot(p[1] - here[1]);
     if let (Some(f), Some(l)) = (lanes.first(), lanes.last()) {
         let best = [dist(f.0), dist(f.1), dist(l.0), dist(l.1)];
-        let k = (0..4).min_by(|&i, &j| best[i].total_cmp(&best[j])).unwrap_or(0);
+        let k = (0..4)
+            .min_by(|&i, &j| best[i].total_cmp(&best[j]))
+            .unwrap_or(0);
         if k >= 2 {
             lanes.reverse();
         }
@@ -432,7 +490,11 @@ pub fn plan_coverage(
             forward = !forward;
         }
     }
-    Ok(CoveragePlan { field: poly, legs, lane_spacing_m: spacing })
+    Ok(CoveragePlan {
+        field: poly,
+        legs,
+        lane_spacing_m: spacing,
+    })
 }
 
 /// A follower command.
@@ -460,11 +522,23 @@ pub fn wrap_angle(a: f64) -> f64 {
 }
 
 /// Pure pursuit on a leg at cruise speed `v_mps`.
-pub fn follow_leg(leg: &Leg, pose: &Pose2, v_mps: f64, geometry: &RobotGeometry, cfg: &PlannerConfig) -> FollowCommand {
+pub fn follow_leg(
+    leg: &Leg,
+    pose: &Pose2,
+    v_mps: f64,
+    geometry: &RobotGeometry,
+    cfg: &PlannerConfig,
+) -> FollowCommand {
     let (a, c) = leg.to_leg(pose.x_m, pose.y_m);
     let len = leg.length_m();
     if a >= len - 0.01 {
-        return FollowCommand { v_mps: 0.0, omega_rad_s: 0.0, along_m: a, turning: false, done: true };
+        return FollowCommand {
+            v_mps: 0.0,
+            omega_rad_s: 0.0,
+            along_m: a,
+            turning: false,
+            done: true,
+        };
     }
     let la = cfg.lookahead_m.max(0.05);
     let ta = a + la;
@@ -474,14 +548,29 @@ pub fn follow_leg(leg: &Leg, pose: &Pose2, v_mps: f64, geometry: &RobotGeometry,
     let max_w = geometry.max_yaw_rate_rad_s;
     if alpha.abs() > cfg.turn_in_place_rad && (c - leg.offset_at(a)).abs() < 0.3 {
         let w = (2.0 * alpha).clamp(-cfg.turn_rate_rad_s, cfg.turn_rate_rad_s);
-        return FollowCommand { v_mps: 0.0, omega_rad_s: w, along_m: a, turning: true, done: false };
+        return FollowCommand {
+            v_mps: 0.0,
+            omega_rad_s: w,
+            along_m: a,
+            turning: true,
+            done: false,
+        };
     }
     let d = (target[0] - pose.x_m).hypot(target[1] - pose.y_m).max(1e-6);
     // Slow down near the end so the leg ends on its mark.
-    let v = v_mps.min(geometry.max_speed_mps).min(0.5 * (len - a) + 0.02) * alpha.cos().max(0.2);
+    let v = v_mps
+        .min(geometry.max_speed_mps)
+        .min(0.5 * (len - a) + 0.02)
+        * alpha.cos().max(0.2);
     let curvature = 2.0 * alpha.sin() / d;
     let w = (v * curvature).clamp(-max_w, max_w);
-    FollowCommand { v_mps: v, omega_rad_s: w, along_m: a, turning: false, done: false }
+    FollowCommand {
+        v_mps: v,
+        omega_rad_s: w,
+        along_m: a,
+        turning: false,
+        done: false,
+    }
 }
 
 #[cfg(test)]
@@ -524,7 +613,10 @@ mod tests {
         assert!(clip_line(&r, [0.0, 3.0], [1.0, 0.0]).is_none());
         assert!(contains(&r, 1.0, 1.0) && !contains(&r, 5.0, 1.0));
         assert_eq!(normalise_field(&r[..2]), Err(PlanError::TooFewCorners(2)));
-        assert_eq!(normalise_field(&[[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]), Err(PlanError::Degenerate));
+        assert_eq!(
+            normalise_field(&[[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]),
+            Err(PlanError::Degenerate)
+        );
     }
 
     #[test]
@@ -532,13 +624,24 @@ mod tests {
         let g = RobotGeometry::default();
         let cfg = PlannerConfig::default();
         let field = rect(15.0, 10.0);
-        let start = Pose2 { x_m: 0.5, y_m: 1.0, yaw_rad: 0.0 };
+        let start = Pose2 {
+            x_m: 0.5,
+            y_m: 1.0,
+            yaw_rad: 0.0,
+        };
         let plan = plan_coverage(&field, &start, &g, &cfg, 0.8).expect("plan");
         let kinds: Vec<LegKind> = plan.legs.iter().map(|l| l.kind).collect();
         assert_eq!(kinds[0], LegKind::Approach);
-        assert_eq!(kinds.iter().filter(|k| **k == LegKind::Perimeter).count(), 5);
+        assert_eq!(
+            kinds.iter().filter(|k| **k == LegKind::Perimeter).count(),
+            5
+        );
         // Interior band: 10 - 2 * (0.75 + 0.835 - 0.05) = 6.93 m -> 7 lanes of 0.99 m.
-        let lanes: Vec<&Leg> = plan.legs.iter().filter(|l| l.kind == LegKind::Lane).collect();
+        let lanes: Vec<&Leg> = plan
+            .legs
+            .iter()
+            .filter(|l| l.kind == LegKind::Lane)
+            .collect();
         assert_eq!(lanes.len(), 7);
         for w in lanes.windows(2) {
             // Alternating directions, along the 15 m edge, 0.99 m apart.
@@ -548,11 +651,16 @@ mod tests {
             assert!(((w[1].start[1] - w[0].start[1]).abs() - 6.93 / 7.0).abs() < 1e-3);
         }
         // Lane ends 0.62 m inside the short edges.
-        assert!((lanes[0].start[0] - 0.62).abs() < 1e-9 || (lanes[0].start[0] - 14.38).abs() < 1e-9);
+        assert!(
+            (lanes[0].start[0] - 0.62).abs() < 1e-9 || (lanes[0].start[0] - 14.38).abs() < 1e-9
+        );
         // The body stays inside the field along every leg (ends inset at least 0.62 m).
         for l in &plan.legs[1..] {
             for p in [l.start, l.end] {
-                assert!(p[0] >= 0.6 && p[0] <= 14.4 && p[1] >= 0.6 && p[1] <= 9.4, "{p:?}");
+                assert!(
+                    p[0] >= 0.6 && p[0] <= 14.4 && p[1] >= 0.6 && p[1] <= 9.4,
+                    "{p:?}"
+                );
             }
         }
     }
@@ -564,9 +672,20 @@ mod tests {
         let need = g.track_width_m / 2.0 + cfg.keep_out_radius_m + cfg.keep_out_margin_m;
         let check = |alarm_cross: f64, next_side: f64, want_offset: f64| {
             let mut leg = Leg::new(LegKind::Lane, [0.0, 0.0], [10.0, 0.0], next_side);
-            leg.set_keep_outs(&[KeepOut { alarm_id: 1, x_m: 5.0, y_m: alarm_cross }], &g, &cfg);
+            leg.set_keep_outs(
+                &[KeepOut {
+                    alarm_id: 1,
+                    x_m: 5.0,
+                    y_m: alarm_cross,
+                }],
+                &g,
+                &cfg,
+            );
             let o = leg.offset_at(5.0);
-            assert!((o - want_offset).abs() < 1e-9, "alarm at {alarm_cross}: offset {o} != {want_offset}");
+            assert!(
+                (o - want_offset).abs() < 1e-9,
+                "alarm at {alarm_cross}: offset {o} != {want_offset}"
+            );
             assert_eq!(leg.offset_at(0.5), 0.0);
         };
         // Mine left of the line: shift right just enough; right: shift left.
@@ -584,7 +703,11 @@ mod tests {
         let g = RobotGeometry::default();
         let cfg = PlannerConfig::default();
         let leg = Leg::new(LegKind::Lane, [0.0, 0.0], [5.0, 0.0], 1.0);
-        let mut pose = Pose2 { x_m: 0.0, y_m: 0.2, yaw_rad: 0.0 };
+        let mut pose = Pose2 {
+            x_m: 0.0,
+            y_m: 0.2,
+            yaw_rad: 0.0,
+        };
         let dt = 0.05;
         for _ in 0..4000 {
             let cmd = follow_leg(&leg, &pose, 0.2, &g, &cfg);
@@ -597,7 +720,11 @@ mod tests {
         }
         assert!(pose.x_m >= 4.98 && pose.y_m.abs() < 0.02, "{pose:?}");
         // Facing backwards: turns in place first.
-        let back = Pose2 { x_m: 1.0, y_m: 0.0, yaw_rad: PI };
+        let back = Pose2 {
+            x_m: 1.0,
+            y_m: 0.0,
+            yaw_rad: PI,
+        };
         let cmd = follow_leg(&leg, &back, 0.2, &g, &cfg);
         assert!(cmd.turning && cmd.v_mps == 0.0);
     }

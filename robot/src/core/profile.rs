@@ -12,7 +12,7 @@
 //! plane goes `set_height_m` above the ground under the coil, and never less than
 //! `clearance_m` above the highest ground anywhere under the head.
 
-use demine_common::frames::{arm_polar, laser_point_in_body, laser_to_arm_base};
+use demine_common::frames::{ScanTransform, arm_polar, laser_to_arm_base};
 use demine_common::geometry::{Pose2, RobotGeometry};
 use serde::{Deserialize, Serialize};
 
@@ -49,9 +49,9 @@ impl Default for ProfileConfig {
     fn default() -> Self {
         Self {
             bin_rad: 0.012,
-            radial_step_m: 0.01,
+            radial_step_m: 0.015,
             radial_margin_m: 0.02,
-            sigma_factor: 1.0,
+            sigma_factor: 0.5,
             max_cell_age_s: 30.0,
             min_known_fraction: 0.3,
             coil_radius_m: 0.05,
@@ -85,6 +85,7 @@ pub fn fuse_scan(
     map.recentre(pose.x_m, pose.y_m);
     let var = cfg.laser_sigma_m * cfg.laser_sigma_m;
     let (s, c) = pose.yaw_rad.sin_cos();
+    let tf = ScanTransform::new(&geometry.laser, scan.tilt_rad);
     for (i, &r) in scan.ranges_m.iter().enumerate() {
         let r = r as f64;
         if !(r.is_finite() && r >= cfg.laser_min_range_m && r <= cfg.laser_max_range_m) {
@@ -92,10 +93,16 @@ pub fn fuse_scan(
             continue;
         }
         let a = scan.angle_min_rad + i as f64 * scan.angle_increment_rad;
-        let p = laser_point_in_body(geometry, r, a, scan.tilt_rad);
-        let x = pose.x_m + c * p.x - s * p.y;
-        let y = pose.y_m + s * p.x + c * p.y;
-        match map.fuse(x, y, p.z + datum_m, var, scan.t_s) {
+        // Paper frame (x right, y forward) to body: x_b = y + arm_base_x, y_b = -x.
+        let p = tf.point(r, a);
+        let (bx, by, bz) = (
+            p.y + geometry.arm_base_x_m,
+            -p.x,
+            p.z + geometry.arm_base_z_m,
+        );
+        let x = pose.x_m + c * bx - s * by;
+        let y = pose.y_m + s * bx + c * by;
+        match map.fuse(x, y, bz + datum_m, var, scan.t_s) {
             Fusion::Initialised | Fusion::Fused => out.fused += 1,
             Fusion::Rejected => out.rejected += 1,
             Fusion::Dropped => out.dropped += 1,
@@ -126,7 +133,9 @@ pub fn scan_ground_profile(
         let p = laser_to_arm_base(&geometry.laser, r, a, scan.tilt_rad);
         let polar = arm_polar(&p);
         let rh = polar.horizontal_m();
-        if !(rh > geometry.arm_length_m - half_length_m && rh < geometry.arm_length_m + half_length_m) {
+        if !(rh > geometry.arm_length_m - half_length_m
+            && rh < geometry.arm_length_m + half_length_m)
+        {
             continue;
         }
         if !(polar.yaw_rad > yaw_min_rad && polar.yaw_rad < yaw_max_rad) {
@@ -166,9 +175,17 @@ pub fn widen(ground_m: &[f64], half_bins: usize) -> Vec<f64> {
 /// Eq. 6: the lift that puts the coil `set_height_m` above the ground under it
 /// and at least `clearance_m` above the highest ground under the whole head,
 /// within the joint limits.
-pub fn lift_for_ground(geometry: &RobotGeometry, local_m: f64, widened_m: f64, set_height_m: f64, clearance_m: f64) -> f64 {
+pub fn lift_for_ground(
+    geometry: &RobotGeometry,
+    local_m: f64,
+    widened_m: f64,
+    set_height_m: f64,
+    clearance_m: f64,
+) -> f64 {
     let z = (local_m + set_height_m).max(widened_m + clearance_m);
-    geometry.lift_for_height(z).clamp(geometry.lift_min_rad, geometry.lift_max_rad)
+    geometry
+        .lift_for_height(z)
+        .clamp(geometry.lift_min_rad, geometry.lift_max_rad)
 }
 
 /// Lift angle as a function of sweep angle for the next sweeps.
@@ -197,12 +214,17 @@ impl SweepProfile {
 
     /// Lift at one yaw, if known.
     pub fn lift_at(&self, yaw_rad: f64) -> Option<f64> {
-        self.bin_of(yaw_rad).map(|b| self.lift_rad[b]).filter(|v| v.is_finite())
+        self.bin_of(yaw_rad)
+            .map(|b| self.lift_rad[b])
+            .filter(|v| v.is_finite())
     }
 
     /// Highest lift over the yaw interval (either order), if every bin is known.
     pub fn lift_max_over(&self, yaw_a_rad: f64, yaw_b_rad: f64) -> Option<f64> {
-        let (a, b) = (self.bin_of(yaw_a_rad.min(yaw_b_rad))?, self.bin_of(yaw_a_rad.max(yaw_b_rad))?);
+        let (a, b) = (
+            self.bin_of(yaw_a_rad.min(yaw_b_rad))?,
+            self.bin_of(yaw_a_rad.max(yaw_b_rad))?,
+        );
         let mut m = f64::NEG_INFINITY;
         for &v in &self.lift_rad[a..=b] {
             if !v.is_finite() {
@@ -247,7 +269,10 @@ pub fn map_profile(
     let band = geometry.head_length_m / 2.0 + cfg.radial_margin_m;
     let steps = ((2.0 * band) / cfg.radial_step_m).round().max(1.0) as usize;
     let (ps, pc) = pose.yaw_rad.sin_cos();
-    let pivot = (pose.x_m + pc * geometry.arm_base_x_m, pose.y_m + ps * geometry.arm_base_x_m);
+    let pivot = (
+        pose.x_m + pc * geometry.arm_base_x_m,
+        pose.y_m + ps * geometry.arm_base_x_m,
+    );
     let min_known = ((steps + 1) as f64 * cfg.min_known_fraction).ceil() as usize;
     let mut band_max = vec![f64::NAN; bins];
     let mut local = vec![f64::NAN; bins];
@@ -259,7 +284,9 @@ pub fn map_profile(
         for j in 0..=steps {
             let dr = -band + j as f64 * cfg.radial_step_m;
             let r = r_arm + dr;
-            let Some(cell) = map.get(pivot.0 + c * r, pivot.1 + s * r, t_s) else { continue };
+            let Some(cell) = map.get(pivot.0 + c * r, pivot.1 + s * r, t_s) else {
+                continue;
+            };
             if t_s - cell.t_s > cfg.max_cell_age_s {
                 continue;
             }
@@ -283,11 +310,24 @@ pub fn map_profile(
             if wide[b].is_nan() || local[b].is_nan() {
                 f64::NAN
             } else {
-                lift_for_ground(geometry, local[b], wide[b], req.set_height_m, req.clearance_m)
+                lift_for_ground(
+                    geometry,
+                    local[b],
+                    wide[b],
+                    req.set_height_m,
+                    req.clearance_m,
+                )
             }
         })
         .collect();
-    SweepProfile { t_s, pose: *pose, yaw_min_rad: lo, bin_rad: cfg.bin_rad, ground_m: local, lift_rad }
+    SweepProfile {
+        t_s,
+        pose: *pose,
+        yaw_min_rad: lo,
+        bin_rad: cfg.bin_rad,
+        ground_m: local,
+        lift_rad,
+    }
 }
 
 #[cfg(test)]
@@ -301,13 +341,24 @@ mod tests {
             let got = widen(g, half);
             assert_eq!(got.len(), want.len());
             for (a, b) in got.iter().zip(want) {
-                assert!((a.is_nan() && b.is_nan()) || (a - b).abs() < 1e-12, "{g:?} half {half}: {got:?} != {want:?}");
+                assert!(
+                    (a.is_nan() && b.is_nan()) || (a - b).abs() < 1e-12,
+                    "{g:?} half {half}: {got:?} != {want:?}"
+                );
             }
         };
-        check(&[0.0, 0.0, 0.05, 0.0, 0.0], 1, &[0.0, 0.05, 0.05, 0.05, 0.0]);
+        check(
+            &[0.0, 0.0, 0.05, 0.0, 0.0],
+            1,
+            &[0.0, 0.05, 0.05, 0.05, 0.0],
+        );
         check(&[0.0, 0.0, 0.05, 0.0, 0.0], 0, &[0.0, 0.0, 0.05, 0.0, 0.0]);
         check(&[0.01, 0.02, 0.03], 5, &[0.03, 0.03, 0.03]);
-        check(&[0.0, f64::NAN, 0.0, 0.0], 1, &[f64::NAN, f64::NAN, f64::NAN, 0.0]);
+        check(
+            &[0.0, f64::NAN, 0.0, 0.0],
+            1,
+            &[f64::NAN, f64::NAN, f64::NAN, 0.0],
+        );
     }
 
     #[test]
@@ -315,8 +366,14 @@ mod tests {
         let g = RobotGeometry::default();
         let check = |local: f64, wide: f64, want_height: f64| {
             let lift = lift_for_ground(&g, local, wide, 0.10, 0.04);
-            let want = (want_height / g.arm_length_m).min(1.0).asin().clamp(g.lift_min_rad, g.lift_max_rad);
-            assert!((lift - want).abs() < 1e-12, "local {local} wide {wide}: {lift} != {want}");
+            let want = (want_height / g.arm_length_m)
+                .min(1.0)
+                .asin()
+                .clamp(g.lift_min_rad, g.lift_max_rad);
+            assert!(
+                (lift - want).abs() < 1e-12,
+                "local {local} wide {wide}: {lift} != {want}"
+            );
         };
         // Flat ground: asin(0.10 / 0.8475), as the ISR sweep node.
         check(0.0, 0.0, 0.10);
@@ -336,11 +393,22 @@ mod tests {
         let amin = -std::f64::consts::FRAC_PI_4;
         let ranges = (0..n)
             .map(|i| {
-                let (o, d) = demine_common::frames::laser_ray_in_body(g, amin + i as f64 * inc, tilt_rad);
-                if d.z < -1e-6 { ((ground_m - o.z) / d.z) as f32 } else { f32::NAN }
+                let (o, d) =
+                    demine_common::frames::laser_ray_in_body(g, amin + i as f64 * inc, tilt_rad);
+                if d.z < -1e-6 {
+                    ((ground_m - o.z) / d.z) as f32
+                } else {
+                    f32::NAN
+                }
             })
             .collect();
-        LaserScan { t_s: 0.0, tilt_rad, angle_min_rad: amin, angle_increment_rad: inc, ranges_m: ranges }
+        LaserScan {
+            t_s: 0.0,
+            tilt_rad,
+            angle_min_rad: amin,
+            angle_increment_rad: inc,
+            ranges_m: ranges,
+        }
     }
 
     #[test]
@@ -360,9 +428,16 @@ mod tests {
     #[test]
     fn map_profile_of_flat_ground_and_a_stone() {
         let g = RobotGeometry::default();
-        let cfg = ProfileConfig { sigma_factor: 0.0, ..ProfileConfig::default() };
+        let cfg = ProfileConfig {
+            sigma_factor: 0.0,
+            ..ProfileConfig::default()
+        };
         let mut map = HeightMap::new(HeightMapConfig::default());
-        let pose = Pose2 { x_m: 1.0, y_m: 2.0, yaw_rad: 0.5 };
+        let pose = Pose2 {
+            x_m: 1.0,
+            y_m: 2.0,
+            yaw_rad: 0.5,
+        };
         map.recentre(pose.x_m, pose.y_m);
         // Fill 3 m around with flat ground at 0 and a 6 cm stone of 4 cm at yaw 0 on the arc.
         let (s, c) = pose.yaw_rad.sin_cos();
@@ -370,12 +445,20 @@ mod tests {
         let py = pose.y_m + s * (g.arm_base_x_m + g.arm_length_m);
         for i in -150..150 {
             for j in -150..150 {
-                let (x, y) = (pose.x_m + i as f64 * 0.01 + 0.005, pose.y_m + j as f64 * 0.01 + 0.005);
+                let (x, y) = (
+                    pose.x_m + i as f64 * 0.01 + 0.005,
+                    pose.y_m + j as f64 * 0.01 + 0.005,
+                );
                 let stone = (x - px).hypot(y - py) < 0.02;
                 map.fuse(x, y, if stone { 0.06 } else { 0.0 }, 1e-6, 0.0);
             }
         }
-        let req = ProfileRequest { yaw_min_rad: -0.8, yaw_max_rad: 0.8, set_height_m: 0.10, clearance_m: 0.04 };
+        let req = ProfileRequest {
+            yaw_min_rad: -0.8,
+            yaw_max_rad: 0.8,
+            set_height_m: 0.10,
+            clearance_m: 0.04,
+        };
         let prof = map_profile(&map, &g, &cfg, &pose, 0.0, &req, 0.0);
         let flat = g.lift_for_height(0.10);
         let stone = g.lift_for_height(0.10);
@@ -385,7 +468,10 @@ mod tests {
         assert!((at(-0.7) - flat).abs() < 1e-6);
         assert!((at(0.2) - stone).abs() < 1e-6);
         // With 8 cm clearance the stone governs within +-0.33 rad and not beyond.
-        let req8 = ProfileRequest { clearance_m: 0.08, ..req };
+        let req8 = ProfileRequest {
+            clearance_m: 0.08,
+            ..req
+        };
         let prof8 = map_profile(&map, &g, &cfg, &pose, 0.0, &req8, 0.0);
         let high = g.lift_for_height(0.14);
         assert!((prof8.lift_at(0.25).expect("known") - high).abs() < 1e-6);
@@ -393,7 +479,11 @@ mod tests {
         assert!((prof8.lift_at(0.5).expect("known") - flat).abs() < 1e-6);
         // Nothing known far outside the mapped square.
         let far = Pose2 { x_m: 20.0, ..pose };
-        assert!(map_profile(&map, &g, &cfg, &far, 0.0, &req, 0.0).lift_at(0.0).is_none());
+        assert!(
+            map_profile(&map, &g, &cfg, &far, 0.0, &req, 0.0)
+                .lift_at(0.0)
+                .is_none()
+        );
         // A datum 5 cm up (the base on a rise) reads the same ground 5 cm lower.
         let up = map_profile(&map, &g, &cfg, &pose, 0.0, &req, 0.05);
         assert!((up.lift_at(-0.7).expect("known") - g.lift_for_height(0.05)).abs() < 1e-6);

@@ -72,9 +72,19 @@ mod tests {
     #[test]
     fn wheel_points_by_hand() {
         let g = RobotGeometry::default();
-        let w = wheel_points(&g, &Pose2 { x_m: 1.0, y_m: 0.0, yaw_rad: std::f64::consts::FRAC_PI_2 });
+        let w = wheel_points(
+            &g,
+            &Pose2 {
+                x_m: 1.0,
+                y_m: 0.0,
+                yaw_rad: std::f64::consts::FRAC_PI_2,
+            },
+        );
         // Facing +y: front-left wheel at (1 - track/2, +wheelbase/2).
-        assert!((w[0][0] - (1.0 - 0.2775)).abs() < 1e-9 && (w[0][1] - 0.256).abs() < 1e-9, "{w:?}");
+        assert!(
+            (w[0][0] - (1.0 - 0.2775)).abs() < 1e-9 && (w[0][1] - 0.256).abs() < 1e-9,
+            "{w:?}"
+        );
     }
 
     #[test]
@@ -84,7 +94,11 @@ mod tests {
         // Hazard 0.2 m ahead of the front-left wheel... at (0.256 + 0.45, 0.2775).
         let hz = [[0.256 + 0.45, 0.2775]];
         let check = |v: f64, w: f64, horizon: f64, ok: bool| {
-            assert_eq!(check_motion(&g, &pose, v, w, horizon, &hz, 0.3).is_ok(), ok, "v {v} w {w} horizon {horizon}");
+            assert_eq!(
+                check_motion(&g, &pose, v, w, horizon, &hz, 0.3).is_ok(),
+                ok,
+                "v {v} w {w} horizon {horizon}"
+            );
         };
         check(0.0, 0.0, 1.0, true);
         check(0.1, 0.0, 1.0, true); // 0.1 m closer: 0.35 > 0.3

@@ -1,0 +1,230 @@
+//! Runs the agent's pure core in closed loop with the simulator over the full
+//! built-in demo minefield, twice: the paper's two-speed mission and the
+//! `slow_only` baseline, and prints the figures the acceptance asks for
+//! (coverage, detections, wheel incursions, head contacts, head height, time
+//! per mode, two-speed vs slow-only time ratio).
+//!
+//! `cargo run --release -p demine-robot --example mission_report [scenario] [max_s]`
+
+use demine_common::geometry::Pose2;
+use demine_robot::core::metrics::{CoverageGrid, MissionMetrics};
+use demine_robot::core::safety::wheel_points;
+use demine_robot::core::{
+    Agent, AgentConfig, AgentEvent, Decision, DetectorReading, JointReadings, LaserScan, Mode,
+    PoseFix,
+};
+use demine_sim::{Scenario, Simulator, load_scenario};
+
+struct Report {
+    time_s: f64,
+    complete: bool,
+    detected: usize,
+    targets: usize,
+    missed: Vec<String>,
+    alarms: usize,
+    false_alarms: usize,
+    incursions: u64,
+    contacts: u64,
+    coverage: f64,
+    height_mean_m: f64,
+    height_min_m: f64,
+    height_max_m: f64,
+    metrics: MissionMetrics,
+}
+
+fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
+    let mut sim = match Simulator::new(scenario, 7) {
+        Ok(s) => s,
+        Err(e) => panic!("simulator: {e}"),
+    };
+    let mut agent = Agent::new(cfg.clone(), *sim.geometry());
+    if let Err(e) = agent.start_mission(scenario.field.clone(), 0.0) {
+        panic!("mission: {e}");
+    }
+    let mut cov = CoverageGrid::new(&scenario.field, 0.05);
+    let (mut incursions, mut near) = (0u64, false);
+    let (mut hsum, mut hn, mut hmin, mut hmax) = (0.0, 0u64, f64::INFINITY, 0.0f64);
+    while sim.time_s() < max_s {
+        let g = sim.gnss();
+        let f = PoseFix {
+            t_s: g.t_s,
+            pose: Pose2 {
+                x_m: g.x_m,
+                y_m: g.y_m,
+                yaw_rad: g.heading_rad,
+            },
+            rtk_fixed: g.rtk_fixed,
+        };
+        let j = sim.joints();
+        let j = JointReadings {
+            sweep_rad: j.sweep_rad,
+            lift_rad: j.lift_rad,
+            tilt_rad: j.tilt_rad,
+        };
+        for s in sim.drain_laser() {
+            let scan = LaserScan {
+                t_s: s.t_s,
+                tilt_rad: s.tilt_rad,
+                angle_min_rad: s.angle_min_rad,
+                angle_increment_rad: s.angle_increment_rad,
+                ranges_m: s.ranges_m,
+            };
+            agent.on_laser(&scan, &j, &f);
+        }
+        for r in sim.drain_detector() {
+            agent.on_detector(
+                &DetectorReading {
+                    t_s: r.t_s,
+                    coil: r.coil,
+                    counts: r.counts,
+                },
+                &j,
+                &f,
+            );
+        }
+        let act = agent.tick(sim.time_s(), &f, &j);
+        sim.set_base_command(act.v_mps, act.omega_rad_s);
+        sim.set_sweep_velocity(act.sweep_vel_rad_s);
+        sim.set_lift_target(act.lift_target_rad);
+        sim.set_tilt_target(act.tilt_target_rad);
+        sim.step(0.01);
+        let truth = sim.truth();
+        agent.set_head_contacts(truth.head_contacts);
+        for e in agent.drain_events() {
+            if let AgentEvent::AwaitingDecision { alarm_id } = e {
+                let _ = agent.decide(alarm_id, Decision::Avoid);
+            }
+        }
+        let wheels = wheel_points(sim.geometry(), &truth.pose);
+        let close = agent.alarms().iter().filter(|a| a.is_hazard()).any(|a| {
+            wheels
+                .iter()
+                .any(|w| (w[0] - a.x_m).hypot(w[1] - a.y_m) < 0.3)
+        });
+        incursions += u64::from(close && !near);
+        near = close;
+        if matches!(agent.mode(), Mode::Search | Mode::ShapeScan)
+            && truth.coils[1].2 < cfg.set_height_m + 0.08
+        {
+            for c in truth.coils {
+                cov.mark_disk(c.0, c.1, 0.1);
+            }
+            let h = truth.coils[1].2;
+            hsum += h;
+            hn += 1;
+            hmin = hmin.min(h);
+            hmax = hmax.max(h);
+        }
+        if matches!(
+            agent.mode(),
+            Mode::Complete | Mode::Aborted | Mode::SafeStop(_)
+        ) {
+            break;
+        }
+    }
+    let detected_by = |t: &demine_sim::TargetSpec| {
+        agent
+            .alarms()
+            .iter()
+            .any(|a| (a.x_m - t.x_m).hypot(a.y_m - t.y_m) <= 0.5)
+    };
+    let missed: Vec<String> = scenario
+        .targets
+        .iter()
+        .filter(|t| !detected_by(t))
+        .map(|t| t.id.clone())
+        .collect();
+    let false_alarms = agent
+        .alarms()
+        .iter()
+        .filter(|a| {
+            !scenario
+                .targets
+                .iter()
+                .any(|t| (a.x_m - t.x_m).hypot(a.y_m - t.y_m) <= 0.5)
+        })
+        .count();
+    Report {
+        time_s: sim.time_s(),
+        complete: agent.mode() == Mode::Complete,
+        detected: scenario.targets.len() - missed.len(),
+        targets: scenario.targets.len(),
+        missed,
+        alarms: agent.alarms().len(),
+        false_alarms,
+        incursions,
+        contacts: sim.truth().head_contacts,
+        coverage: cov.fraction(),
+        height_mean_m: if hn > 0 { hsum / hn as f64 } else { f64::NAN },
+        height_min_m: hmin,
+        height_max_m: hmax,
+        metrics: agent.metrics(),
+    }
+}
+
+fn print(name: &str, r: &Report) {
+    println!("== {name}");
+    println!(
+        "  mission time          {:.0} s (complete: {})",
+        r.time_s, r.complete
+    );
+    println!(
+        "  targets detected      {}/{} (missed {:?}); alarms {} ({} false)",
+        r.detected, r.targets, r.missed, r.alarms, r.false_alarms
+    );
+    println!(
+        "  wheel incursions      {} (within 0.3 m of an unresolved alarm)",
+        r.incursions
+    );
+    println!("  head-ground contacts  {}", r.contacts);
+    println!(
+        "  coverage (truth)      {:.2} % of 5 cm cells; agent's own {:.2} %",
+        100.0 * r.coverage,
+        100.0 * r.metrics.coverage_fraction
+    );
+    println!(
+        "  head height (truth)   mean {:.3} m, min {:.3} m, max {:.3} m",
+        r.height_mean_m, r.height_min_m, r.height_max_m
+    );
+    let m = &r.metrics;
+    println!(
+        "  time per mode         search {:.0} s, shape scan {:.0} s, hold {:.0} s, turning {:.0} s; distance {:.1} m; safety refusals {}",
+        m.time_search_s,
+        m.time_shape_scan_s,
+        m.time_hold_s,
+        m.time_turning_s,
+        m.distance_m,
+        m.safety_refusals
+    );
+}
+
+fn main() {
+    let mut args = std::env::args().skip(1);
+    let name = args.next().unwrap_or_else(|| "demo-minefield".to_string());
+    let max_s: f64 = args
+        .next()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(200_000.0);
+    let scenario = match load_scenario(&name) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("scenario {name}: {e}");
+            std::process::exit(2);
+        }
+    };
+    let fast = run(&scenario, AgentConfig::default(), max_s);
+    print("two-speed (search + shape scans)", &fast);
+    let slow = run(
+        &scenario,
+        AgentConfig {
+            slow_only: true,
+            ..AgentConfig::default()
+        },
+        max_s,
+    );
+    print("slow only (paper baseline)", &slow);
+    println!(
+        "== slow-only / two-speed time ratio: {:.2}",
+        slow.time_s / fast.time_s
+    );
+}
