@@ -1085,7 +1085,11 @@
 
   async function loadRobots() {
     const data = await api('/api/robots');
-    for (const r of data.robots || []) upsertRobot(r);
+    for (const r of data.robots || []) {
+      upsertRobot(r);
+      // The mission field the base station last sent this robot.
+      if (Array.isArray(r.field) && r.field.length >= 3) S.missions[r.robot_id] = r.field;
+    }
     renderRobots();
     autoFit();
     redraw();

@@ -234,7 +234,8 @@ async fn robots(State(state): State<Arc<BaseState>>) -> ApiResult<Json<Value>> {
         let mut out = Vec::new();
         for r in robots {
             let track = s.track(&r.robot_id, 2000)?;
-            out.push((r, track));
+            let field = s.latest_mission_field(&r.robot_id)?;
+            out.push((r, track, field));
         }
         Ok(out)
     })
@@ -242,7 +243,7 @@ async fn robots(State(state): State<Arc<BaseState>>) -> ApiResult<Json<Value>> {
     let now = service::now_ms();
     let list: Vec<Value> = rows
         .into_iter()
-        .map(|(r, track)| {
+        .map(|(r, track, field)| {
             let online = state.is_online(&r.robot_id);
             let silent_s = (now - r.last_seen_ms) as f64 / 1000.0;
             json!({
@@ -253,6 +254,7 @@ async fn robots(State(state): State<Arc<BaseState>>) -> ApiResult<Json<Value>> {
                 "first_seen_ms": r.first_seen_ms,
                 "telemetry": r.last_telemetry,
                 "track": track,
+                "field": field,
             })
         })
         .collect();

@@ -715,8 +715,9 @@ pub async fn send_command(
     let cmd_id = state.next_cmd_id.fetch_add(1, Ordering::Relaxed);
     let action_json = match &action {
         CommandAction::StartMission { mission_id, field } => {
-            json!({"action": "start_mission", "mission_id": mission_id, "vertices": field.len()})
+            json!({"action": "start_mission", "mission_id": mission_id, "field": field})
         }
+
         CommandAction::Pause => json!({"action": "pause"}),
         CommandAction::Resume => json!({"action": "resume"}),
         CommandAction::Abort => json!({"action": "abort"}),

@@ -766,6 +766,26 @@ impl Store {
             .map_err(sql("reading an acknowledgement"))
     }
 
+    /// The field polygon of the last mission sent to a robot.
+    pub fn latest_mission_field(
+        &self,
+        robot_id: &str,
+    ) -> Result<Option<Vec<[f64; 2]>>, StoreError> {
+        let json: Option<String> = self
+            .conn
+            .query_row(
+                "SELECT action_json FROM commands WHERE robot_id = ?1 AND action_json LIKE '%\"start_mission\"%'
+                 ORDER BY cmd_id DESC LIMIT 1",
+                [robot_id],
+                |r| r.get(0),
+            )
+            .optional()
+            .map_err(sql("reading the last mission"))?;
+        Ok(json
+            .and_then(|j| serde_json::from_str::<serde_json::Value>(&j).ok())
+            .and_then(|v| serde_json::from_value(v.get("field")?.clone()).ok()))
+    }
+
     /// Highest command id ever issued, so ids stay unique across restarts.
     pub fn max_cmd_id(&self) -> Result<u64, StoreError> {
         self.conn
@@ -856,6 +876,22 @@ mod tests {
         );
         assert_eq!(s.decisions(t).expect("decisions")[0].decided_by, "operator");
         assert_eq!(s.audit_log(10).expect("audit")[0].action, "decision");
+    }
+
+    #[test]
+    fn the_last_mission_field_is_kept() {
+        let mut s = Store::open_in_memory().expect("store");
+        assert_eq!(s.latest_mission_field("r1").expect("none yet"), None);
+        let field =
+            r#"{"action":"start_mission","mission_id":1,"field":[[0.0,0.0],[2.0,0.0],[2.0,1.0]]}"#;
+        s.insert_command("r1", 1, field, "op", 1).expect("mission");
+        s.insert_command("r1", 2, r#"{"action":"pause"}"#, "op", 2)
+            .expect("pause");
+        assert_eq!(
+            s.latest_mission_field("r1").expect("read"),
+            Some(vec![[0.0, 0.0], [2.0, 0.0], [2.0, 1.0]])
+        );
+        assert_eq!(s.max_cmd_id().expect("max"), 2);
     }
 
     #[test]

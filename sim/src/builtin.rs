@@ -381,6 +381,8 @@ fn demo_minefield() -> Scenario {
                 wall_m: 0.0,
             },
         ),
+        // On the first lane, so a short demo raises an alarm within a minute.
+        target("C8", Clutter, Steel, [-1.0, -4.0], 0.0, 30.0, strip_l()),
     ];
     Scenario {
         name: "demo-minefield".into(),

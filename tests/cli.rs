@@ -1,0 +1,173 @@
+//! The CLI contracts of `demine scenarios`, `demine simulate` and
+//! `demine reconstruct`, run as a user would run them.
+
+mod common;
+
+use std::process::Command;
+
+fn demine(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_demine"))
+        .args(args)
+        .output()
+        .expect("run demine")
+}
+
+const SEEDS: [&str; 11] = [
+    "seed-I-0",
+    "seed-I-45",
+    "seed-I-90",
+    "seed-L-0",
+    "seed-L-45",
+    "seed-L-90",
+    "seed-C-0",
+    "seed-C-90",
+    "seed-E-0",
+    "seed-E-90",
+    "seed-copper-loop",
+];
+
+#[test]
+fn scenarios_lists_the_paper_cases_and_the_demo() {
+    let out = demine(&["scenarios"]);
+    assert!(out.status.success());
+    let text = String::from_utf8_lossy(&out.stdout);
+    let names: Vec<&str> = text.lines().collect();
+    for name in SEEDS.iter().chain(&["demo-minefield"]) {
+        assert!(names.contains(name), "{name} missing from:\n{text}");
+    }
+}
+
+#[test]
+fn simulate_then_reconstruct_every_seed_case() {
+    let dir = common::temp_dir("cli");
+    for name in SEEDS {
+        let (csv, truth, result, png) = (
+            dir.join(format!("{name}.csv")),
+            dir.join(format!("{name}.json")),
+            dir.join(format!("{name}-r.json")),
+            dir.join(format!("{name}.png")),
+        );
+        let out = demine(&[
+            "simulate",
+            "--scenario",
+            name,
+            "--out",
+            &csv.to_string_lossy(),
+            "--truth",
+            &truth.to_string_lossy(),
+            "--seed",
+            "3",
+        ]);
+        assert!(
+            out.status.success(),
+            "simulate {name}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let text = std::fs::read_to_string(&csv).expect("samples csv");
+        assert!(
+            text.starts_with("x,y,h,value"),
+            "{name}: header {:?}",
+            text.lines().next()
+        );
+        assert!(
+            text.lines().count() > 1000,
+            "{name}: only {} rows",
+            text.lines().count()
+        );
+        let geo: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&truth).expect("truth"))
+                .expect("truth json");
+        assert!(
+            matches!(geo["type"].as_str(), Some("Polygon" | "MultiPolygon")),
+            "{name}: {geo}"
+        );
+
+        let out = demine(&[
+            "reconstruct",
+            "--input",
+            &csv.to_string_lossy(),
+            "--out",
+            &result.to_string_lossy(),
+            "--png",
+            &png.to_string_lossy(),
+        ]);
+        assert!(
+            out.status.success(),
+            "reconstruct {name}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&result).expect("result"))
+                .expect("result json");
+        for key in ["shape", "class", "confidence", "features"] {
+            assert!(r.get(key).is_some(), "{name}: result lacks {key}: {r}");
+        }
+        for key in [
+            "area_m2",
+            "length_m",
+            "width_m",
+            "orientation_deg",
+            "holes",
+            "parts",
+        ] {
+            assert!(
+                r["features"].get(key).is_some(),
+                "{name}: features lack {key}"
+            );
+        }
+        assert!(
+            std::fs::read(&png).expect("png").starts_with(b"\x89PNG"),
+            "{name}: not a PNG"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_input_gives_a_one_line_reason_and_a_failure_exit() {
+    let dir = common::temp_dir("cli-bad");
+    let cases = [
+        ("empty", ""),
+        ("missing-column", "x,y,value\n0,0,1\n"),
+        ("nan", "x,y,h,value\n0,0,0.1,NaN\n0.1,0,0.1,2\n"),
+        ("too-few", "x,y,h,value\n0,0,0.1,1\n"),
+        ("absurd", "x,y,h,value\n0,0,0.1,1\n900000,0,0.1,1\n"),
+    ];
+    for (name, body) in cases {
+        let input = dir.join(format!("{name}.csv"));
+        std::fs::write(&input, body).expect("write input");
+        let out = demine(&[
+            "reconstruct",
+            "--input",
+            &input.to_string_lossy(),
+            "--out",
+            &dir.join("r.json").to_string_lossy(),
+        ]);
+        assert!(!out.status.success(), "{name}: accepted");
+        let err = String::from_utf8_lossy(&out.stderr);
+        let last = err
+            .lines()
+            .filter(|l| !l.trim().is_empty())
+            .collect::<Vec<_>>();
+        assert_eq!(last.len(), 1, "{name}: expected one line, got:\n{err}");
+    }
+    let missing = demine(&[
+        "reconstruct",
+        "--input",
+        "/nonexistent/samples.csv",
+        "--out",
+        "/tmp/x.json",
+    ]);
+    assert!(!missing.status.success());
+    let unknown = demine(&[
+        "simulate",
+        "--scenario",
+        "no-such-scenario",
+        "--out",
+        "/tmp/a.csv",
+        "--truth",
+        "/tmp/a.json",
+    ]);
+    assert!(!unknown.status.success());
+    let _ = std::fs::remove_dir_all(&dir);
+}
