@@ -52,7 +52,14 @@ function watch(page, name, errors, allow) {
 }
 
 async function login(page, user, pass) {
-  await page.goto(BASE + '/', { timeout: STEP_MS });
+  await page.goto(BASE + '/', { timeout: STEP_MS, waitUntil: 'load' });
+  // The dashboard must load in under 2 s on the demo.
+  const loadMs = await page.evaluate(() => {
+    const nav = performance.getEntriesByType('navigation')[0];
+    return nav ? nav.loadEventEnd - nav.startTime : 0;
+  });
+  console.log(`LOAD_MS ${loadMs.toFixed(0)}`);
+  if (!(loadMs > 0 && loadMs < 2000)) throw new Error(`dashboard took ${loadMs} ms to load (limit 2000 ms)`);
   await page.locator('#login').waitFor({ state: 'visible', timeout: STEP_MS });
   await page.fill('#login-user', user);
   await page.fill('#login-pass', pass);

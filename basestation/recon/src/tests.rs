@@ -81,7 +81,6 @@ fn strip_comes_out_elongated_along_its_axis() {
     for method in [Method::Best, Method::PaperWiener] {
         let r = run(&metal, method);
         let f = r.features;
-        eprintln!("{method:?}: {f:?} {} {}", r.class, r.reason);
         assert!(f.area_m2 > 0.0, "{method:?} found nothing");
         if method == Method::Best {
             assert!(
@@ -106,7 +105,6 @@ fn disc_comes_out_compact() {
         }
     }
     let r = run(&metal, Method::Best);
-    eprintln!("{:?} {}", r.features, r.reason);
     assert_eq!(r.class, ShapeClass::Compact, "{}", r.reason);
 }
 
