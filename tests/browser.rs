@@ -6,7 +6,8 @@
 //! open it and its reconstruction image, decide Avoid, find the decision in
 //! the audit list, restart the base station and see the page reconnect by
 //! itself, and check that a viewer can change nothing (403 from the API).
-//! Screenshots land in `docs/img/dashboard-*.png`.
+//! Screenshots land in `target/browser-screenshots/`; with
+//! `DEMINE_UPDATE_SCREENSHOTS=1` they refresh `docs/img/dashboard-*.png`.
 //!
 //! Skips (with a message) only when Chromium is not installed; needs Node.js
 //! and installs `tests/browser/node_modules` with `npm ci` when it is missing.
@@ -207,7 +208,13 @@ fn dashboard_in_a_real_browser() {
         log.display()
     );
 
-    let shots = root.join("docs/img");
+    // Screenshots go under target/ on every run; DEMINE_UPDATE_SCREENSHOTS=1
+    // refreshes the committed ones in docs/img that the README shows.
+    let shots = if std::env::var_os("DEMINE_UPDATE_SCREENSHOTS").is_some() {
+        root.join("docs/img")
+    } else {
+        root.join("target/browser-screenshots")
+    };
     let mut node = Command::new("node")
         .arg(script_dir.join("e2e.mjs"))
         .current_dir(&root)
