@@ -6,13 +6,10 @@
 //!
 //! `cargo run --release -p demine-robot --example mission_report [scenario] [max_s]`
 
-use demine_common::geometry::Pose2;
 use demine_robot::core::metrics::{CoverageGrid, MissionMetrics};
 use demine_robot::core::safety::wheel_points;
-use demine_robot::core::{
-    Agent, AgentConfig, AgentEvent, Decision, DetectorReading, JointReadings, LaserScan, Mode,
-    PoseFix,
-};
+use demine_robot::core::{Agent, AgentConfig, AgentEvent, Decision, Mode};
+use demine_robot::hardware::{Hardware, SimBackend};
 use demine_sim::{Scenario, Simulator, load_scenario};
 
 struct Report {
@@ -33,69 +30,37 @@ struct Report {
 }
 
 fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
-    let mut sim = match Simulator::new(scenario, 7) {
-        Ok(s) => s,
+    let mut hw = match Simulator::new(scenario, 7) {
+        Ok(s) => SimBackend::new(s),
         Err(e) => panic!("simulator: {e}"),
     };
-    let mut agent = Agent::new(cfg.clone(), *sim.geometry());
+    let mut agent = Agent::new(cfg.clone(), *hw.sim().geometry());
     if let Err(e) = agent.start_mission(scenario.field.clone(), 0.0) {
         panic!("mission: {e}");
     }
     let mut cov = CoverageGrid::new(&scenario.field, 0.05);
     let (mut incursions, mut near) = (0u64, false);
     let (mut hsum, mut hn, mut hmin, mut hmax) = (0.0, 0u64, f64::INFINITY, 0.0f64);
-    while sim.time_s() < max_s {
-        let g = sim.gnss();
-        let f = PoseFix {
-            t_s: g.t_s,
-            pose: Pose2 {
-                x_m: g.x_m,
-                y_m: g.y_m,
-                yaw_rad: g.heading_rad,
-            },
-            rtk_fixed: g.rtk_fixed,
-        };
-        let j = sim.joints();
-        let j = JointReadings {
-            sweep_rad: j.sweep_rad,
-            lift_rad: j.lift_rad,
-            tilt_rad: j.tilt_rad,
-        };
-        for s in sim.drain_laser() {
-            let scan = LaserScan {
-                t_s: s.t_s,
-                tilt_rad: s.tilt_rad,
-                angle_min_rad: s.angle_min_rad,
-                angle_increment_rad: s.angle_increment_rad,
-                ranges_m: s.ranges_m,
-            };
-            agent.on_laser(&scan, &j, &f);
+    while hw.sim().time_s() < max_s {
+        let frame = hw.poll();
+        let (f, j) = (frame.pose, frame.joints);
+        for scan in &frame.laser {
+            agent.on_laser(scan, &j, &f);
         }
-        for r in sim.drain_detector() {
-            agent.on_detector(
-                &DetectorReading {
-                    t_s: r.t_s,
-                    coil: r.coil,
-                    counts: r.counts,
-                },
-                &j,
-                &f,
-            );
+        for r in &frame.detector {
+            agent.on_detector(r, &j, &f);
         }
-        let act = agent.tick(sim.time_s(), &f, &j);
-        sim.set_base_command(act.v_mps, act.omega_rad_s);
-        sim.set_sweep_velocity(act.sweep_vel_rad_s);
-        sim.set_lift_target(act.lift_target_rad);
-        sim.set_tilt_target(act.tilt_target_rad);
-        sim.step(0.01);
-        let truth = sim.truth();
+        let act = agent.tick(frame.t_s, &f, &j);
+        hw.actuate(&act);
+        hw.advance(0.01);
+        let truth = hw.sim().truth();
         agent.set_head_contacts(truth.head_contacts);
         for e in agent.drain_events() {
             if let AgentEvent::AwaitingDecision { alarm_id } = e {
                 let _ = agent.decide(alarm_id, Decision::Avoid);
             }
         }
-        let wheels = wheel_points(sim.geometry(), &truth.pose);
+        let wheels = wheel_points(hw.sim().geometry(), &truth.pose);
         let close = agent.alarms().iter().filter(|a| a.is_hazard()).any(|a| {
             wheels
                 .iter()
@@ -145,7 +110,7 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         })
         .count();
     Report {
-        time_s: sim.time_s(),
+        time_s: hw.sim().time_s(),
         complete: agent.mode() == Mode::Complete,
         detected: scenario.targets.len() - missed.len(),
         targets: scenario.targets.len(),
@@ -153,7 +118,7 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         alarms: agent.alarms().len(),
         false_alarms,
         incursions,
-        contacts: sim.truth().head_contacts,
+        contacts: hw.sim().truth().head_contacts,
         coverage: cov.fraction(),
         height_mean_m: if hn > 0 { hsum / hn as f64 } else { f64::NAN },
         height_min_m: hmin,

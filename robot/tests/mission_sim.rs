@@ -10,10 +10,8 @@
 use demine_common::geometry::Pose2;
 use demine_robot::core::metrics::CoverageGrid;
 use demine_robot::core::safety::wheel_points;
-use demine_robot::core::{
-    Agent, AgentConfig, AgentEvent, Decision, DetectorReading, JointReadings, LaserScan, Mode,
-    PoseFix,
-};
+use demine_robot::core::{Agent, AgentConfig, AgentEvent, Decision, Mode};
+use demine_robot::hardware::{Hardware, SimBackend};
 use demine_sim::{Scenario, Simulator, load_scenario};
 
 /// What a closed-loop mission achieved, scored from the simulator's truth.
@@ -31,31 +29,9 @@ struct Outcome {
     progress: f64,
 }
 
-fn fix(sim: &Simulator) -> PoseFix {
-    let g = sim.gnss();
-    PoseFix {
-        t_s: g.t_s,
-        pose: Pose2 {
-            x_m: g.x_m,
-            y_m: g.y_m,
-            yaw_rad: g.heading_rad,
-        },
-        rtk_fixed: g.rtk_fixed,
-    }
-}
-
-fn joints(sim: &Simulator) -> JointReadings {
-    let j = sim.joints();
-    JointReadings {
-        sweep_rad: j.sweep_rad,
-        lift_rad: j.lift_rad,
-        tilt_rad: j.tilt_rad,
-    }
-}
-
 fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Outcome {
-    let mut sim = Simulator::new(scenario, 7).expect("simulator");
-    let mut agent = Agent::new(cfg.clone(), *sim.geometry());
+    let mut hw = SimBackend::new(Simulator::new(scenario, 7).expect("simulator"));
+    let mut agent = Agent::new(cfg.clone(), *hw.sim().geometry());
     agent
         .start_mission(scenario.field.clone(), 0.0)
         .expect("valid field");
@@ -64,36 +40,19 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Outcome {
     let (mut incursions, mut near) = (0u64, false);
     let (mut hsum, mut hn, mut hmax) = (0.0, 0u64, 0.0f64);
     loop {
-        let t = sim.time_s();
-        let (f, j) = (fix(&sim), joints(&sim));
-        for s in sim.drain_laser() {
-            let scan = LaserScan {
-                t_s: s.t_s,
-                tilt_rad: s.tilt_rad,
-                angle_min_rad: s.angle_min_rad,
-                angle_increment_rad: s.angle_increment_rad,
-                ranges_m: s.ranges_m,
-            };
-            agent.on_laser(&scan, &j, &f);
+        let frame = hw.poll();
+        let t = frame.t_s;
+        let (f, j) = (frame.pose, frame.joints);
+        for scan in &frame.laser {
+            agent.on_laser(scan, &j, &f);
         }
-        for r in sim.drain_detector() {
-            agent.on_detector(
-                &DetectorReading {
-                    t_s: r.t_s,
-                    coil: r.coil,
-                    counts: r.counts,
-                },
-                &j,
-                &f,
-            );
+        for r in &frame.detector {
+            agent.on_detector(r, &j, &f);
         }
         let act = agent.tick(t, &f, &j);
-        sim.set_base_command(act.v_mps, act.omega_rad_s);
-        sim.set_sweep_velocity(act.sweep_vel_rad_s);
-        sim.set_lift_target(act.lift_target_rad);
-        sim.set_tilt_target(act.tilt_target_rad);
-        sim.step(dt);
-        let truth = sim.truth();
+        hw.actuate(&act);
+        hw.advance(dt);
+        let truth = hw.sim().truth();
         agent.set_head_contacts(truth.head_contacts);
         for e in agent.drain_events() {
             if let AgentEvent::AwaitingDecision { alarm_id } = e {
@@ -101,7 +60,7 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Outcome {
             }
         }
         // Wheels against alarms without an ignore decision (entries counted once).
-        let wheels = wheel_points(sim.geometry(), &truth.pose);
+        let wheels = wheel_points(hw.sim().geometry(), &truth.pose);
         let close = agent.alarms().iter().filter(|a| a.is_hazard()).any(|a| {
             wheels
                 .iter()
@@ -124,7 +83,7 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Outcome {
             !matches!(mode, Mode::SafeStop(_) | Mode::Aborted),
             "agent stopped: {mode:?} at t = {t:.1} s"
         );
-        if mode == Mode::Complete || sim.time_s() >= max_s {
+        if mode == Mode::Complete || hw.sim().time_s() >= max_s {
             break;
         }
     }
@@ -140,12 +99,12 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Outcome {
         .map(|t| t.id.clone())
         .collect();
     Outcome {
-        time_s: sim.time_s(),
+        time_s: hw.sim().time_s(),
         complete: agent.mode() == Mode::Complete,
         targets_missed,
         alarms: agent.alarms().len(),
         incursions,
-        contacts: sim.truth().head_contacts,
+        contacts: hw.sim().truth().head_contacts,
         coverage: truth_cov.fraction(),
         height_mean_m: if hn > 0 { hsum / hn as f64 } else { f64::NAN },
         height_max_m: hmax,
