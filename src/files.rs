@@ -14,13 +14,34 @@ pub fn scenarios() -> String {
     out
 }
 
-/// Runs the paper's shape scan over a scenario's target and writes the coil
-/// samples as CSV (`x,y,h,value`) and the truth footprint as GeoJSON.
-pub fn simulate(scenario: &str, out: &Path, truth: &Path, seed: u64) -> anyhow::Result<usize> {
+/// What `simulate` did.
+#[derive(Debug, Clone)]
+pub struct SimulateSummary {
+    pub samples: usize,
+    pub target_id: String,
+    /// Where the agent raised its alarm.
+    pub alarm_xy: [f64; 2],
+    /// Simulated time from the alarm to the end of the shape scan (s).
+    pub scan_duration_s: f64,
+}
+
+/// Runs the robot agent over a scenario's target (search lane, alarm, its own
+/// shape scan) and writes the coil samples as CSV (`x,y,h,value,coil`) and the
+/// truth footprint as GeoJSON.
+pub fn simulate(
+    scenario: &str,
+    out: &Path,
+    truth: &Path,
+    seed: u64,
+) -> anyhow::Result<SimulateSummary> {
     let sc = demine_sim::load_scenario(scenario)
         .with_context(|| format!("loading scenario {scenario}"))?;
-    let scan = demine_sim::scripted_shape_scan(&sc, seed)
-        .with_context(|| format!("scanning scenario {scenario}"))?;
+    let scan = demine_robot::shape_scan::agent_shape_scan(
+        &sc,
+        seed,
+        demine_robot::core::AgentConfig::default(),
+    )
+    .with_context(|| format!("scanning scenario {scenario}"))?;
     let mut csv = String::with_capacity(scan.samples.len() * 40 + 16);
     // `coil` is an extra column: each coil has its own baseline.
     csv.push_str("x,y,h,value,coil\n");
@@ -33,7 +54,12 @@ pub fn simulate(scenario: &str, out: &Path, truth: &Path, seed: u64) -> anyhow::
     std::fs::write(out, csv).with_context(|| format!("writing {}", out.display()))?;
     std::fs::write(truth, serde_json::to_string_pretty(&scan.truth)?)
         .with_context(|| format!("writing {}", truth.display()))?;
-    Ok(scan.samples.len())
+    Ok(SimulateSummary {
+        samples: scan.samples.len(),
+        target_id: scan.target_id,
+        alarm_xy: scan.alarm_xy,
+        scan_duration_s: scan.scan_duration_s,
+    })
 }
 
 /// Reconstructs a shape from a CSV of samples; writes the result JSON and

@@ -148,9 +148,14 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             truth,
             seed,
         } => {
-            let n = demine::files::simulate(&scenario, &out, &truth, seed)?;
+            let r = demine::files::simulate(&scenario, &out, &truth, seed)?;
             eprintln!(
-                "demine: wrote {n} samples to {} and the truth to {}",
+                "demine: alarm over {} at ({:.3}, {:.3}); shape scan took {:.0} simulated s",
+                r.target_id, r.alarm_xy[0], r.alarm_xy[1], r.scan_duration_s
+            );
+            eprintln!(
+                "demine: wrote {} samples to {} and the truth to {}",
+                r.samples,
                 out.display(),
                 truth.display()
             );

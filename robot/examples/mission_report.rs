@@ -4,7 +4,8 @@
 //! (coverage, detections, wheel incursions, head contacts, head height, time
 //! per mode, two-speed vs slow-only time ratio).
 //!
-//! `cargo run --release -p demine-robot --example mission_report [scenario] [max_s]`
+//! `cargo run --release -p demine-robot --example mission_report [scenario] [max_s] [two-speed]`
+//! (`two-speed` skips the slow baseline).
 
 use demine_robot::core::metrics::{CoverageGrid, MissionMetrics};
 use demine_robot::core::safety::wheel_points;
@@ -41,6 +42,9 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
     let mut cov = CoverageGrid::new(&scenario.field, 0.05);
     let (mut incursions, mut near) = (0u64, false);
     let (mut hsum, mut hn, mut hmin, mut hmax) = (0.0, 0u64, f64::INFINITY, 0.0f64);
+    // The last minute of the agent's state, printed if it stops itself.
+    let mut trail: std::collections::VecDeque<String> = std::collections::VecDeque::new();
+    let mut next_trail_s = 0.0;
     while hw.sim().time_s() < max_s {
         let frame = hw.poll();
         let (f, j) = (frame.pose, frame.joints);
@@ -53,6 +57,13 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         let act = agent.tick(frame.t_s, &f, &j);
         hw.actuate(&act);
         hw.advance(0.01);
+        if hw.sim().time_s() >= next_trail_s {
+            next_trail_s += 1.0;
+            trail.push_back(format!("t={:.0} {}", hw.sim().time_s(), agent.describe()));
+            if trail.len() > 1500 {
+                trail.pop_front();
+            }
+        }
         let truth = hw.sim().truth();
         agent.set_head_contacts(truth.head_contacts);
         for e in agent.drain_events() {
@@ -84,6 +95,15 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
             agent.mode(),
             Mode::Complete | Mode::Aborted | Mode::SafeStop(_)
         ) {
+            if matches!(agent.mode(), Mode::SafeStop(_)) {
+                for line in &trail {
+                    eprintln!("  {line}");
+                }
+                eprintln!("safe stop at t={:.0} s: {}", hw.sim().time_s(), agent.describe());
+                for a in agent.alarms() {
+                    eprintln!("  alarm {} at ({:.2}, {:.2}) hazard {}", a.id, a.x_m, a.y_m, a.is_hazard());
+                }
+            }
             break;
         }
     }
@@ -179,6 +199,9 @@ fn main() {
     };
     let fast = run(&scenario, AgentConfig::default(), max_s);
     print("two-speed (search + shape scans)", &fast);
+    if args.next().as_deref() == Some("two-speed") {
+        return;
+    }
     let slow = run(
         &scenario,
         AgentConfig {

@@ -6,9 +6,11 @@
 //!   alarm detection, the mission state machine); no I/O;
 //! - [`hardware`]: the backend trait and the simulator backend;
 //! - [`runtime`]: the async shell that moves data between hardware, core and zenoh;
-//! - [`config`]: the typed TOML configuration.
+//! - [`config`]: the typed TOML configuration;
+//! - [`shape_scan`]: the agent's shape scan over a simulated target (`demine simulate`).
 
 pub mod config;
 pub mod core;
 pub mod hardware;
 pub mod runtime;
+pub mod shape_scan;

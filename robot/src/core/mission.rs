@@ -24,8 +24,8 @@ use super::arm::{LiftPi, LiftPiConfig, SweepController, terrain_speed_limit};
 use super::heightmap::{HeightMap, HeightMapConfig};
 use super::metrics::{CoverageGrid, MissionMetrics, Stats};
 use super::planner::{
-    CoveragePlan, KeepOut, LegKind, PlanError, PlannerConfig, follow_leg, inset_convex,
-    normalise_field, plan_coverage, wrap_angle,
+    CoveragePlan, KeepOut, Leg, LegKind, PlanError, PlannerConfig, follow_leg, inset_convex,
+    normalise_field, plan_coverage, swept_half_width_m, wrap_angle,
 };
 use super::profile::{ProfileConfig, ProfileRequest, SweepProfile, fuse_scan, map_profile};
 use super::safety::check_motion;
@@ -140,6 +140,13 @@ impl Default for AgentConfig {
         }
     }
 }
+
+/// Spacing of the trail of body positions kept for backtracking (m).
+const TRAIL_STEP_M: f64 = 0.05;
+/// Trail length kept (points): 10 m at `TRAIL_STEP_M`.
+const TRAIL_MAX_POINTS: usize = 200;
+/// Extra reverse run past the point where the trail rejoins a changed path (m).
+const BACKTRACK_RUN_UP_M: f64 = 0.3;
 
 /// Why the agent stopped itself.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -344,6 +351,8 @@ enum Activity {
     Scan(ShapeScan),
     Hold { alarm_id: u64 },
     Reposition { target: [f64; 2], heading_rad: f64 },
+    /// Reversing along the wheels' own trail (`Agent::backtrack`) to rejoin a changed path.
+    Backtrack,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -388,6 +397,13 @@ pub struct Agent {
     base_z_m: f64,
     /// Last commanded base motion, for predicting the pose between fixes.
     last_cmd: (f64, f64),
+    /// Where the body went on the current leg while following it forward, every
+    /// `TRAIL_STEP_M`: ground the wheels have already crossed safely.
+    trail: VecDeque<[f64; 2]>,
+    /// Trail points still to reverse through, nearest first.
+    backtrack: VecDeque<[f64; 2]>,
+    /// The last base command the wheel check refused, for diagnostics.
+    refused_cmd: Option<(f64, f64)>,
 }
 
 impl Agent {
@@ -431,6 +447,9 @@ impl Agent {
             head_raised: true,
             base_z_m: 0.0,
             last_cmd: (0.0, 0.0),
+            refused_cmd: None,
+            trail: VecDeque::new(),
+            backtrack: VecDeque::new(),
         }
     }
 
@@ -460,9 +479,58 @@ impl Agent {
         if inset_convex(&poly, inset).is_none() {
             return Err(PlanError::TooSmall { inset_m: inset }.into());
         }
+        self.begin(poly, None, t_s);
+        Ok(())
+    }
+
+    /// Starts a single straight search lane from `from` to `to` (field frame): the
+    /// robot drives it in search mode, shape-scans what it finds, and completes at
+    /// its end. For bench tests and for scanning one known spot; `start_mission`
+    /// covers a field.
+    pub fn start_transect(
+        &mut self,
+        from: [f64; 2],
+        to: [f64; 2],
+        t_s: f64,
+    ) -> Result<(), MissionError> {
+        if matches!(
+            self.mode,
+            Mode::Search | Mode::ShapeScan | Mode::AwaitDecision | Mode::Paused | Mode::SafeStop(_)
+        ) {
+            return Err(MissionError::AlreadyRunning(self.mode));
+        }
+        let leg = Leg::new(LegKind::Lane, from, to, 1.0);
+        if !(leg.length_m() >= 0.1 && leg.length_m().is_finite()) {
+            return Err(PlanError::TooSmall { inset_m: 0.0 }.into());
+        }
+        let (u, n) = leg.axes();
+        let w = swept_half_width_m(
+            &self.geometry,
+            self.cfg.search_sweep_half_rad,
+            self.cfg.planner.coil_footprint_radius_m,
+        );
+        let reach = self.geometry.arm_base_x_m + self.geometry.arm_length_m;
+        let corner = |a: f64, c: f64| [from[0] + a * u[0] + c * n[0], from[1] + a * u[1] + c * n[1]];
+        let len = leg.length_m();
+        let poly = vec![
+            corner(reach, -w),
+            corner(len + reach, -w),
+            corner(len + reach, w),
+            corner(reach, w),
+        ];
+        let plan = CoveragePlan {
+            field: poly.clone(),
+            legs: vec![leg],
+            lane_spacing_m: 2.0 * w,
+        };
+        self.begin(poly, Some(plan), t_s);
+        Ok(())
+    }
+
+    fn begin(&mut self, poly: Vec<[f64; 2]>, plan: Option<CoveragePlan>, t_s: f64) {
         self.coverage = Some(CoverageGrid::new(&poly, self.cfg.coverage_cell_m));
         self.field = poly;
-        self.plan = None;
+        self.plan = plan;
         self.leg = 0;
         self.done_length_m = 0.0;
         self.activity = Activity::Follow;
@@ -473,8 +541,9 @@ impl Agent {
         self.head_height = Stats::default();
         self.metrics = MissionMetrics::default();
         self.last_tick_s = Some(t_s);
+        self.trail.clear();
+        self.backtrack.clear();
         self.set_mode(Mode::Search);
-        Ok(())
     }
 
     pub fn pause(&mut self) {
@@ -710,6 +779,7 @@ impl Agent {
         )
         .is_err()
         {
+            self.refused_cmd = Some((v, w));
             v = 0.0;
             w = 0.0;
             self.metrics.safety_refusals += 1;
@@ -730,6 +800,33 @@ impl Agent {
 
     pub fn drain_events(&mut self) -> Vec<AgentEvent> {
         std::mem::take(&mut self.events)
+    }
+
+    /// One line on what the agent is doing and where: for logs and reports.
+    pub fn describe(&self) -> String {
+        let p = self.last_pose;
+        let leg = self
+            .plan
+            .as_ref()
+            .and_then(|pl| pl.legs.get(self.leg))
+            .map(|l| {
+                let (a, c) = l.to_leg(p.x_m, p.y_m);
+                format!(
+                    "leg {} {:?} ({:.2},{:.2})->({:.2},{:.2}) at along {a:.2} cross {c:.2}",
+                    self.leg, l.kind, l.start[0], l.start[1], l.end[0], l.end[1]
+                )
+            })
+            .unwrap_or_else(|| "no leg".into());
+        format!(
+            "mode {:?}, activity {:?}, pose ({:.2}, {:.2}, {:.0} deg), {leg}, last command {:?}, last refused {:?}",
+            self.mode,
+            self.activity,
+            p.x_m,
+            p.y_m,
+            p.yaw_rad.to_degrees(),
+            self.last_cmd,
+            self.refused_cmd
+        )
     }
 
     pub fn mode(&self) -> Mode {
@@ -817,7 +914,7 @@ impl Agent {
 
     fn activity_mode(&self) -> Mode {
         match self.activity {
-            Activity::Follow | Activity::Reposition { .. } => Mode::Search,
+            Activity::Follow | Activity::Reposition { .. } | Activity::Backtrack => Mode::Search,
             Activity::Scan(_) => Mode::ShapeScan,
             Activity::Hold { .. } => Mode::AwaitDecision,
         }
@@ -1025,31 +1122,72 @@ impl Agent {
             return;
         };
         self.leg = rp.leg;
-        let mut target = [rp.pose.x_m, rp.pose.y_m];
-        // Back further if a new detour on this leg ramps out behind the resume point.
+        // If a keep-out decided meanwhile moved the path where the robot stood, reverse
+        // along the trail until back on the new path, plus a run-up: the wheels only
+        // cross ground they have crossed before.
+        self.backtrack.clear();
         if let Some(leg) = self.plan.as_ref().and_then(|p| p.legs.get(rp.leg)) {
-            let (a, _) = leg.to_leg(rp.pose.x_m, rp.pose.y_m);
-            let mut a_t = a;
-            let step = 0.05;
-            let mut k = a;
-            while k > 0.0 && leg.in_detour(k) {
-                k -= step;
-            }
-            if leg.in_detour(a) {
-                a_t = (k - 0.2).max(0.0);
-            }
-            if a_t < a {
-                let back = a - a_t;
-                target = [
-                    rp.pose.x_m - back * rp.pose.yaw_rad.cos(),
-                    rp.pose.y_m - back * rp.pose.yaw_rad.sin(),
-                ];
+            let off_path = |q: &[f64; 2]| {
+                let (a, c) = leg.to_leg(q[0], q[1]);
+                (c - leg.offset_at(a)).abs() > 0.05
+            };
+            // Newest first: the first point is where the robot stood at the alarm.
+            let points: Vec<[f64; 2]> = self.trail.iter().rev().copied().collect();
+            if points.first().is_some_and(off_path) {
+                let back_on = points.iter().position(|q| !off_path(q));
+                let mut keep = back_on.unwrap_or(points.len() - 1);
+                let mut run = 0.0;
+                while back_on.is_some() && keep + 1 < points.len() && run < BACKTRACK_RUN_UP_M {
+                    run += (points[keep + 1][0] - points[keep][0])
+                        .hypot(points[keep + 1][1] - points[keep][1]);
+                    keep += 1;
+                }
+                self.backtrack = points[..=keep].iter().copied().collect();
+                // The trail beyond the point reversed to is re-driven afresh.
+                self.trail.truncate(points.len() - keep);
             }
         }
         self.set_activity(Activity::Reposition {
-            target,
+            target: [rp.pose.x_m, rp.pose.y_m],
             heading_rad: rp.pose.yaw_rad,
         });
+    }
+
+    /// A new leg: backtracking never reverses past its start.
+    fn restart_trail(&mut self) {
+        let last = self.trail.back().copied();
+        self.trail.clear();
+        self.trail.extend(last);
+    }
+
+    /// Reverses through the backtrack waypoints (pure pursuit with the rear as front).
+    fn run_backtrack(&mut self, pose: &Pose2) -> Intent {
+        while let Some(q) = self.backtrack.front() {
+            if (q[0] - pose.x_m).hypot(q[1] - pose.y_m) < 0.04 {
+                self.backtrack.pop_front();
+            } else {
+                break;
+            }
+        }
+        let Some(&q) = self.backtrack.front() else {
+            self.set_activity(Activity::Follow);
+            return Intent::still(true);
+        };
+        let speed = self.cfg.reposition_speed_mps;
+        let d = (q[0] - pose.x_m).hypot(q[1] - pose.y_m).max(1e-6);
+        let rear = pose.yaw_rad + std::f64::consts::PI;
+        let alpha = wrap_angle((q[1] - pose.y_m).atan2(q[0] - pose.x_m) - rear);
+        let (v, w) = if alpha.abs() > 0.6 {
+            (0.0, (2.0 * alpha).clamp(-0.3, 0.3))
+        } else {
+            let w = speed * 2.0 * alpha.sin() / d;
+            (-speed, w.clamp(-0.4, 0.4))
+        };
+        Intent {
+            v_mps: v,
+            omega_rad_s: w,
+            ..Intent::still(true)
+        }
     }
 
     fn after_decision(&mut self) {
@@ -1062,7 +1200,7 @@ impl Agent {
         match self.activity {
             // A refused shape-scan step ends the scan where it is.
             Activity::Scan(scan) => self.finish_scan(scan.alarm_id),
-            Activity::Follow | Activity::Reposition { .. } => {
+            Activity::Follow | Activity::Reposition { .. } | Activity::Backtrack => {
                 self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm))
             }
             Activity::Hold { .. } => {}
@@ -1102,6 +1240,7 @@ impl Agent {
             Activity::Follow => self.run_follow(pose, joints),
             Activity::Scan(scan) => self.run_scan(scan, t_s, pose, joints),
             Activity::Hold { .. } => Intent::still(true),
+            Activity::Backtrack => self.run_backtrack(pose),
             Activity::Reposition {
                 target,
                 heading_rad,
@@ -1114,7 +1253,12 @@ impl Agent {
                     self.cfg.reposition_speed_mps,
                 );
                 if err.abs() < 0.01 {
-                    self.set_activity(Activity::Follow);
+                    let next = if self.backtrack.is_empty() {
+                        Activity::Follow
+                    } else {
+                        Activity::Backtrack
+                    };
+                    self.set_activity(next);
                     return Intent::still(true);
                 }
                 Intent {
@@ -1186,6 +1330,7 @@ impl Agent {
         if cmd.done {
             self.done_length_m += leg.length_m();
             self.leg += 1;
+            self.restart_trail();
             return Intent {
                 sweep: SweepIntent::Sweep {
                     limits,
@@ -1237,6 +1382,7 @@ impl Agent {
         if cmd.done {
             self.done_length_m += leg.length_m();
             self.leg += 1;
+            self.restart_trail();
             self.slow_phase = SlowPhase::Sweeping {
                 lo_seen: f64::INFINITY,
                 hi_seen: f64::NEG_INFINITY,
@@ -1462,6 +1608,18 @@ impl Agent {
             m.time_total_s += dt;
         }
         m.distance_m += v.abs() * dt;
+        if self.activity == Activity::Follow && v > 0.0 {
+            let far = self
+                .trail
+                .back()
+                .is_none_or(|q| (q[0] - pose.x_m).hypot(q[1] - pose.y_m) >= TRAIL_STEP_M);
+            if far {
+                self.trail.push_back([pose.x_m, pose.y_m]);
+                if self.trail.len() > TRAIL_MAX_POINTS {
+                    self.trail.pop_front();
+                }
+            }
+        }
         if !self.sensing {
             return;
         }

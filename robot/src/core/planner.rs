@@ -195,26 +195,46 @@ impl Leg {
         let need = geometry.track_width_m / 2.0 + cfg.keep_out_radius_m + cfg.keep_out_margin_m;
         let half = cfg.keep_out_radius_m + cfg.keep_out_margin_m + geometry.wheelbase_m / 2.0 + 0.1;
         let len = self.length_m();
-        for k in keep_outs {
-            let (a, c) = self.to_leg(k.x_m, k.y_m);
-            if a < -(half + cfg.detour_ramp_m)
-                || a > len + half + cfg.detour_ramp_m
-                || c.abs() >= need
-            {
-                continue;
+        let reach = half + cfg.detour_ramp_m;
+        let mut near: Vec<(f64, f64)> = keep_outs
+            .iter()
+            .map(|k| self.to_leg(k.x_m, k.y_m))
+            .filter(|&(a, c)| a >= -reach && a <= len + reach && c.abs() < need)
+            .collect();
+        near.sort_by(|p, q| p.0.total_cmp(&q.0));
+        // Keep-outs whose detours would overlap form one cluster: one side for all
+        // of them, far enough from every one (two detours to opposite sides would
+        // cross between them).
+        let mut i = 0;
+        while i < near.len() {
+            let mut j = i + 1;
+            while j < near.len() && near[j].0 - near[j - 1].0 < 2.0 * reach {
+                j += 1;
             }
-            let away = if c.abs() < 1e-6 {
-                -self.next_side
+            let cluster = &near[i..j];
+            let (cmin, cmax) = cluster
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(_, c)| {
+                    (lo.min(c), hi.max(c))
+                });
+            let left = cmax + need;
+            let right = cmin - need;
+            let offset_m = if (left.abs() - right.abs()).abs() < 1e-6 {
+                if self.next_side > 0.0 { right } else { left }
+            } else if left.abs() < right.abs() {
+                left
             } else {
-                -c.signum()
+                right
             };
-            let offset_m = c + away * need;
-            self.detours.push(Detour {
-                along_m: a,
-                offset_m,
-                half_m: half,
-                ramp_m: cfg.detour_ramp_m,
-            });
+            for &(a, _) in cluster {
+                self.detours.push(Detour {
+                    along_m: a,
+                    offset_m,
+                    half_m: half,
+                    ramp_m: cfg.detour_ramp_m,
+                });
+            }
+            i = j;
         }
     }
 }
@@ -529,7 +549,7 @@ pub fn follow_leg(
     geometry: &RobotGeometry,
     cfg: &PlannerConfig,
 ) -> FollowCommand {
-    let (a, c) = leg.to_leg(pose.x_m, pose.y_m);
+    let (a, _) = leg.to_leg(pose.x_m, pose.y_m);
     let len = leg.length_m();
     if a >= len - 0.01 {
         return FollowCommand {
@@ -546,7 +566,9 @@ pub fn follow_leg(
     let bearing = (target[1] - pose.y_m).atan2(target[0] - pose.x_m);
     let alpha = wrap_angle(bearing - pose.yaw_rad);
     let max_w = geometry.max_yaw_rate_rad_s;
-    if alpha.abs() > cfg.turn_in_place_rad && (c - leg.offset_at(a)).abs() < 0.3 {
+    // Turn in place rather than swing wide: a swing drives the wheels over ground
+    // beside the path that the head has not swept.
+    if alpha.abs() > cfg.turn_in_place_rad {
         let w = (2.0 * alpha).clamp(-cfg.turn_rate_rad_s, cfg.turn_rate_rad_s);
         return FollowCommand {
             v_mps: 0.0,
@@ -696,6 +718,37 @@ mod tests {
         check(0.0, -1.0, need);
         // Far enough already: no detour.
         check(need + 0.01, 1.0, 0.0);
+    }
+
+    #[test]
+    fn close_keep_outs_get_one_detour_clear_of_all() {
+        // Two alarms either side of the line, 27 cm apart along it: one shift
+        // left of the centre one would pass over the right one and vice versa.
+        let g = RobotGeometry::default();
+        let cfg = PlannerConfig::default();
+        let need = g.track_width_m / 2.0 + cfg.keep_out_radius_m + cfg.keep_out_margin_m;
+        let mut leg = Leg::new(LegKind::Lane, [0.0, 0.0], [10.0, 0.0], 1.0);
+        let alarms = [(5.0, 0.07), (5.27, -0.26)];
+        let ko: Vec<KeepOut> = alarms
+            .iter()
+            .enumerate()
+            .map(|(i, &(x, y))| KeepOut {
+                alarm_id: i as u64,
+                x_m: x,
+                y_m: y,
+            })
+            .collect();
+        leg.set_keep_outs(&ko, &g, &cfg);
+        for &(x, y) in &alarms {
+            let o = leg.offset_at(x);
+            assert!(
+                (o - y).abs() >= need - 1e-9,
+                "path offset {o:.3} at x={x} passes {:.3} from the alarm at y={y}",
+                (o - y).abs()
+            );
+        }
+        // The cheaper side: left of the higher one (0.07 + need) beats right of the lower.
+        assert!((leg.offset_at(5.1) - (0.07 + need)).abs() < 1e-9);
     }
 
     #[test]

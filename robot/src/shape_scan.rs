@@ -1,0 +1,179 @@
+//! The agent's own shape scan over a simulated target: what `demine simulate`
+//! writes for the reconstruction.
+//!
+//! The unchanged [`Agent`] drives the simulated robot along a straight search
+//! lane from the scenario's start pose through its first target. Its alarm
+//! detector raises the alarm, and its shape-scan mode stops, steps 2 cm at a
+//! time and sweeps 80-degree arcs. Every detector reading taken while the scan
+//! sweeps with the head down is kept, placed where the simulator says the coil
+//! was at that instant (interpolated between control ticks), so the file holds
+//! the sensor's lag, noise and drift but not the pose estimate's jitter.
+
+use demine_sim::{Scenario, ScanSample, Simulator};
+use thiserror::Error;
+
+use crate::core::{Agent, AgentConfig, AgentEvent, Mode};
+use crate::hardware::{Hardware, SimBackend};
+
+/// Why a scan could not be made.
+#[derive(Debug, Error)]
+pub enum ShapeScanError {
+    #[error("scenario {0} has no target")]
+    NoTarget(String),
+    #[error("simulator: {0}")]
+    Sim(#[from] demine_sim::SimError),
+    #[error("mission: {0}")]
+    Mission(#[from] crate::core::MissionError),
+    #[error("the robot reached the lane's end without an alarm over target {0}")]
+    NoAlarm(String),
+    #[error("the agent stopped in mode {0:?} before the scan was done")]
+    Stopped(Mode),
+    #[error("no scan after {0:.0} simulated seconds")]
+    Timeout(f64),
+}
+
+/// A finished scan.
+#[derive(Debug, Clone)]
+pub struct AgentScan {
+    /// Coil samples of the scan, in time order (channel 3 counts).
+    pub samples: Vec<ScanSample>,
+    /// Footprint of the target (GeoJSON Polygon or MultiPolygon).
+    pub truth: serde_json::Value,
+    pub target_id: String,
+    /// Where the agent placed the alarm.
+    pub alarm_xy: [f64; 2],
+    /// Simulated time from the alarm to the scan's end (s).
+    pub scan_duration_s: f64,
+}
+
+/// Longest simulated time the lane and scan may take (s).
+const MAX_S: f64 = 4000.0;
+/// Control tick (s): the agent's 100 Hz.
+const TICK_S: f64 = 0.01;
+
+/// Drives the agent over the scenario's first target and returns its shape scan.
+pub fn agent_shape_scan(
+    scenario: &Scenario,
+    seed: u64,
+    cfg: AgentConfig,
+) -> Result<AgentScan, ShapeScanError> {
+    let target = scenario
+        .targets
+        .first()
+        .ok_or_else(|| ShapeScanError::NoTarget(scenario.name.clone()))?;
+    let mut hw = SimBackend::new(Simulator::new(scenario, seed)?);
+    let geometry = *hw.sim().geometry();
+    let mut agent = Agent::new(cfg.clone(), geometry);
+    // A lane from the start pose, along its heading, to 1.5 m past the target.
+    let start = scenario.robot_start;
+    let (s, c) = start.yaw_rad.sin_cos();
+    let along = (target.x_m - start.x_m) * c + (target.y_m - start.y_m) * s;
+    let end = along + 1.5;
+    agent.start_transect(
+        [start.x_m, start.y_m],
+        [start.x_m + end * c, start.y_m + end * s],
+        0.0,
+    )?;
+    let mut samples = Vec::new();
+    let mut prev = hw.sim().truth();
+    let mut prev_t = hw.now_s();
+    let mut alarm: Option<(u64, [f64; 2], f64)> = None;
+    while hw.now_s() < MAX_S {
+        let frame = hw.poll();
+        let now = hw.sim().truth();
+        let scanning = agent.mode() == Mode::ShapeScan;
+        for scan in &frame.laser {
+            agent.on_laser(scan, &frame.joints, &frame.pose);
+        }
+        for r in &frame.detector {
+            agent.on_detector(r, &frame.joints, &frame.pose);
+            let k = usize::from(r.coil.min(2));
+            let span = frame.t_s - prev_t;
+            let w = if span > 1e-9 {
+                ((r.t_s - prev_t) / span).clamp(0.0, 1.0)
+            } else {
+                1.0
+            };
+            let lerp = |a: f64, b: f64| a + (b - a) * w;
+            let (x, y, h) = (
+                lerp(prev.coils[k].0, now.coils[k].0),
+                lerp(prev.coils[k].1, now.coils[k].1),
+                lerp(prev.coils[k].2, now.coils[k].2),
+            );
+            // Only the dense sweeps with the head down: not the moves between them.
+            if scanning && h <= cfg.set_height_m + 0.05 {
+                samples.push(ScanSample {
+                    x,
+                    y,
+                    h,
+                    value: f64::from(r.counts[2]),
+                    coil: r.coil,
+                    t_s: r.t_s,
+                });
+            }
+        }
+        prev = now;
+        prev_t = frame.t_s;
+        let act = agent.tick(frame.t_s, &frame.pose, &frame.joints);
+        hw.actuate(&act);
+        hw.advance(TICK_S);
+        agent.set_head_contacts(hw.head_contacts());
+        for e in agent.drain_events() {
+            match e {
+                AgentEvent::AlarmRaised {
+                    id, x_m, y_m, t_s, ..
+                } if alarm.is_none() => alarm = Some((id, [x_m, y_m], t_s)),
+                AgentEvent::ShapeScanDone { alarm_id } => {
+                    if let Some((id, xy, t0)) = alarm
+                        && id == alarm_id
+                    {
+                        return Ok(AgentScan {
+                            samples,
+                            truth: demine_sim::target_geojson(target),
+                            target_id: target.id.clone(),
+                            alarm_xy: xy,
+                            scan_duration_s: hw.now_s() - t0,
+                        });
+                    }
+                }
+                _ => {}
+            }
+        }
+        match agent.mode() {
+            Mode::Complete => return Err(ShapeScanError::NoAlarm(target.id.clone())),
+            m @ (Mode::Aborted | Mode::SafeStop(_) | Mode::Idle) => {
+                return Err(ShapeScanError::Stopped(m));
+            }
+            _ => {}
+        }
+    }
+    Err(ShapeScanError::Timeout(MAX_S))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_agent_scans_the_seed_l_densely_around_its_alarm() {
+        let sc = demine_sim::load_scenario("seed-L-0").expect("built-in scenario");
+        let scan = agent_shape_scan(&sc, 1, AgentConfig::default()).expect("scan");
+        let t = &sc.targets[0];
+        assert!(
+            (scan.alarm_xy[0] - t.x_m).hypot(scan.alarm_xy[1] - t.y_m) < 0.5,
+            "alarm at {:?}",
+            scan.alarm_xy
+        );
+        // Dense: many samples within 20 cm of the target, from all three coils.
+        let near: Vec<_> = scan
+            .samples
+            .iter()
+            .filter(|s| (s.x - t.x_m).hypot(s.y - t.y_m) < 0.2)
+            .collect();
+        assert!(near.len() > 1500, "{} samples near the target", near.len());
+        for coil in 0..3u8 {
+            assert!(near.iter().any(|s| s.coil == coil), "coil {coil} missing");
+        }
+        assert!(scan.samples.iter().all(|s| s.h > 0.0 && s.h < 0.2));
+    }
+}
