@@ -53,6 +53,10 @@ pub struct AgentConfig {
     pub shape_sweep_speed_rad_s: f64,
     /// Shape scan step (m).
     pub shape_step_m: f64,
+    /// How much of the window lies behind the alarm along the heading (m).
+    pub shape_window_behind_m: f64,
+    /// Most steps a scan adds past its window while the object still responds.
+    pub shape_max_extra_steps: u32,
     /// Side of the square window around an alarm the middle coil must cover (m).
     pub shape_window_m: f64,
     /// Detector response time (s): the coil must not cross more than its footprint in it.
@@ -111,6 +115,8 @@ impl Default for AgentConfig {
             shape_sweep_arc_rad: 80f64.to_radians(),
             shape_sweep_speed_rad_s: 0.3,
             shape_step_m: 0.02,
+            shape_window_behind_m: 0.15,
+            shape_max_extra_steps: 30,
             shape_window_m: 0.6,
             detector_response_s: 0.1,
             coil_coverage_m: 0.2,
@@ -141,6 +147,8 @@ impl Default for AgentConfig {
     }
 }
 
+/// A scan goes on past its window while a sweep sees this share of its peak.
+const SCAN_EXTEND_SHARE: f64 = 0.2;
 /// Spacing of the trail of body positions kept for backtracking (m).
 const TRAIL_STEP_M: f64 = 0.05;
 /// Trail length kept (points): 10 m at `TRAIL_STEP_M`.
@@ -336,6 +344,11 @@ struct ShapeScan {
     pivot_end_m: f64,
     steps_total: u32,
     steps_done: u32,
+    /// Steps added past the planned window because the far edge still responded.
+    steps_extra: u32,
+    /// Largest channel residual in the current sweep and in the whole scan (counts).
+    sweep_peak: f64,
+    scan_peak: f64,
     phase: ScanPhase,
 }
 
@@ -644,6 +657,12 @@ impl Agent {
             .coil_in_field(&p, joints.sweep_rad, joints.lift_rad, r.coil);
         let h_m = self.map.height_at(x, y).map(|g| z + self.base_z_m - g);
         let update = self.detector.update(r, x, y);
+        if let Activity::Scan(scan) = &mut self.activity
+            && matches!(scan.phase, ScanPhase::Sweeping { .. })
+        {
+            scan.sweep_peak = scan.sweep_peak.max(update.residual_counts);
+            scan.scan_peak = scan.scan_peak.max(update.residual_counts);
+        }
         if let Some(d) = update.detection {
             // During a shape scan, anything inside its window belongs to its alarm.
             let in_scan_window = match self.activity {
@@ -1087,6 +1106,9 @@ impl Agent {
         let along = dx * c + dy * s;
         let cross = -dx * s + dy * c;
         let half = self.cfg.shape_window_m / 2.0;
+        // The alarm marks where the coil first met the object, so most of the
+        // window lies ahead of it.
+        let behind = self.cfg.shape_window_behind_m.clamp(0.0, 2.0 * half);
         let r = self.geometry.arm_length_m;
         let (c_lo, c_hi) = (cross - half, cross + half);
         let min_abs = if c_lo <= 0.0 && c_hi >= 0.0 {
@@ -1095,8 +1117,8 @@ impl Agent {
             c_lo.abs().min(c_hi.abs())
         };
         let max_abs = c_lo.abs().max(c_hi.abs()).min(r - 0.01);
-        let pivot_start_m = (along - half) - (r * r - min_abs * min_abs).sqrt();
-        let pivot_end_m = (along + half) - (r * r - max_abs * max_abs).sqrt();
+        let pivot_start_m = (along - behind) - (r * r - min_abs * min_abs).sqrt();
+        let pivot_end_m = (along - behind + 2.0 * half) - (r * r - max_abs * max_abs).sqrt();
         let steps_total = (((pivot_end_m - pivot_start_m) / self.cfg.shape_step_m.max(0.005))
             .ceil()
             .max(0.0) as u32)
@@ -1111,6 +1133,9 @@ impl Agent {
             pivot_end_m,
             steps_total,
             steps_done: 0,
+            steps_extra: 0,
+            sweep_peak: 0.0,
+            scan_peak: 0.0,
             phase: ScanPhase::Settle { until_s: t_s + 0.3 },
         }
     }
@@ -1527,6 +1552,18 @@ impl Agent {
                 let (lo, hi) = (lo_seen.min(joints.sweep_rad), hi_seen.max(joints.sweep_rad));
                 if self.sweep.reversed() && hi - lo >= 0.9 * (limits.1 - limits.0) {
                     scan.steps_done += 1;
+                    // Past the planned window the object may go on: keep stepping
+                    // while the last sweep still saw a good share of the peak.
+                    let still = scan.sweep_peak
+                        >= (self.cfg.alarm.release).max(SCAN_EXTEND_SHARE * scan.scan_peak);
+                    if scan.steps_done >= scan.steps_total
+                        && still
+                        && scan.steps_extra < self.cfg.shape_max_extra_steps
+                    {
+                        scan.steps_total += 1;
+                        scan.steps_extra += 1;
+                    }
+                    scan.sweep_peak = 0.0;
                     let fraction = (scan.steps_done as f64 / scan.steps_total as f64).min(1.0);
                     self.events.push(AgentEvent::ShapeScanProgress {
                         alarm_id: scan.alarm_id,
