@@ -104,6 +104,8 @@ pub struct Base {
     tasks: Vec<tokio::task::JoinHandle<()>>,
     sample_writer: Option<std::thread::JoinHandle<()>>,
     sample_tx: Option<std::sync::mpsc::Sender<WriterMsg>>,
+    /// Robots watch this token to know their base station is there.
+    _alive: zenoh::liveliness::LivelinessToken,
 }
 
 enum WriterMsg {
@@ -177,6 +179,12 @@ impl Base {
             })
             .map_err(|e| ServiceError::Task(e.to_string()))?;
 
+        let alive = state
+            .session
+            .liveliness()
+            .declare_token(keys::base_alive_key(&state.cfg.base_id))
+            .await
+            .map_err(zerr("declaring the liveliness token"))?;
         let mut tasks = Vec::new();
         tasks.push(spawn_detector_ingest(state.clone(), sample_tx.clone()).await?);
         tasks.push(spawn_message_ingest(state.clone()).await?);
@@ -191,6 +199,7 @@ impl Base {
             tasks,
             sample_writer: Some(sample_writer),
             sample_tx: Some(sample_tx),
+            _alive: alive,
         })
     }
 

@@ -9,6 +9,7 @@
 //! demine/robot/{robot_id}/cmd         base -> robot   Command
 //! demine/robot/{robot_id}/alive       liveliness token of a running robot agent
 //! demine/base/{base_id}/target        base -> all     TargetReport (reconstructions, decisions)
+//! demine/base/{base_id}/alive         liveliness token of a running base station
 //! ```
 
 /// Root of every key.
@@ -69,6 +70,16 @@ pub fn target_key(base_id: &str) -> String {
     format!("{ROOT}/base/{base_id}/target")
 }
 
+/// `demine/base/{base_id}/alive`: a base station's liveliness token.
+pub fn base_alive_key(base_id: &str) -> String {
+    format!("{ROOT}/base/{base_id}/alive")
+}
+
+/// `demine/base/*/alive`: every base station's liveliness token.
+pub fn all_bases_alive() -> String {
+    format!("{ROOT}/base/*/alive")
+}
+
 /// `demine/base/*/target`.
 pub fn all_targets() -> String {
     format!("{ROOT}/base/*/target")
@@ -97,6 +108,8 @@ mod tests {
         assert_eq!(robot_key("r", RobotTopic::Alive), "demine/robot/r/alive");
         assert_eq!(all_robots(RobotTopic::Detector), "demine/robot/*/detector");
         assert_eq!(target_key("tent"), "demine/base/tent/target");
+        assert_eq!(base_alive_key("tent"), "demine/base/tent/alive");
+        assert_eq!(all_bases_alive(), "demine/base/*/alive");
     }
 
     #[test]

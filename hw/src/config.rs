@@ -168,6 +168,9 @@ pub struct FrameOffsets {
     pub head_width_m: f64,
     /// Spacing of the three coils across the head (m).
     pub coil_spacing_m: f64,
+    /// GNSS antenna in the body frame (x forward, y left) (m); the pose is the
+    /// body origin's.
+    pub gnss_antenna_xy_m: [f64; 2],
 }
 
 impl Default for FrameOffsets {
@@ -185,6 +188,7 @@ impl Default for FrameOffsets {
             head_length_m: g.head_length_m,
             head_width_m: g.head_width_m,
             coil_spacing_m: g.coil_spacing_m,
+            gnss_antenna_xy_m: [0.0, 0.0],
         }
     }
 }
@@ -239,8 +243,11 @@ pub struct WatchdogConfig {
     pub gps_stale_ms: u64,
     /// No VMP3 sample for this long (it sends about 30 per second) is stale.
     pub vmp3_stale_ms: u64,
-    /// No odometry for this long means the link to the base is lost: stop.
-    pub base_link_lost_ms: u64,
+    /// No odometry for this long means the link to the platform is lost: stop.
+    pub odom_stale_ms: u64,
+    /// Once a base station has been seen, losing it for this long stops the
+    /// robot; 0 disables the check.
+    pub base_station_lost_ms: u64,
 }
 
 impl Default for WatchdogConfig {
@@ -250,7 +257,8 @@ impl Default for WatchdogConfig {
             sensor_stale_ms: 500,
             gps_stale_ms: 1_500,
             vmp3_stale_ms: 500,
-            base_link_lost_ms: 500,
+            odom_stale_ms: 500,
+            base_station_lost_ms: 5_000,
         }
     }
 }
@@ -268,8 +276,12 @@ impl WatchdogConfig {
     pub fn vmp3_stale(&self) -> Duration {
         Duration::from_millis(self.vmp3_stale_ms)
     }
-    pub fn base_link_lost(&self) -> Duration {
-        Duration::from_millis(self.base_link_lost_ms)
+    pub fn odom_stale(&self) -> Duration {
+        Duration::from_millis(self.odom_stale_ms)
+    }
+    /// `None` when the base-station check is disabled.
+    pub fn base_station_lost(&self) -> Option<Duration> {
+        (self.base_station_lost_ms > 0).then(|| Duration::from_millis(self.base_station_lost_ms))
     }
 }
 
@@ -281,6 +293,36 @@ pub struct FieldConfig {
 }
 
 impl HuskyConfig {
+    /// The top-level tables of a Husky config. A deployment file may hold
+    /// other keys besides (the robot agent's own settings):
+    /// [`HuskyConfig::split_deployment`] separates them.
+    pub const TABLES: [&'static str; 9] = [
+        "ros", "topics", "joints", "frames", "limits", "vmp3", "watchdog", "gnss", "field",
+    ];
+
+    /// Splits a parsed deployment file into this config (from the
+    /// [`HuskyConfig::TABLES`], validated) and the rest of the file, untouched.
+    pub fn split_deployment(
+        mut table: toml::Table,
+        origin: &str,
+    ) -> Result<(Self, toml::Table), ConfigError> {
+        let mut own = toml::Table::new();
+        for name in Self::TABLES {
+            if let Some(v) = table.remove(name) {
+                own.insert(name.to_owned(), v);
+            }
+        }
+        let config: Self =
+            toml::Value::Table(own)
+                .try_into()
+                .map_err(|source| ConfigError::Parse {
+                    path: origin.to_owned(),
+                    source,
+                })?;
+        config.validate()?;
+        Ok((config, table))
+    }
+
     /// Parses and validates TOML text; `origin` names it in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
         let config: Self = toml::from_str(text).map_err(|source| ConfigError::Parse {
@@ -291,7 +333,21 @@ impl HuskyConfig {
         Ok(config)
     }
 
-    /// Reads, parses and validates a config file.
+    /// Reads a deployment file: this config and the file's other keys.
+    pub fn load_deployment(path: &Path) -> Result<(Self, toml::Table), ConfigError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: name.clone(),
+            source,
+        })?;
+        let table: toml::Table = toml::from_str(&text).map_err(|source| ConfigError::Parse {
+            path: name.clone(),
+            source,
+        })?;
+        Self::split_deployment(table, &name)
+    }
+
+    /// Reads, parses and validates a config file holding only Husky tables.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let name = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
@@ -364,6 +420,9 @@ impl HuskyConfig {
                     period.as_millis()
                 ),
             ));
+        }
+        if !self.frames.gnss_antenna_xy_m.iter().all(|v| v.is_finite()) {
+            return Err(invalid("frames.gnss_antenna_xy_m", "must be finite"));
         }
         if self.vmp3.port.is_empty() {
             return Err(invalid("vmp3.port", "must name a device"));
@@ -440,9 +499,16 @@ mod tests {
 
     #[test]
     fn the_committed_file_parses_and_equals_the_defaults() {
-        let cfg = HuskyConfig::from_toml_str(COMMITTED, "deploy/husky-ros2.toml")
+        let table: toml::Table = toml::from_str(COMMITTED).expect("committed file is TOML");
+        let (cfg, rest) = HuskyConfig::split_deployment(table, "deploy/husky-ros2.toml")
             .expect("committed config is valid");
         assert_eq!(cfg, HuskyConfig::default());
+        // What is left belongs to the robot agent, not to this crate.
+        assert!(HuskyConfig::TABLES.iter().all(|t| !rest.contains_key(*t)));
+        assert_eq!(
+            rest.get("backend").and_then(|v| v.as_str()),
+            Some("husky-ros2")
+        );
         assert_eq!(cfg.ros.namespace, "a200_0000");
         assert_eq!(cfg.ros.cmd_vel_type, CmdVelType::TwistStamped);
         assert_eq!(cfg.vmp3.baud, 115_200);
@@ -455,7 +521,14 @@ mod tests {
             }
         );
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/husky-ros2.toml");
-        assert_eq!(HuskyConfig::load(&path).expect("loads from disk"), cfg);
+        let (from_disk, _) = HuskyConfig::load_deployment(&path).expect("loads from disk");
+        assert_eq!(from_disk, cfg);
+        // A pure Husky file (no agent keys) loads on its own too.
+        let pure = toml::to_string(&cfg).expect("serialises");
+        assert_eq!(
+            HuskyConfig::from_toml_str(&pure, "pure").expect("valid"),
+            cfg
+        );
     }
 
     #[test]

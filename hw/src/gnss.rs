@@ -69,6 +69,9 @@ pub struct GnssConfig {
     pub min_baseline_m: f64,
     /// Course over ground: slowest odometry speed that counts as moving (m/s).
     pub min_speed_mps: f64,
+    /// Course over ground: the ENU heading of the odometry frame's x axis,
+    /// used until the first course-over-ground heading replaces it (rad).
+    pub odom_heading_offset_rad: f64,
 }
 
 impl Default for GnssConfig {
@@ -79,6 +82,7 @@ impl Default for GnssConfig {
             heading_source: HeadingSource::CourseOverGround,
             min_baseline_m: 0.30,
             min_speed_mps: 0.05,
+            odom_heading_offset_rad: 0.0,
         }
     }
 }

@@ -1,10 +1,17 @@
-//! The robot agent's typed configuration: a TOML file (see `deploy/robot.toml`)
-//! plus CLI overrides.
+//! The robot agent's typed configuration: a TOML file (see `deploy/robot.toml`
+//! for the simulator, `deploy/husky-ros2.toml` for the real Husky) plus CLI
+//! overrides.
+//!
+//! A file with `backend = "husky-ros2"` is a deployment file: its Husky tables
+//! (`[ros]`, `[topics]`, ... see `demine_hw::config::HuskyConfig::TABLES`) go to
+//! `demine_hw`, the rest is the agent's [`RobotConfig`]. The robot's geometry
+//! and field origin then come from the Husky tables only.
 
 use std::path::{Path, PathBuf};
 
 use demine_common::geo::GeoOrigin;
 use demine_common::geometry::RobotGeometry;
+use demine_hw::config::HuskyConfig;
 use demine_link::ZenohSettings;
 use serde::Deserialize;
 
@@ -14,6 +21,8 @@ use crate::core::AgentConfig;
 #[derive(Debug, Clone, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RobotConfig {
+    /// Which hardware the agent drives.
+    pub backend: BackendKind,
     /// This robot's id in the key space (`demine/robot/{robot_id}/...`).
     pub robot_id: String,
     /// Zenoh: a client of the base station's router by default.
@@ -34,6 +43,26 @@ pub struct RobotConfig {
     pub geometry: RobotGeometry,
     /// Mission, control and alarm settings of the agent's cores.
     pub agent: AgentConfig,
+}
+
+/// The hardware backends the binary can build.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BackendKind {
+    /// `demine_sim` in process (`[sim]`).
+    #[default]
+    Sim,
+    /// A Clearpath Husky on ROS 2 through zenoh-bridge-ros2dds, and a VMP3 on a
+    /// serial port (the Husky tables of the same file).
+    HuskyRos2,
+}
+
+/// A loaded config file: the agent's settings and, for the Husky, the
+/// hardware's.
+#[derive(Debug, Clone)]
+pub struct Deployment {
+    pub robot: RobotConfig,
+    pub husky: Option<HuskyConfig>,
 }
 
 /// The simulated world the default backend runs.
@@ -57,6 +86,7 @@ impl Default for SimSettings {
 impl Default for RobotConfig {
     fn default() -> Self {
         Self {
+            backend: BackendKind::Sim,
             robot_id: "husky-1".into(),
             zenoh: ZenohSettings {
                 mode: Some("client".into()),
@@ -90,6 +120,54 @@ pub enum ConfigError {
     },
     #[error("invalid config: {0}")]
     Invalid(String),
+    #[error(transparent)]
+    Husky(#[from] demine_hw::config::ConfigError),
+}
+
+impl Deployment {
+    /// Reads any robot config file: a simulator config or a Husky deployment.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// Parses the text of a config file; `path` names it in errors.
+    pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let parse_err = |source| ConfigError::Parse {
+            path: path.to_path_buf(),
+            source,
+        };
+        let table: toml::Table = toml::from_str(text).map_err(parse_err)?;
+        let husky_backend = table.get("backend").and_then(|v| v.as_str()) == Some("husky-ros2");
+        if !husky_backend {
+            let robot: RobotConfig = toml::Value::Table(table).try_into().map_err(parse_err)?;
+            robot.validate()?;
+            return Ok(Self { robot, husky: None });
+        }
+        let (husky, rest) = HuskyConfig::split_deployment(table, &path.display().to_string())?;
+        for (key, home) in [
+            ("geometry", "[frames] and [limits]"),
+            ("origin", "[field.origin]"),
+            ("sim", "nowhere: the Husky is not simulated"),
+        ] {
+            if rest.contains_key(key) {
+                return Err(ConfigError::Invalid(format!(
+                    "`{key}` does not belong in a husky-ros2 file: it is set in {home}"
+                )));
+            }
+        }
+        let mut robot: RobotConfig = toml::Value::Table(rest).try_into().map_err(parse_err)?;
+        robot.geometry = husky.robot_geometry();
+        robot.origin = husky.field.origin;
+        robot.validate()?;
+        Ok(Self {
+            robot,
+            husky: Some(husky),
+        })
+    }
 }
 
 impl RobotConfig {

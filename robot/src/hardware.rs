@@ -4,7 +4,12 @@
 //! The agent's loop only talks to [`Hardware`]: it advances the backend's
 //! clock by a tick, reads what the sensors produced, and sends actuation. The
 //! simulator steps its physics on that injected clock, so a mission runs as
-//! fast as the CPU allows; a real backend waits for wall time instead.
+//! fast as the CPU allows; a real backend ([`Hardware::real_time`]) lives on
+//! wall time instead, and the runtime waits for each tick's wall time before
+//! polling it. The real Husky backend is `crate::husky`.
+
+use std::collections::BTreeMap;
+use std::future::Future;
 
 use demine_common::geometry::Pose2;
 
@@ -50,6 +55,21 @@ pub trait Hardware: Send {
     /// Ground truth, when the backend is a simulator.
     fn truth(&self) -> Option<GroundTruth> {
         None
+    }
+    /// True when time passes by itself (real hardware): the runtime then waits
+    /// for wall time between ticks and `advance` only marks the tick.
+    fn real_time(&self) -> bool {
+        false
+    }
+    /// Link health counters (messages received, malformed and skipped, ...),
+    /// reported in the run's outcome.
+    fn counters(&self) -> BTreeMap<String, u64> {
+        BTreeMap::new()
+    }
+    /// The agent is stopping: command the robot still (base stopped, sweep
+    /// stopped, head raised) and resolve once those commands have left.
+    fn halt(&mut self) -> impl Future<Output = ()> + Send {
+        async {}
     }
 }
 

@@ -5,10 +5,12 @@
 //! - [`core`]: the pure cores (terrain profile, arm control, coverage planning,
 //!   alarm detection, the mission state machine); no I/O;
 //! - [`hardware`]: the backend trait and the simulator backend;
+//! - [`husky`]: the real backend, a Husky on ROS 2 over zenoh and a VMP3 on serial;
 //! - [`runtime`]: the async shell that moves data between hardware, core and zenoh;
 //! - [`config`]: the typed TOML configuration.
 
 pub mod config;
 pub mod core;
 pub mod hardware;
+pub mod husky;
 pub mod runtime;

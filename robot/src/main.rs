@@ -1,15 +1,19 @@
 //! `demine-robot`: the robot agent binary. Parses flags, sets up logging, builds
-//! the configured hardware backend and runs the agent until Ctrl-C or SIGTERM.
+//! the configured hardware backend (the simulator, or a Husky on ROS 2 with a
+//! VMP3 when the config says `backend = "husky-ros2"`) and runs the agent until
+//! Ctrl-C or SIGTERM.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Parser;
+use demine_hw::config::HuskyConfig;
 use demine_link::ZenohArgs;
-use demine_robot::config::RobotConfig;
+use demine_robot::config::{Deployment, RobotConfig};
 use demine_robot::hardware::SimBackend;
-use demine_robot::runtime::{RunOptions, run};
+use demine_robot::husky::HuskyBackend;
+use demine_robot::runtime::{RunOptions, RunOutcome, run};
 
 #[derive(Parser)]
 #[command(
@@ -17,13 +21,17 @@ use demine_robot::runtime::{RunOptions, run};
     about = "demine robot agent (simulator backend by default)"
 )]
 struct Cli {
-    /// TOML configuration (see deploy/robot.toml).
+    /// TOML configuration: deploy/robot.toml (simulator) or
+    /// deploy/husky-ros2.toml (a real Husky and VMP3).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Serial device of the VMP3 (Husky backend); overrides `vmp3.port`.
+    #[arg(long)]
+    vmp3_port: Option<String>,
     /// Robot id in the key space.
     #[arg(long)]
     robot_id: Option<String>,
-    /// Simulated seconds per wall second (simulator backend).
+    /// Simulated seconds per wall second (simulator backend; the Husky runs in real time).
     #[arg(long, default_value_t = 1.0)]
     speedup: f64,
     /// Start a mission over this GeoJSON Polygon (local metric frame) without a
@@ -51,9 +59,15 @@ fn main() -> ExitCode {
 }
 
 fn real_main(cli: Cli) -> anyhow::Result<()> {
-    let mut cfg = match &cli.config {
-        Some(p) => RobotConfig::load(p)?,
-        None => RobotConfig::default(),
+    let Deployment {
+        robot: mut cfg,
+        husky,
+    } = match &cli.config {
+        Some(p) => Deployment::load(p).with_context(|| format!("loading {}", p.display()))?,
+        None => Deployment {
+            robot: RobotConfig::default(),
+            husky: None,
+        },
     };
     cfg.zenoh = cfg.zenoh.clone().with_args(&cli.zenoh);
     if let Some(id) = cli.robot_id {
@@ -63,21 +77,81 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
         Some(p) => Some(read_polygon(p)?),
         None => None,
     };
-    let scenario = demine_sim::load_scenario(&cfg.sim.scenario)
-        .with_context(|| format!("loading scenario {}", cfg.sim.scenario))?;
-    let sim =
-        demine_sim::Simulator::new(&scenario, cfg.sim.seed).context("starting the simulator")?;
-    let opts = RunOptions {
-        speedup: Some(cli.speedup),
-        autostart_field,
-        ..RunOptions::default()
-    };
     let rt = tokio::runtime::Runtime::new()?;
-    let outcome = rt.block_on(run(cfg, SimBackend::new(sim), opts, async {
-        let _ = tokio::signal::ctrl_c().await;
-    }))?;
+    let outcome = match husky {
+        Some(mut husky) => {
+            if let Some(port) = cli.vmp3_port {
+                husky.vmp3.port = port;
+            }
+            if cli.speedup != 1.0 {
+                tracing::warn!(
+                    speedup = cli.speedup,
+                    "--speedup ignored: the Husky runs in real time"
+                );
+            }
+            rt.block_on(run_husky(cfg, husky, autostart_field))?
+        }
+        None => {
+            anyhow::ensure!(
+                cli.vmp3_port.is_none(),
+                "--vmp3-port needs a husky-ros2 config (backend = \"husky-ros2\")"
+            );
+            let scenario = demine_sim::load_scenario(&cfg.sim.scenario)
+                .with_context(|| format!("loading scenario {}", cfg.sim.scenario))?;
+            let sim = demine_sim::Simulator::new(&scenario, cfg.sim.seed)
+                .context("starting the simulator")?;
+            let opts = RunOptions {
+                speedup: Some(cli.speedup),
+                autostart_field,
+                ..RunOptions::default()
+            };
+            rt.block_on(run(cfg, SimBackend::new(sim), opts, shutdown_signal()))?
+        }
+    };
     println!("{}", serde_json::to_string_pretty(&outcome)?);
     Ok(())
+}
+
+/// Runs the agent on the real Husky and VMP3 (wall clock from start-up).
+async fn run_husky(
+    cfg: RobotConfig,
+    husky: HuskyConfig,
+    autostart_field: Option<Vec<[f64; 2]>>,
+) -> anyhow::Result<RunOutcome> {
+    let start = std::time::Instant::now();
+    let clock: demine_hw::vmp3::Clock = std::sync::Arc::new(move || start.elapsed().as_secs_f64());
+    let opts = RunOptions {
+        speedup: None,
+        autostart_field,
+        base_station_lost_s: husky.watchdog.base_station_lost().map(|d| d.as_secs_f64()),
+        ..RunOptions::default()
+    };
+    let backend = HuskyBackend::start(husky, &cfg.zenoh, clock)
+        .await
+        .context("starting the husky backend")?;
+    Ok(run(cfg, backend, opts, shutdown_signal()).await?)
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {}
+        _ = term => {}
+    }
 }
 
 /// Reads a GeoJSON Polygon (or a Feature holding one) as its outer ring.

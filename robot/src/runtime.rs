@@ -4,7 +4,14 @@
 //! and applies (and acknowledges) the base station's commands.
 //!
 //! Time is the hardware's: the simulator advances on the loop's ticks, and
-//! `speedup` paces simulated time against wall time (or not at all).
+//! `speedup` paces simulated time against wall time (or not at all); a
+//! real-time backend (the Husky) is polled once per tick of wall time.
+//!
+//! Stops: when the hardware names a stop reason (its watchdog: stale sensor,
+//! e-stop, lost RTK fix) or the base station has been gone longer than
+//! [`RunOptions::base_station_lost_s`], the agent is paused, the base held
+//! still and the reason published in telemetry; once the reason clears, a
+//! mission paused that way resumes (an operator's pause stays).
 
 use std::future::Future;
 use std::time::Duration;
@@ -52,6 +59,9 @@ pub struct RunOptions {
     pub autostart_field: Option<Vec<[f64; 2]>>,
     /// End the run when the mission completes.
     pub exit_on_complete: bool,
+    /// Once a base station's liveliness token has been seen, stop when none
+    /// has been alive for this long (s).
+    pub base_station_lost_s: Option<f64>,
 }
 
 /// What a run leaves behind: the agent's metrics plus safety audits.
@@ -69,6 +79,8 @@ pub struct RunOutcome {
     /// Middle-coil true height statistics (simulator only).
     pub true_head_height_mean_m: Option<f64>,
     pub true_head_height_max_m: Option<f64>,
+    /// The backend's link counters (received, malformed, ...), if it keeps any.
+    pub hardware_counters: std::collections::BTreeMap<String, u64>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -150,6 +162,8 @@ pub async fn run<H: Hardware>(
         .await
         .map_err(zerr("declaring the command subscriber"))?;
 
+    let bases = BaseWatch::declare(&session, opts.base_station_lost_s).await?;
+
     let mut agent = Agent::new(cfg.agent.clone(), cfg.geometry);
     if let Some(field) = &opts.autostart_field {
         tracing::warn!(robot = %id, "starting a mission from --autostart-field without a base station: bench use only");
@@ -173,12 +187,28 @@ pub async fn run<H: Hardware>(
     let wall_start = tokio::time::Instant::now();
     let t0 = hw.now_s();
     let mut stop_reason: Option<String> = None;
+    let mut paused_by_stop = false;
+    let real_time = hw.real_time();
+    let mut ticker = tokio::time::interval(Duration::from_secs_f64(dt));
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     tokio::pin!(shutdown);
 
-    loop {
+    'run: loop {
         for _ in 0..ticks_per_chunk {
+            if real_time {
+                tokio::select! {
+                    _ = &mut shutdown => break 'run,
+                    _ = ticker.tick() => {}
+                }
+            }
             hw.advance(dt);
-            let frame = hw.poll();
+            let mut frame = hw.poll();
+            if let Some(lost) = bases.lost() {
+                frame.stop_reason = Some(match frame.stop_reason.take() {
+                    Some(r) => format!("{lost}; {r}"),
+                    None => lost,
+                });
+            }
             for scan in &frame.laser {
                 agent.on_laser(scan, &frame.joints, &frame.pose);
             }
@@ -202,8 +232,14 @@ pub async fn run<H: Hardware>(
             }
             let act = if let Some(reason) = &frame.stop_reason {
                 if stop_reason.as_deref() != Some(reason) {
-                    tracing::warn!(robot = %id, reason, "hardware asks for a stop");
+                    tracing::warn!(robot = %id, reason, "stopping: the robot may not run");
+                }
+                if matches!(
+                    agent.mode(),
+                    Mode::Search | Mode::ShapeScan | Mode::AwaitDecision | Mode::SafeStop(_)
+                ) {
                     agent.pause();
+                    paused_by_stop = true;
                 }
                 stop_reason = Some(reason.clone());
                 let mut a = agent.tick(frame.t_s, &frame.pose, &frame.joints);
@@ -211,7 +247,13 @@ pub async fn run<H: Hardware>(
                 a.omega_rad_s = 0.0;
                 a
             } else {
-                stop_reason = None;
+                if let Some(r) = stop_reason.take() {
+                    tracing::info!(robot = %id, cleared = r, "stop cleared");
+                    if paused_by_stop && agent.mode() == Mode::Paused {
+                        agent.resume();
+                    }
+                    paused_by_stop = false;
+                }
                 agent.tick(frame.t_s, &frame.pose, &frame.joints)
             };
             hw.actuate(&act);
@@ -384,6 +426,8 @@ pub async fn run<H: Hardware>(
         while let Ok(decoded) = cmd_rx.try_recv() {
             match decoded {
                 Ok(Message::Command(c)) => {
+                    // The operator's word replaces an automatic pause.
+                    paused_by_stop = false;
                     let (accepted, detail) = apply(&mut agent, &c.action, now);
                     tracing::info!(robot = %id, cmd = c.cmd_id, accepted, detail, "command");
                     let ack = Message::CommandAck(CommandAck {
@@ -411,6 +455,7 @@ pub async fn run<H: Hardware>(
         }
         // Pace simulated time against the wall clock, and let shutdown in.
         let wait = match opts.speedup {
+            _ if real_time => Duration::ZERO,
             Some(x) if x > 0.0 => {
                 let target = wall_start + Duration::from_secs_f64((now - t0) / x);
                 target.saturating_duration_since(tokio::time::Instant::now())
@@ -423,6 +468,7 @@ pub async fn run<H: Hardware>(
         }
     }
 
+    hw.halt().await;
     flush(&detector_pub, &id, &mut pending).await?;
     let metrics = agent.metrics();
     let outcome = RunOutcome {
@@ -447,9 +493,86 @@ pub async fn run<H: Hardware>(
         samples_published: seq,
         true_head_height_mean_m: (true_h_n > 0).then(|| true_h_sum / true_h_n as f64),
         true_head_height_max_m: (true_h_n > 0).then_some(true_h_max),
+        hardware_counters: hw.counters(),
     };
     let _ = session.close().await;
     Ok(outcome)
+}
+
+/// Presence of base stations: their liveliness tokens, and since when none is up.
+struct BaseWatch {
+    state: std::sync::Arc<std::sync::Mutex<BaseSeen>>,
+    limit_s: Option<f64>,
+    _sub: Option<zenoh::pubsub::Subscriber<()>>,
+}
+
+#[derive(Default)]
+struct BaseSeen {
+    alive: std::collections::HashSet<String>,
+    ever: bool,
+    /// Wall time when the last token went away.
+    gone_since: Option<tokio::time::Instant>,
+}
+
+impl BaseWatch {
+    async fn declare(session: &zenoh::Session, limit_s: Option<f64>) -> Result<Self, RuntimeError> {
+        let state = std::sync::Arc::new(std::sync::Mutex::new(BaseSeen::default()));
+        let Some(limit) = limit_s else {
+            return Ok(Self {
+                state,
+                limit_s,
+                _sub: None,
+            });
+        };
+        let seen = state.clone();
+        let sub = session
+            .liveliness()
+            .declare_subscriber(keys::all_bases_alive())
+            .history(true)
+            .callback(move |s| {
+                let mut st = seen.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                let key = s.key_expr().as_str().to_string();
+                match s.kind() {
+                    zenoh::sample::SampleKind::Put => {
+                        if !st.ever {
+                            tracing::info!(base = %key, "base station seen: its link is watched from now on");
+                        }
+                        st.alive.insert(key);
+                        st.ever = true;
+                        st.gone_since = None;
+                    }
+                    zenoh::sample::SampleKind::Delete => {
+                        st.alive.remove(&key);
+                        if st.alive.is_empty() {
+                            st.gone_since = Some(tokio::time::Instant::now());
+                        }
+                    }
+                }
+            })
+            .await
+            .map_err(zerr("declaring the base-station liveliness subscriber"))?;
+        tracing::info!(
+            limit_s = limit,
+            "base-station link watchdog armed once a base station is seen"
+        );
+        Ok(Self {
+            state,
+            limit_s,
+            _sub: Some(sub),
+        })
+    }
+
+    /// The stop reason when the base station is lost, else `None`.
+    fn lost(&self) -> Option<String> {
+        let limit = self.limit_s?;
+        let st = self
+            .state
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let since = st.gone_since.filter(|_| st.ever && st.alive.is_empty())?;
+        (since.elapsed().as_secs_f64() > limit)
+            .then(|| format!("base station link lost (none for {limit} s)"))
+    }
 }
 
 fn apply(agent: &mut Agent, action: &CommandAction, now: f64) -> (bool, String) {
