@@ -48,6 +48,8 @@ fn main() -> ExitCode {
             tracing_subscriber::EnvFilter::try_from_default_env()
                 .unwrap_or_else(|_| "info,zenoh=warn".into()),
         )
+        // Logs on stderr: stdout carries the run's outcome as JSON.
+        .with_writer(std::io::stderr)
         .init();
     match real_main(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
@@ -173,10 +175,14 @@ fn read_polygon(path: &std::path::Path) -> anyhow::Result<Vec<[f64; 2]>> {
     let ring = geom["coordinates"][0]
         .as_array()
         .context("polygon has no outer ring")?;
-    let pts: Vec<[f64; 2]> = ring
+    let mut pts: Vec<[f64; 2]> = ring
         .iter()
         .filter_map(|p| Some([p.get(0)?.as_f64()?, p.get(1)?.as_f64()?]))
         .collect();
+    // RFC 7946 rings repeat their first position at the end.
+    if pts.len() > 1 && pts.first() == pts.last() {
+        pts.pop();
+    }
     anyhow::ensure!(
         pts.len() >= 3,
         "polygon in {} has fewer than 3 vertices",

@@ -32,6 +32,7 @@ use demine_hw::cdr::CdrMessage;
 use demine_hw::cdr::msgs::{Bool, Imu, JointState, LaserScan, NavSatFix, Odometry, Time};
 use demine_hw::config::HuskyConfig;
 use demine_hw::topics::{HuskyTopics, TopicError, TopicKey, encode_cmd_vel};
+use demine_hw::vmp3::reader::Vmp3StatsSnapshot;
 use demine_hw::vmp3::{self, Clock, Vmp3Handle, Vmp3Sample};
 use demine_link::ZenohSettings;
 use tokio::sync::mpsc;
@@ -136,6 +137,8 @@ pub struct HuskyBackend {
     tripped: bool,
     sent: [Sent; 4],
     outbox_dropped: u64,
+    /// The reader's counters as they were when it was shut down.
+    vmp3_final: Option<Vmp3StatsSnapshot>,
 }
 
 impl HuskyBackend {
@@ -253,6 +256,7 @@ impl HuskyBackend {
             tripped: true,
             sent: [Sent::default(); 4],
             outbox_dropped: 0,
+            vmp3_final: None,
         })
     }
 
@@ -450,8 +454,12 @@ impl Hardware for HuskyBackend {
 
     fn counters(&self) -> BTreeMap<String, u64> {
         let mut out = lock(&self.inbox).counters.clone();
-        if let Some(v) = &self.vmp3 {
-            let s = v.stats();
+        if let Some(s) = self
+            .vmp3
+            .as_ref()
+            .map(Vmp3Handle::stats)
+            .or(self.vmp3_final)
+        {
             for (name, n) in [
                 ("vmp3.frames", s.frames),
                 ("vmp3.malformed", s.malformed),
@@ -473,6 +481,7 @@ impl Hardware for HuskyBackend {
         let outbox = self.outbox.take();
         let publisher = self.publisher.take();
         let vmp3 = self.vmp3.take();
+        self.vmp3_final = vmp3.as_ref().map(Vmp3Handle::stats);
         let session = self.session.clone();
         async move {
             drop(outbox);
