@@ -565,7 +565,6 @@ fn the_unchanged_agent_runs_a_mission_on_the_husky_backend() {
             (rx.clone(), pubs.clone(), send_scan.clone(), stop.clone());
         let inject = serial_inject.clone();
         let mut sim = Simulator::new(&scenario, 11).expect("simulator");
-        let origin = origin;
         let mut pty = pty;
         std::thread::spawn(move || {
             let dt = 0.01;

@@ -66,9 +66,9 @@ pub enum HuskyError {
 /// A decoded message, stamped on arrival.
 #[derive(Debug)]
 enum Inbound {
-    Odom(f64, Odometry),
+    Odom(f64, Box<Odometry>),
     Fix(f64, NavSatFix),
-    Heading(f64, Imu),
+    Heading(f64, Box<Imu>),
     Scan(f64, LaserScan),
     Joints(f64, JointState),
     EStop(bool),
@@ -159,7 +159,7 @@ impl HuskyBackend {
         subscribers.push(
             sub(&topics.odom, |t, b| {
                 Odometry::from_cdr(b)
-                    .map(|m| Inbound::Odom(t, m))
+                    .map(|m| Inbound::Odom(t, Box::new(m)))
                     .map_err(|e| e.to_string())
             })
             .await?,
@@ -200,7 +200,7 @@ impl HuskyBackend {
             subscribers.push(
                 sub(heading, |t, b| {
                     Imu::from_cdr(b)
-                        .map(|m| Inbound::Heading(t, m))
+                        .map(|m| Inbound::Heading(t, Box::new(m)))
                         .map_err(|e| e.to_string())
                 })
                 .await?,
