@@ -234,12 +234,14 @@ pub async fn run<H: Hardware>(
                 if stop_reason.as_deref() != Some(reason) {
                     tracing::warn!(robot = %id, reason, "stopping: the robot may not run");
                 }
-                if matches!(
-                    agent.mode(),
-                    Mode::Search | Mode::ShapeScan | Mode::AwaitDecision | Mode::SafeStop(_)
-                ) {
-                    agent.pause();
-                    paused_by_stop = true;
+                match agent.mode() {
+                    Mode::Search | Mode::ShapeScan | Mode::AwaitDecision => {
+                        agent.pause();
+                        paused_by_stop = true;
+                    }
+                    // The agent's own safe stop waits for the operator.
+                    Mode::SafeStop(_) => agent.pause(),
+                    _ => {}
                 }
                 stop_reason = Some(reason.clone());
                 let mut a = agent.tick(frame.t_s, &frame.pose, &frame.joints);
