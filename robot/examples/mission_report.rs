@@ -43,6 +43,8 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
     let (mut incursions, mut near) = (0u64, false);
     let (mut hsum, mut hn, mut hmin, mut hmax) = (0.0, 0u64, f64::INFINITY, 0.0f64);
     // The last minute of the agent's state, printed if it stops itself.
+    let mut probe = demine_robot::core::alarm::AlarmDetector::new(cfg.alarm);
+    let mut peak = vec![0.0f64; scenario.targets.len()];
     let mut trail: std::collections::VecDeque<String> = std::collections::VecDeque::new();
     let mut next_trail_s = 0.0;
     while hw.sim().time_s() < max_s {
@@ -51,8 +53,17 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         for scan in &frame.laser {
             agent.on_laser(scan, &j, &f);
         }
+        let coils_now = hw.sim().truth().coils;
         for r in &frame.detector {
             agent.on_detector(r, &j, &f);
+            // Independent look at how strongly each target answered.
+            let (x, y, _) = coils_now[usize::from(r.coil.min(2))];
+            let u = probe.update(r, x, y);
+            for (k, t) in scenario.targets.iter().enumerate() {
+                if (t.x_m - x).hypot(t.y_m - y) < 0.25 {
+                    peak[k] = peak[k].max(u.residual_counts);
+                }
+            }
         }
         let act = agent.tick(frame.t_s, &f, &j);
         hw.actuate(&act);
@@ -129,6 +140,32 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
                 .any(|t| (a.x_m - t.x_m).hypot(a.y_m - t.y_m) <= 0.5)
         })
         .count();
+    let answers: Vec<String> = scenario
+        .targets
+        .iter()
+        .zip(&peak)
+        .map(|(t, p)| format!("{}:{p:.0}", t.id))
+        .collect();
+    eprintln!(
+        "peak channel residual within 25 cm of each target (counts; threshold {}): {}",
+        cfg.alarm.threshold,
+        answers.join(" ")
+    );
+    // Where the holes are: uncovered 5 cm cells per 0.5 m block, the worst first.
+    let mut blocks: std::collections::BTreeMap<(i64, i64), usize> = Default::default();
+    for c in cov.uncovered() {
+        *blocks
+            .entry(((c[0] / 0.5).floor() as i64, (c[1] / 0.5).floor() as i64))
+            .or_default() += 1;
+    }
+    let mut worst: Vec<_> = blocks.into_iter().collect();
+    worst.sort_by(|a, b| b.1.cmp(&a.1));
+    let holes: Vec<String> = worst
+        .iter()
+        .take(12)
+        .map(|((i, j), n)| format!("({:.1},{:.1}):{n}", *i as f64 * 0.5, *j as f64 * 0.5))
+        .collect();
+    eprintln!("uncovered 5 cm cells by 0.5 m block (corner: count): {}", holes.join(" "));
     Report {
         time_s: hw.sim().time_s(),
         complete: agent.mode() == Mode::Complete,
