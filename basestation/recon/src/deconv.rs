@@ -1,6 +1,11 @@
 //! Deconvolution of a gridded scan by the coil kernel: the paper's Wiener filter and a
 //! non-negative sparse (FISTA) solver, both on zero-padded FFTs whose plans and kernel
 //! spectra are cached in a [`Deconvolver`] that lives as long as the caller wants.
+//!
+//! The sparse solver works only on the part of the window that holds a response (the
+//! *active box*) plus the kernel's reach around it, so its FFTs stay small whatever the
+//! window; with the metal confined to the box and the data domain as large as the FFT,
+//! the normal operator K^T K is one multiplication by |H|^2, two FFTs per iteration.
 
 use std::collections::HashMap;
 use std::sync::Arc;
@@ -9,13 +14,13 @@ use rustfft::num_complex::Complex;
 use rustfft::{Fft, FftPlanner};
 
 use crate::grid::Grid;
+use crate::kernel::KernelModel;
 
 type C = Complex<f64>;
 
 /// The paper's coil kernel h(x, y, z) = 1 / (x^2 + y^2 + z^2)^3 (unnormalised).
 pub fn coil_kernel(dx_m: f64, dy_m: f64, z_m: f64) -> f64 {
-    let r2 = dx_m * dx_m + dy_m * dy_m + z_m * z_m;
-    1.0 / (r2 * r2 * r2)
+    crate::kernel::dipole_kernel(dx_m, dy_m, z_m)
 }
 
 /// Smallest size >= n whose only prime factors are 2, 3 and 5 (fast FFT lengths).
@@ -46,6 +51,9 @@ struct KernelKey {
     h: usize,
     cell_bits: u64,
     z_bits: u64,
+    model_bits: u64,
+    /// Truncation half-width in cells (usize::MAX: none).
+    reach: usize,
 }
 
 /// 2-D FFT on a `w` x `h` row-major buffer; the spectrum is kept transposed (h fastest)
@@ -123,8 +131,12 @@ pub struct SparseConfig {
     pub lambda_rel: f64,
     /// FISTA iterations.
     pub iterations: usize,
-    /// Fit only supported cells (else unsupported cells count as zero signal).
-    pub masked: bool,
+    /// Cells above this share of the largest response span the active box.
+    pub active_fraction: f64,
+    /// The active box grows by this much on each side (m).
+    pub active_margin_m: f64,
+    /// The kernel is cut where it falls below this share of its peak.
+    pub kernel_floor: f64,
 }
 
 impl Default for SparseConfig {
@@ -132,9 +144,60 @@ impl Default for SparseConfig {
         Self {
             lambda_rel: 0.05,
             iterations: 120,
-            masked: true,
+            active_fraction: 0.1,
+            active_margin_m: 0.04,
+            kernel_floor: 0.005,
         }
     }
+}
+
+/// Result of the sparse solver: the estimate on the active box and how well it explains
+/// the data.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SparseFit {
+    /// Metal estimate on the active box (cell size of the input grid).
+    pub estimate: Grid,
+    /// Sum of squared residuals over the data domain, relative to the data's own energy.
+    pub misfit_rel: f64,
+}
+
+/// Distance (m) at which the kernel at depth `z_m` falls below `floor` of its peak.
+pub fn kernel_reach_m(model: KernelModel, z_m: f64, floor: f64) -> f64 {
+    let peak = model.value(0.0, 0.0, z_m);
+    let step = 0.002;
+    let mut r = step;
+    while r < 20.0 * z_m.max(0.01) && model.value(r, 0.0, z_m) >= floor * peak {
+        r += step;
+    }
+    r
+}
+
+/// Cell ranges `[i0, i1) x [j0, j1)` of the active box: the cells above `fraction` of the
+/// largest supported value, grown by `margin` cells, inside the grid. None without signal.
+fn active_box(grid: &Grid, fraction: f64, margin: usize) -> Option<(usize, usize, usize, usize)> {
+    let peak = grid.max_supported();
+    if peak.is_nan() || peak <= 0.0 {
+        return None;
+    }
+    let cut = fraction * peak;
+    let (mut i0, mut i1, mut j0, mut j1) = (usize::MAX, 0, usize::MAX, 0);
+    for j in 0..grid.ny {
+        for i in 0..grid.nx {
+            let k = grid.index(i, j);
+            if grid.support[k] && grid.values[k] > cut {
+                (i0, i1, j0, j1) = (i0.min(i), i1.max(i), j0.min(j), j1.max(j));
+            }
+        }
+    }
+    if i0 == usize::MAX {
+        return None;
+    }
+    Some((
+        i0.saturating_sub(margin),
+        (i1 + margin + 1).min(grid.nx),
+        j0.saturating_sub(margin),
+        (j1 + margin + 1).min(grid.ny),
+    ))
 }
 
 /// Cached FFT planner, 2-D transforms and kernel spectra. Reuse one across reconstructions.
@@ -195,32 +258,47 @@ impl Deconvolver {
             .or_insert_with(|| Fft2::new(planner, w, h))
     }
 
-    /// Transposed spectrum of the kernel at height `z_m`, normalised to unit sum.
-    fn kernel_spectrum(&mut self, w: usize, h: usize, cell_m: f64, z_m: f64) -> Arc<Vec<C>> {
+    /// Transposed spectrum of the kernel at height `z_m`, normalised to unit sum, cut to
+    /// offsets of at most `reach` cells (usize::MAX: the whole domain).
+    fn kernel_spectrum(
+        &mut self,
+        (w, h): (usize, usize),
+        cell_m: f64,
+        z_m: f64,
+        model: KernelModel,
+        reach: usize,
+    ) -> Arc<Vec<C>> {
         let key = KernelKey {
             w,
             h,
             cell_bits: cell_m.to_bits(),
             z_bits: z_m.to_bits(),
+            model_bits: model.key_bits(),
+            reach,
         };
         if let Some(s) = self.spectra.get(&key) {
             return Arc::clone(s);
         }
+        let signed = |k: usize, n: usize| {
+            if k <= n / 2 {
+                k as isize
+            } else {
+                k as isize - n as isize
+            }
+        };
         let mut k = vec![C::default(); w * h];
         let mut sum = 0.0;
         for j in 0..h {
-            let dj = if j <= h / 2 {
-                j as f64
-            } else {
-                j as f64 - h as f64
-            };
+            let dj = signed(j, h);
+            if dj.unsigned_abs() > reach {
+                continue;
+            }
             for i in 0..w {
-                let di = if i <= w / 2 {
-                    i as f64
-                } else {
-                    i as f64 - w as f64
-                };
-                let v = coil_kernel(di * cell_m, dj * cell_m, z_m);
+                let di = signed(i, w);
+                if di.unsigned_abs() > reach {
+                    continue;
+                }
+                let v = model.value(di as f64 * cell_m, dj as f64 * cell_m, z_m);
                 k[j * w + i] = C::new(v, 0.0);
                 sum += v;
             }
@@ -255,9 +333,9 @@ impl Deconvolver {
     }
 
     /// Forward model: the grid convolved with the normalised kernel at `z_m`.
-    pub fn convolve(&mut self, grid: &Grid, z_m: f64) -> Grid {
+    pub fn convolve(&mut self, grid: &Grid, z_m: f64, model: KernelModel) -> Grid {
         let p = Self::layout(grid, z_m);
-        let hs = self.kernel_spectrum(p.w, p.h, grid.cell_m, z_m);
+        let hs = self.kernel_spectrum((p.w, p.h), grid.cell_m, z_m, model, usize::MAX);
         let mut buf = Self::embed(grid, &p);
         let fft = self.fft(p.w, p.h);
         fft.forward(&mut buf);
@@ -273,7 +351,13 @@ impl Deconvolver {
     /// estimate and the K used.
     pub fn wiener(&mut self, grid: &Grid, z_m: f64) -> (Grid, f64) {
         let p = Self::layout(grid, z_m);
-        let hs = self.kernel_spectrum(p.w, p.h, grid.cell_m, z_m);
+        let hs = self.kernel_spectrum(
+            (p.w, p.h),
+            grid.cell_m,
+            z_m,
+            KernelModel::Dipole,
+            usize::MAX,
+        );
         let mut buf = Self::embed(grid, &p);
         let fft = self.fft(p.w, p.h);
         fft.forward(&mut buf);
@@ -285,68 +369,126 @@ impl Deconvolver {
         (Self::crop(grid, &p, &buf, 1.0 / (p.w * p.h) as f64), k)
     }
 
-    /// Non-negative sparse deconvolution: minimises
-    /// 1/2 |W (k * f - g)|^2 + lambda |f|_1 subject to f >= 0 by FISTA, W the support mask.
+    /// Non-negative sparse deconvolution: minimises 1/2 |k * f - g|^2 + lambda |f|_1
+    /// subject to f >= 0 and f = 0 outside the active box, by FISTA, over the data domain
+    /// (the box grown by the kernel's reach; cells outside the grid count as no response).
     /// lambda = `lambda_rel` x max(k * g), so the weight follows the data's own scale.
-    pub fn sparse(&mut self, grid: &Grid, z_m: f64, cfg: &SparseConfig) -> Grid {
-        let p = Self::layout(grid, z_m);
-        let n = p.w * p.h;
-        let hs = self.kernel_spectrum(p.w, p.h, grid.cell_m, z_m);
-        let g = Self::embed(grid, &p);
-        let mut mask = vec![0.0f64; n];
-        for j in 0..grid.ny {
-            for i in 0..grid.nx {
-                if !cfg.masked || grid.support[grid.index(i, j)] {
-                    mask[(j + p.oy) * p.w + i + p.ox] = 1.0;
-                }
-            }
-        }
+    pub fn sparse(
+        &mut self,
+        grid: &Grid,
+        z_m: f64,
+        model: KernelModel,
+        cfg: &SparseConfig,
+    ) -> SparseFit {
+        let cell = grid.cell_m;
+        let margin = (cfg.active_margin_m / cell).round() as usize;
+        let Some((i0, i1, j0, j1)) = active_box(grid, cfg.active_fraction, margin) else {
+            return SparseFit {
+                estimate: Grid::zeros(grid.nx, grid.ny, grid.x0_m, grid.y0_m, cell),
+                misfit_rel: 0.0,
+            };
+        };
+        let (bw, bh) = (i1 - i0, j1 - j0);
+        let reach = (kernel_reach_m(model, z_m, cfg.kernel_floor) / cell).ceil() as usize;
+        let (w, h) = (fast_len(bw + 2 * reach), fast_len(bh + 2 * reach));
+        let n = w * h;
         let inv_n = 1.0 / n as f64;
-        let fft = self.fft(p.w, p.h);
-        // Back-projection k * g sets the scale of lambda.
-        let mut bp = g.clone();
-        fft.forward(&mut bp);
-        for (b, hk) in bp.iter_mut().zip(hs.iter()) {
-            *b *= hk.conj();
+        let hs = self.kernel_spectrum((w, h), cell, z_m, model, reach);
+        // Data domain: box cell (0, 0) sits at (reach, reach) of the FFT domain.
+        let at = |i: usize, j: usize| (j + reach) * w + i + reach;
+        let mut g = vec![C::default(); n];
+        let mut energy = 0.0;
+        for jd in 0..h {
+            let Some(j) = (jd + j0).checked_sub(reach).filter(|j| *j < grid.ny) else {
+                continue;
+            };
+            for id in 0..w {
+                let Some(i) = (id + i0).checked_sub(reach).filter(|i| *i < grid.nx) else {
+                    continue;
+                };
+                let v = grid.values[grid.index(i, j)];
+                g[jd * w + id] = C::new(v, 0.0);
+                energy += v * v;
+            }
         }
-        fft.inverse(&mut bp);
-        let bp_max = bp.iter().map(|c| c.re * inv_n).fold(0.0, f64::max);
-        if bp_max <= 0.0 {
-            return Self::crop(grid, &p, &vec![C::default(); n], 1.0);
+        let fft = self.fft(w, h);
+        let mut spectrum_g = g.clone();
+        fft.forward(&mut spectrum_g);
+        // Back-projection k^T g on the box: the constant part of the gradient.
+        let mut buf: Vec<C> = spectrum_g
+            .iter()
+            .zip(hs.iter())
+            .map(|(a, k)| a * k.conj())
+            .collect();
+        fft.inverse(&mut buf);
+        let mut back = vec![0.0f64; bw * bh];
+        for j in 0..bh {
+            for i in 0..bw {
+                back[j * bw + i] = buf[at(i, j)].re * inv_n;
+            }
         }
-        let lambda = cfg.lambda_rel * bp_max;
-        let mut x = vec![0.0f64; n];
-        let mut y = vec![0.0f64; n];
-        let mut buf = vec![C::default(); n];
-        let mut t = 1.0f64;
-        for _ in 0..cfg.iterations {
-            for (b, v) in buf.iter_mut().zip(&y) {
-                *b = C::new(*v, 0.0);
+        let bp_max = back.iter().copied().fold(0.0, f64::max);
+        let mut x = vec![0.0f64; bw * bh];
+        if bp_max > 0.0 {
+            let lambda = cfg.lambda_rel * bp_max;
+            let normal: Vec<f64> = hs.iter().map(|c| c.norm_sqr() * inv_n).collect();
+            // FISTA with step 1 (the unit-sum kernel's |H|^2 peaks at 1).
+            let mut y = vec![0.0f64; bw * bh];
+            let mut t = 1.0f64;
+            for _ in 0..cfg.iterations {
+                buf.iter_mut().for_each(|b| *b = C::default());
+                for j in 0..bh {
+                    for i in 0..bw {
+                        buf[at(i, j)] = C::new(y[j * bw + i], 0.0);
+                    }
+                }
+                fft.forward(&mut buf);
+                for (b, a) in buf.iter_mut().zip(&normal) {
+                    *b *= *a;
+                }
+                fft.inverse(&mut buf);
+                let t_next = 0.5 * (1.0 + (1.0 + 4.0 * t * t).sqrt());
+                let momentum = (t - 1.0) / t_next;
+                for j in 0..bh {
+                    for i in 0..bw {
+                        let k = j * bw + i;
+                        let grad = buf[at(i, j)].re - back[k];
+                        let next = (y[k] - grad - lambda).max(0.0);
+                        y[k] = next + momentum * (next - x[k]);
+                        x[k] = next;
+                    }
+                }
+                t = t_next;
             }
-            fft.forward(&mut buf);
-            for (b, hk) in buf.iter_mut().zip(hs.iter()) {
-                *b *= hk;
-            }
-            fft.inverse(&mut buf);
-            for ((b, gv), m) in buf.iter_mut().zip(&g).zip(&mask) {
-                *b = C::new((b.re * inv_n - gv.re) * m, 0.0);
-            }
-            fft.forward(&mut buf);
-            for (b, hk) in buf.iter_mut().zip(hs.iter()) {
-                *b *= hk.conj();
-            }
-            fft.inverse(&mut buf);
-            let t_next = 0.5 * (1.0 + (1.0 + 4.0 * t * t).sqrt());
-            let mom = (t - 1.0) / t_next;
-            for ((xv, yv), b) in x.iter_mut().zip(y.iter_mut()).zip(&buf) {
-                let nx = (*yv - b.re * inv_n - lambda).max(0.0);
-                *yv = nx + mom * (nx - *xv);
-                *xv = nx;
-            }
-            t = t_next;
         }
-        let xs: Vec<C> = x.iter().map(|v| C::new(*v, 0.0)).collect();
-        Self::crop(grid, &p, &xs, 1.0)
+        // Misfit of the final estimate over the data domain.
+        buf.iter_mut().for_each(|b| *b = C::default());
+        for j in 0..bh {
+            for i in 0..bw {
+                buf[at(i, j)] = C::new(x[j * bw + i], 0.0);
+            }
+        }
+        fft.forward(&mut buf);
+        for (b, k) in buf.iter_mut().zip(hs.iter()) {
+            *b *= k;
+        }
+        fft.inverse(&mut buf);
+        let misfit: f64 = buf
+            .iter()
+            .zip(&g)
+            .map(|(m, gv)| (m.re * inv_n - gv.re).powi(2))
+            .sum();
+        let mut estimate = Grid::zeros(bw, bh, grid.x_m(i0), grid.y_m(j0), cell);
+        estimate.values = x;
+        for j in 0..bh {
+            for i in 0..bw {
+                estimate.support[j * bw + i] = grid.support[grid.index(i + i0, j + j0)];
+            }
+        }
+        SparseFit {
+            estimate,
+            misfit_rel: misfit / energy.max(f64::MIN_POSITIVE),
+        }
     }
 }
 
@@ -398,37 +540,76 @@ mod tests {
         g
     }
 
+    /// Value of `grid` at the cell nearest to (x, y).
+    fn at(grid: &Grid, x: f64, y: f64) -> f64 {
+        let i = ((x - grid.x0_m) / grid.cell_m).round() as usize;
+        let j = ((y - grid.y0_m) / grid.cell_m).round() as usize;
+        grid.values[grid.index(i, j)]
+    }
+
     #[test]
     fn convolution_keeps_mass_and_peak_place() {
         let mut d = Deconvolver::new();
         let g = spot_grid();
-        let blurred = d.convolve(&g, 0.05);
-        let sum: f64 = blurred.values.iter().sum();
-        assert!((sum - 1.0).abs() < 0.02, "sum {sum}");
-        let (imax, _) = blurred
-            .values
-            .iter()
-            .enumerate()
-            .fold(
-                (0, f64::MIN),
-                |a, (i, v)| if *v > a.1 { (i, *v) } else { a },
-            );
-        assert_eq!(imax, g.index(20, 18));
+        for model in [
+            KernelModel::Dipole,
+            KernelModel::CoilLoop { radius_m: 0.085 },
+        ] {
+            // Under a loop wider than its height the kernel peaks off-centre: test at 0.1 m.
+            let blurred = d.convolve(&g, 0.1, model);
+            let sum: f64 = blurred.values.iter().sum();
+            assert!((sum - 1.0).abs() < 0.05, "{model:?}: sum {sum}");
+            let (imax, _) = blurred
+                .values
+                .iter()
+                .enumerate()
+                .fold(
+                    (0, f64::MIN),
+                    |a, (i, v)| if *v > a.1 { (i, *v) } else { a },
+                );
+            assert_eq!(imax, g.index(20, 18), "{model:?}");
+        }
     }
 
     #[test]
     fn wiener_and_sparse_sharpen_a_blurred_spot() {
         let mut d = Deconvolver::new();
         let g = spot_grid();
-        let blurred = d.convolve(&g, 0.05);
+        let (x, y) = (g.x_m(20), g.y_m(18));
+        for model in [
+            KernelModel::Dipole,
+            KernelModel::CoilLoop { radius_m: 0.085 },
+        ] {
+            let blurred = d.convolve(&g, 0.05, model);
+            let fit = d.sparse(&blurred, 0.05, model, &SparseConfig::default());
+            let s = &fit.estimate;
+            assert!(
+                s.nx < g.nx && s.ny < g.ny,
+                "the solver crops to the response"
+            );
+            let (peak, near) = (at(s, x, y), at(s, x + 0.04, y));
+            assert!(
+                peak > 3.0 * near.abs(),
+                "{model:?}: peak {peak} near {near}"
+            );
+            assert!(s.values.iter().all(|v| *v >= 0.0));
+            assert!(
+                fit.misfit_rel < 0.05,
+                "{model:?}: misfit {}",
+                fit.misfit_rel
+            );
+        }
+        let blurred = d.convolve(&g, 0.05, KernelModel::Dipole);
         let (w, k) = d.wiener(&blurred, 0.05);
         assert!(k > 0.0);
-        let s = d.sparse(&blurred, 0.05, &SparseConfig::default());
-        for est in [&w, &s] {
-            let peak = est.values[g.index(20, 18)];
-            let near = est.values[g.index(24, 18)];
-            assert!(peak > 3.0 * near.abs(), "peak {peak} near {near}");
-        }
-        assert!(s.values.iter().all(|v| *v >= 0.0));
+        assert!(at(&w, x, y) > 3.0 * at(&w, x + 0.04, y).abs());
+    }
+
+    #[test]
+    fn flat_grid_gives_an_empty_estimate() {
+        let mut d = Deconvolver::new();
+        let g = Grid::zeros(30, 30, 0.0, 0.0, 0.02);
+        let fit = d.sparse(&g, 0.1, KernelModel::Dipole, &SparseConfig::default());
+        assert!(fit.estimate.values.iter().all(|v| *v == 0.0));
     }
 }

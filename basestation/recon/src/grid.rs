@@ -56,6 +56,74 @@ impl Grid {
         }
     }
 
+    /// The grid refined `factor` times by bilinear interpolation between cell centres
+    /// (same corner cell, `(n - 1) factor + 1` cells a side). A fine cell is supported
+    /// when the nearest coarse cell is.
+    pub fn upsampled(&self, factor: usize) -> Grid {
+        if factor <= 1 || self.nx == 0 || self.ny == 0 {
+            return self.clone();
+        }
+        let (nx, ny) = ((self.nx - 1) * factor + 1, (self.ny - 1) * factor + 1);
+        let mut out = Grid::zeros(nx, ny, self.x0_m, self.y0_m, self.cell_m / factor as f64);
+        let f = factor as f64;
+        for j in 0..ny {
+            let (cj, fy) = ((j / factor).min(self.ny - 1), (j % factor) as f64 / f);
+            let cj1 = (cj + 1).min(self.ny - 1);
+            for i in 0..nx {
+                let (ci, fx) = ((i / factor).min(self.nx - 1), (i % factor) as f64 / f);
+                let ci1 = (ci + 1).min(self.nx - 1);
+                let v = |a: usize, b: usize| self.values[self.index(a, b)];
+                let top = v(ci, cj) * (1.0 - fx) + v(ci1, cj) * fx;
+                let bottom = v(ci, cj1) * (1.0 - fx) + v(ci1, cj1) * fx;
+                let k = out.index(i, j);
+                out.values[k] = top * (1.0 - fy) + bottom * fy;
+                let near = |c: usize, c1: usize, t: f64| if t > 0.5 { c1 } else { c };
+                out.support[k] = self.support[self.index(near(ci, ci1, fx), near(cj, cj1, fy))];
+            }
+        }
+        out
+    }
+
+    /// The grid coarsened `factor` times: each coarse cell is the mean of the supported
+    /// fine cells it covers (unsupported when it covers none).
+    pub fn downsampled(&self, factor: usize) -> Grid {
+        if factor <= 1 {
+            return self.clone();
+        }
+        let (nx, ny) = (self.nx.div_ceil(factor), self.ny.div_ceil(factor));
+        let shift = 0.5 * (factor as f64 - 1.0) * self.cell_m;
+        let mut out = Grid::zeros(
+            nx,
+            ny,
+            self.x0_m + shift,
+            self.y0_m + shift,
+            self.cell_m * factor as f64,
+        );
+        let mut count = vec![0usize; nx * ny];
+        for j in 0..self.ny {
+            for i in 0..self.nx {
+                let k = self.index(i, j);
+                if self.support[k] {
+                    let c = (j / factor) * nx + i / factor;
+                    out.values[c] += self.values[k];
+                    count[c] += 1;
+                }
+            }
+        }
+        for ((v, s), n) in out
+            .values
+            .iter_mut()
+            .zip(out.support.iter_mut())
+            .zip(&count)
+        {
+            *s = *n > 0;
+            if *n > 0 {
+                *v /= *n as f64;
+            }
+        }
+        out
+    }
+
     /// Largest value over supported cells (0 if none).
     pub fn max_supported(&self) -> f64 {
         self.values

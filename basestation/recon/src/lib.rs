@@ -30,6 +30,7 @@ pub mod classify;
 pub mod deconv;
 mod error;
 pub mod grid;
+pub mod kernel;
 pub mod metrics;
 mod render;
 pub mod sample;
@@ -39,9 +40,10 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
 pub use classify::ShapeClass;
-pub use deconv::{Deconvolver, SparseConfig};
+pub use deconv::{Deconvolver, SparseConfig, SparseFit};
 pub use error::ReconError;
 pub use grid::{Grid, GriddingConfig};
+pub use kernel::KernelModel;
 pub use render::render_png;
 pub use sample::{
     Sample, parse_coil_samples_csv, parse_grid_csv, parse_samples_csv, validate_samples,
@@ -74,18 +76,30 @@ impl Method {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ReconConfig {
     pub method: Method,
+    /// Gridding of the paper's Wiener path (and the cell rules of the sparse path).
     pub gridding: GriddingConfig,
+    /// Working cell of the sparse path (m): the kernel passes nothing finer than a few
+    /// centimetres, so the solver runs on this coarser grid.
+    pub work_cell_m: f64,
+    /// Cell of the upsampled estimate that is segmented into the shape (m).
+    pub shape_cell_m: f64,
+    /// Point-spread function of the sparse path (the Wiener path keeps the paper's).
+    pub kernel: KernelModel,
     pub sparse: SparseConfig,
     /// Segmentation of the sparse estimate.
     pub shape: ShapeConfig,
     /// Segmentation of the Wiener estimate.
     pub wiener_shape: ShapeConfig,
-    /// Kernel heights tried above the median coil height by the sparse method (m); the
-    /// deepest one that still explains the data is kept (coil size and burial both widen
-    /// the response). Empty: the median coil height only.
+    /// Kernel depths tried below the median coil height by the sparse method (m); the
+    /// deepest one that still explains the data is kept (burial widens the response).
+    /// Empty or one entry: no search.
     pub z_offsets_m: Vec<f64>,
-    /// A kernel height explains the data while its misfit stays within this factor of the best.
+    /// A kernel depth explains the data while its misfit stays within this factor of the best.
     pub z_misfit_factor: f64,
+    /// The depth search runs on the working grid coarsened this many times...
+    pub z_search_coarsening: usize,
+    /// ...with this many iterations per candidate depth.
+    pub z_search_iterations: usize,
 }
 
 impl Default for ReconConfig {
@@ -93,14 +107,21 @@ impl Default for ReconConfig {
         Self {
             method: Method::Best,
             gridding: GriddingConfig::default(),
+            work_cell_m: 0.02,
+            shape_cell_m: 0.01,
+            kernel: KernelModel::CoilLoop {
+                radius_m: kernel::VMP3_COIL_RADIUS_M,
+            },
             sparse: SparseConfig::default(),
             shape: ShapeConfig::default(),
             wiener_shape: ShapeConfig {
                 threshold: Threshold::Fraction(0.3),
                 ..ShapeConfig::default()
             },
-            z_offsets_m: vec![0.0, 0.015, 0.03, 0.045, 0.06, 0.08, 0.10],
+            z_offsets_m: vec![0.0],
             z_misfit_factor: 1.45,
+            z_search_coarsening: 2,
+            z_search_iterations: 40,
         }
     }
 }
@@ -126,11 +147,13 @@ pub struct Reconstruction {
     pub features: Features,
     /// Estimated burial depth below ground (m), when the method fits one.
     pub depth_m: Option<f64>,
-    /// Gridded scan, baseline removed.
+    /// Gridded scan, baseline removed (1 cm for the Wiener path, the working cell for
+    /// the sparse path).
     pub raw_grid: Grid,
-    /// Deconvolved metal estimate on the same grid.
+    /// Deconvolved metal estimate: the raw grid's geometry for the Wiener path, the active
+    /// box upsampled to `shape_cell_m` for the sparse path.
     pub estimate: Grid,
-    /// Metal cells of the estimate (same indexing as the grids).
+    /// Metal cells of the estimate (indexing of `estimate`).
     pub mask: Vec<bool>,
     /// Threshold applied to the estimate.
     pub threshold: f64,
@@ -171,24 +194,39 @@ impl Reconstructor {
     pub fn reconstruct_coils(&mut self, coils: &[&[Sample]]) -> Result<Reconstruction, ReconError> {
         let all: Vec<Sample> = coils.iter().flat_map(|c| c.iter().copied()).collect();
         validate_samples(&all)?;
-        let gridded = grid::grid_coils(coils, &self.cfg.gridding)?;
-        let raw = gridded.grid;
-        let z = gridded.median_h_m.max(0.02);
+        drop(all);
         let method = self.cfg.method.resolved();
+        let gridding = match method {
+            Method::PaperWiener => self.cfg.gridding.clone(),
+            _ => GriddingConfig {
+                cell_m: self.cfg.work_cell_m,
+                ..self.cfg.gridding.clone()
+            },
+        };
+        let gridded = grid::grid_coils(coils, &gridding)?;
+        let raw = gridded.grid;
+        let h = gridded.median_h_m.max(0.02);
         let (mut estimate, shape_cfg, z, depth_m) = match method {
             Method::PaperWiener => (
-                self.deconvolver.wiener(&raw, z).0,
+                self.deconvolver.wiener(&raw, h).0,
                 self.cfg.wiener_shape,
-                z,
+                h,
                 None,
             ),
             _ => {
-                let z_fit = self.fit_kernel_height(&raw, z);
-                let est = self.deconvolver.sparse(&raw, z_fit, &self.cfg.sparse);
-                (est, self.cfg.shape, z_fit, Some(z_fit - z))
+                let (z, fit) = self.fit_kernel_depth(&raw, h);
+                let factor = (raw.cell_m / self.cfg.shape_cell_m).round().max(1.0) as usize;
+                (
+                    fit.estimate.upsampled(factor),
+                    self.cfg.shape,
+                    z,
+                    Some(z - h),
+                )
             }
         };
-        estimate.support = raw.support.clone();
+        if method == Method::PaperWiener {
+            estimate.support = raw.support.clone();
+        }
         let seg = shape::segment(&estimate, &shape_cfg);
         let (class, confidence, reason) = classify::classify(&seg.features);
         Ok(Reconstruction {
@@ -210,37 +248,41 @@ impl Reconstructor {
 }
 
 impl Reconstructor {
-    /// Deepest kernel height whose sparse fit leaves a misfit within `z_misfit_factor` of
-    /// the best: a kernel that is too shallow still fits (by spreading the metal), one that
-    /// is too deep cannot reproduce the response's sharpness.
-    fn fit_kernel_height(&mut self, raw: &Grid, h_m: f64) -> f64 {
-        if self.cfg.z_offsets_m.len() < 2 {
-            return h_m + self.cfg.z_offsets_m.first().copied().unwrap_or(0.0);
-        }
-        let quick = SparseConfig {
-            iterations: (self.cfg.sparse.iterations / 2).max(10),
-            ..self.cfg.sparse
-        };
-        let mut fits = Vec::new();
-        for dz in self.cfg.z_offsets_m.clone() {
-            let z = h_m + dz;
-            let est = self.deconvolver.sparse(raw, z, &quick);
-            let model = self.deconvolver.convolve(&est, z);
-            let misfit: f64 = model
-                .values
+    /// Sparse fit at the deepest kernel depth whose misfit stays within `z_misfit_factor`
+    /// of the best: a kernel that is too shallow still fits (by spreading the metal), one
+    /// that is too deep cannot reproduce the response's sharpness.
+    fn fit_kernel_depth(&mut self, raw: &Grid, h_m: f64) -> (f64, SparseFit) {
+        let (model, cfg) = (self.cfg.kernel, self.cfg.sparse);
+        let offsets = self.cfg.z_offsets_m.clone();
+        let z = if offsets.len() < 2 {
+            h_m + offsets.first().copied().unwrap_or(0.0)
+        } else {
+            // The search runs on a coarser grid with fewer iterations: the misfit's rise
+            // for a too-deep kernel shows there already.
+            let coarse = raw.downsampled(self.cfg.z_search_coarsening.max(1));
+            let quick = SparseConfig {
+                iterations: self.cfg.z_search_iterations,
+                ..cfg
+            };
+            let fits: Vec<(f64, f64)> = offsets
                 .iter()
-                .zip(&raw.values)
-                .zip(&raw.support)
-                .filter(|(_, s)| **s)
-                .map(|((m, g), _)| (m - g).powi(2))
-                .sum();
-            fits.push((z, misfit));
-        }
-        let best = fits.iter().map(|f| f.1).fold(f64::INFINITY, f64::min);
-        fits.iter()
-            .filter(|f| f.1 <= best * self.cfg.z_misfit_factor)
-            .map(|f| f.0)
-            .fold(h_m, f64::max)
+                .map(|dz| {
+                    let z = (h_m + dz).max(0.01);
+                    (
+                        z,
+                        self.deconvolver
+                            .sparse(&coarse, z, model, &quick)
+                            .misfit_rel,
+                    )
+                })
+                .collect();
+            let best = fits.iter().map(|f| f.1).fold(f64::INFINITY, f64::min);
+            fits.iter()
+                .filter(|f| f.1 <= best * self.cfg.z_misfit_factor)
+                .map(|f| f.0)
+                .fold(f64::MIN, f64::max)
+        };
+        (z, self.deconvolver.sparse(raw, z, model, &cfg))
     }
 }
 

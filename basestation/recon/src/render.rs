@@ -47,11 +47,47 @@ fn ramp(t: f64) -> [u8; 3] {
     c
 }
 
+/// Pixel geometry of one panel: the raw grid's cells, `scale` pixels each.
+#[derive(Clone, Copy)]
+struct Frame {
+    x0_m: f64,
+    y_top_m: f64,
+    m_per_px: f64,
+}
+
+impl Frame {
+    fn of(g: &Grid, scale: usize) -> Self {
+        Self {
+            x0_m: g.x0_m - 0.5 * g.cell_m,
+            y_top_m: g.y0_m + (g.ny as f64 - 0.5) * g.cell_m,
+            m_per_px: g.cell_m / scale as f64,
+        }
+    }
+
+    /// Centre of pixel (px, py) of the panel (image rows run downwards, y upwards).
+    fn point(&self, px: usize, py: usize) -> (f64, f64) {
+        (
+            self.x0_m + (px as f64 + 0.5) * self.m_per_px,
+            self.y_top_m - (py as f64 + 0.5) * self.m_per_px,
+        )
+    }
+}
+
+/// Index of the cell of `grid` nearest to (x, y), if the point lies on the grid.
+fn cell_at(grid: &Grid, x: f64, y: f64) -> Option<usize> {
+    let i = ((x - grid.x0_m) / grid.cell_m).round();
+    let j = ((y - grid.y0_m) / grid.cell_m).round();
+    let inside = i >= 0.0 && j >= 0.0 && i < grid.nx as f64 && j < grid.ny as f64;
+    inside.then(|| grid.index(i as usize, j as usize))
+}
+
+/// Draws `grid` into the panel at `ox` (panel size `pw` x `ph`); points off the grid
+/// show as a zero value on a supported cell.
 fn draw_grid(
     canvas: &mut Canvas,
+    frame: Frame,
+    (ox, pw, ph): (usize, usize, usize),
     grid: &Grid,
-    ox: usize,
-    scale: usize,
     colour: impl Fn(f64, bool) -> [u8; 3],
 ) {
     let lo = grid
@@ -64,16 +100,12 @@ fn draw_grid(
         .min(0.0);
     let hi = grid.max_supported();
     let span = if hi > lo { hi - lo } else { 1.0 };
-    for j in 0..grid.ny {
-        for i in 0..grid.nx {
-            let k = grid.index(i, j);
-            let c = colour((grid.values[k] - lo) / span, grid.support[k]);
-            for dy in 0..scale {
-                for dx in 0..scale {
-                    // Image rows run downwards, y upwards.
-                    canvas.put(ox + i * scale + dx, (grid.ny - 1 - j) * scale + dy, c);
-                }
-            }
+    for py in 0..ph {
+        for px in 0..pw {
+            let (x, y) = frame.point(px, py);
+            let (v, s) =
+                cell_at(grid, x, y).map_or((0.0, true), |k| (grid.values[k], grid.support[k]));
+            canvas.put(ox + px, py, colour((v - lo) / span, s));
         }
     }
 }
@@ -83,14 +115,15 @@ pub fn render_png(r: &Reconstruction) -> Vec<u8> {
     let g = &r.raw_grid;
     let scale = (TARGET_PX / g.nx.max(g.ny).max(1)).max(1);
     let (pw, ph) = (g.nx * scale, g.ny * scale);
+    let frame = Frame::of(g, scale);
     let mut canvas = Canvas {
         w: 3 * pw + 2 * GAP,
         h: ph,
         rgb: vec![255; (3 * pw + 2 * GAP) * ph * 3],
     };
     let heat = |t: f64, s: bool| if s { ramp(t) } else { [60, 60, 60] };
-    draw_grid(&mut canvas, g, 0, scale, heat);
-    draw_grid(&mut canvas, &r.estimate, pw + GAP, scale, heat);
+    draw_grid(&mut canvas, frame, (0, pw, ph), g, heat);
+    draw_grid(&mut canvas, frame, (pw + GAP, pw, ph), &r.estimate, heat);
     let ox = 2 * (pw + GAP);
     let grey = |t: f64, s: bool| {
         let v = if s {
@@ -100,24 +133,24 @@ pub fn render_png(r: &Reconstruction) -> Vec<u8> {
         };
         [v, v, v]
     };
-    draw_grid(&mut canvas, g, ox, scale, grey);
-    for j in 0..g.ny {
-        for i in 0..g.nx {
-            if r.mask.get(g.index(i, j)).copied().unwrap_or(false) {
-                for dy in 0..scale {
-                    for dx in 0..scale {
-                        let (x, y) = (ox + i * scale + dx, (g.ny - 1 - j) * scale + dy);
-                        let k = 3 * (y * canvas.w + x);
-                        canvas.rgb[k + 2] = canvas.rgb[k + 2].saturating_add(70);
-                    }
-                }
+    draw_grid(&mut canvas, frame, (ox, pw, ph), g, grey);
+    for py in 0..ph {
+        for px in 0..pw {
+            let (x, y) = frame.point(px, py);
+            let metal = cell_at(&r.estimate, x, y)
+                .and_then(|k| r.mask.get(k).copied())
+                .unwrap_or(false);
+            if metal {
+                let k = 3 * (py * canvas.w + ox + px);
+                canvas.rgb[k + 2] = canvas.rgb[k + 2].saturating_add(70);
             }
         }
     }
     let to_px = |p: [f64; 2]| -> (f64, f64) {
-        let fx = ((p[0] - g.x0_m) / g.cell_m + 0.5) * scale as f64;
-        let fy = (g.ny as f64 - 0.5 - (p[1] - g.y0_m) / g.cell_m) * scale as f64;
-        (ox as f64 + fx, fy)
+        (
+            ox as f64 + (p[0] - frame.x0_m) / frame.m_per_px,
+            (frame.y_top_m - p[1]) / frame.m_per_px,
+        )
     };
     for poly in polygons(&r.shape) {
         for ring in poly {
