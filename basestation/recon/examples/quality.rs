@@ -3,7 +3,9 @@
 //! the best method, the paper's Wiener filter and scikit-image's Wiener tuned on the truth.
 //!
 //! Run: `cargo run --release -p demine-recon --example quality [-- --seed N] [--png DIR]`;
-//! `--misfit F`, `--lambda L`, `--threshold T` override the best method's settings,
+//! `--misfit F`, `--lambda L`, `--threshold T`, `--dz D[,D..]` (kernel depth offsets),
+//! `--iterations N`, `--floor F` (kernel cut), `--wire W` (band half-width, 0: off)
+//! override the best method's settings,
 //! `--no-skimage` skips the Python comparison, `--only NAME` runs one scenario.
 
 use std::path::{Path, PathBuf};
@@ -198,6 +200,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(v) = arg("--lambda") {
         best_cfg.sparse.lambda_rel = v.parse()?;
+    }
+    if let Some(v) = arg("--dz") {
+        best_cfg.z_offsets_m = v.split(',').map(str::parse).collect::<Result<_, _>>()?;
+    }
+    if let Some(v) = arg("--iterations") {
+        best_cfg.sparse.iterations = v.parse()?;
+    }
+    if let Some(v) = arg("--floor") {
+        best_cfg.sparse.kernel_floor = v.parse()?;
+    }
+    if let Some(v) = arg("--wire") {
+        best_cfg.wire_half_width_m = v.parse().ok().filter(|w: &f64| *w > 0.0);
     }
     if let Some(v) = arg("--threshold") {
         best_cfg.shape.threshold = demine_recon::Threshold::Fraction(v.parse()?);

@@ -90,6 +90,9 @@ pub struct ReconConfig {
     pub shape: ShapeConfig,
     /// Segmentation of the Wiener estimate.
     pub wiener_shape: ShapeConfig,
+    /// A loop or wire found by the sparse path is drawn as its skeleton widened by this
+    /// much each side (m); None keeps the thresholded blob.
+    pub wire_half_width_m: Option<f64>,
     /// Kernel depths tried below the median coil height by the sparse method (m); the
     /// deepest one that still explains the data is kept (burial widens the response).
     /// Empty or one entry: no search.
@@ -118,7 +121,8 @@ impl Default for ReconConfig {
                 threshold: Threshold::Fraction(0.3),
                 ..ShapeConfig::default()
             },
-            z_offsets_m: vec![0.0],
+            wire_half_width_m: Some(0.01),
+            z_offsets_m: vec![-0.02],
             z_misfit_factor: 1.45,
             z_search_coarsening: 2,
             z_search_iterations: 40,
@@ -227,8 +231,13 @@ impl Reconstructor {
         if method == Method::PaperWiener {
             estimate.support = raw.support.clone();
         }
-        let seg = shape::segment(&estimate, &shape_cfg);
+        let mut seg = shape::segment(&estimate, &shape_cfg);
         let (class, confidence, reason) = classify::classify(&seg.features);
+        if method != Method::PaperWiener && class == ShapeClass::LoopOrWire {
+            if let Some(half) = self.cfg.wire_half_width_m {
+                seg = shape::centreline_band(&seg, &estimate, &shape_cfg, half);
+            }
+        }
         Ok(Reconstruction {
             shape: seg.geojson,
             class,

@@ -85,18 +85,34 @@ fn parse_csv(text: &str) -> Result<Parsed, ReconError> {
         .map_or(0, |m| m + 1);
     let mut samples = Vec::new();
     let mut labels = Vec::new();
+    let mut cols = [0usize; 5];
+    cols[..4].copy_from_slice(&index);
+    cols[4] = coil_col.unwrap_or(usize::MAX);
     for (line, row) in lines {
-        let fields: Vec<&str> = row.split(',').collect();
-        if fields.len() < needed {
+        // Pick the wanted fields in one pass, without collecting the row.
+        let mut picked = [""; 5];
+        let mut found = 0usize;
+        for (c, field) in row.split(',').enumerate() {
+            found = c + 1;
+            for (slot, want) in picked.iter_mut().zip(&cols) {
+                if *want == c {
+                    *slot = field;
+                }
+            }
+            if found >= needed {
+                break;
+            }
+        }
+        if found < needed {
             return Err(ReconError::ShortRow {
                 line,
                 expected: needed,
-                found: fields.len(),
+                found,
             });
         }
         let mut v = [0.0f64; 4];
-        for ((out, &col), name) in v.iter_mut().zip(&index).zip(COLUMNS) {
-            *out = parse_number(fields[col], line, name)?;
+        for ((out, field), name) in v.iter_mut().zip(&picked).zip(COLUMNS) {
+            *out = parse_number(field, line, name)?;
         }
         samples.push(Sample {
             x: v[0],
@@ -104,15 +120,56 @@ fn parse_csv(text: &str) -> Result<Parsed, ReconError> {
             h: v[2],
             value: v[3],
         });
-        if let Some(c) = coil_col {
-            labels.push(fields[c].trim().to_string());
+        if coil_col.is_some() {
+            labels.push(picked[4].trim().to_string());
         }
     }
     Ok((samples, coil_col.map(|_| labels)))
 }
 
+/// Powers of ten that f64 holds exactly.
+const POW10: [f64; 23] = [
+    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
+    1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
+];
+
+/// Plain decimals (`-12.345`) with at most 15 significant digits and 22 decimals: the
+/// digits form an exact integer and one division by an exact power of ten rounds
+/// correctly, so the result equals `str::parse`. Anything else: None.
+fn plain_decimal(t: &str) -> Option<f64> {
+    let b = t.as_bytes();
+    let (negative, digits) = match b.first()? {
+        b'-' => (true, &b[1..]),
+        b'+' => (false, &b[1..]),
+        _ => (false, b),
+    };
+    let (mut mantissa, mut significant, mut decimals) = (0u64, 0u32, 0usize);
+    let (mut dot, mut any) = (false, false);
+    for &c in digits {
+        match c {
+            b'0'..=b'9' => {
+                mantissa = mantissa * 10 + u64::from(c - b'0');
+                significant += u32::from(mantissa > 0);
+                decimals += usize::from(dot);
+                any = true;
+                if significant > 15 {
+                    return None;
+                }
+            }
+            b'.' if !dot => dot = true,
+            _ => return None,
+        }
+    }
+    let scale = POW10.get(decimals).filter(|_| any)?;
+    let v = mantissa as f64 / scale;
+    Some(if negative { -v } else { v })
+}
+
 fn parse_number(field: &str, line: usize, column: &str) -> Result<f64, ReconError> {
     let t = field.trim().trim_matches('"');
+    if let Some(v) = plain_decimal(t) {
+        return Ok(v);
+    }
     let v: f64 = t.parse().map_err(|_| ReconError::BadNumber {
         line,
         column: column.to_string(),
@@ -286,6 +343,33 @@ mod tests {
             ),
             Err("no area"),
         );
+    }
+
+    #[test]
+    fn plain_decimals_parse_as_std_does() {
+        for t in [
+            "0",
+            "-0.5",
+            "12.345",
+            "+3.25",
+            "-98482.1",
+            "0.000123",
+            "123456789012345",
+        ] {
+            assert_eq!(plain_decimal(t), t.parse::<f64>().ok(), "{t}");
+        }
+        for t in [
+            "",
+            "-",
+            ".",
+            "1e5",
+            "1.2.3",
+            "nan",
+            "1234567890123456789",
+            "0x10",
+        ] {
+            assert_eq!(plain_decimal(t), None, "{t}");
+        }
     }
 
     #[test]

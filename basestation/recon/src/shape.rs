@@ -115,6 +115,47 @@ pub fn segment(estimate: &Grid, cfg: &ShapeConfig) -> Segmented {
     }
 }
 
+/// The segmented shape redrawn as its skeleton widened by `half_width_m` on each side:
+/// for wires and loops thinner than the kernel resolves, whose thresholded blob is mostly
+/// blur, the centre line is the part of the estimate that can be trusted.
+pub fn centreline_band(
+    seg: &Segmented,
+    estimate: &Grid,
+    cfg: &ShapeConfig,
+    half_width_m: f64,
+) -> Segmented {
+    let (nx, ny) = (estimate.nx, estimate.ny);
+    let line = skeleton(&seg.mask, nx, ny);
+    let r = (half_width_m / estimate.cell_m).round() as isize;
+    let mut band = vec![false; nx * ny];
+    for j in 0..ny as isize {
+        for i in 0..nx as isize {
+            if !line[j as usize * nx + i as usize] {
+                continue;
+            }
+            for dj in -r..=r {
+                for di in -r..=r {
+                    let (a, b) = (i + di, j + dj);
+                    if di * di + dj * dj <= r * r
+                        && a >= 0
+                        && b >= 0
+                        && a < nx as isize
+                        && b < ny as isize
+                    {
+                        band[b as usize * nx + a as usize] = true;
+                    }
+                }
+            }
+        }
+    }
+    Segmented {
+        features: describe(&band, estimate, cfg),
+        geojson: outline_geojson(&band, estimate),
+        mask: band,
+        threshold: seg.threshold,
+    }
+}
+
 /// Otsu's threshold over a histogram of 128 bins.
 pub fn otsu(values: &[f64]) -> f64 {
     let lo = values.iter().copied().fold(f64::INFINITY, f64::min);
