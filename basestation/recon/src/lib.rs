@@ -93,9 +93,11 @@ pub struct ReconConfig {
     /// A loop or wire found by the sparse path is drawn as its skeleton widened by this
     /// much each side (m); None keeps the thresholded blob.
     pub wire_half_width_m: Option<f64>,
-    /// Kernel depths tried below the median coil height by the sparse method (m); the
-    /// deepest one that still explains the data is kept (burial widens the response).
-    /// Empty or one entry: no search.
+    /// Kernel depths tried below the median coil height by the sparse method (m), the
+    /// first being the surface calibration (default -2 cm: the simulated strips fit a
+    /// kernel 2 cm shallower than the coil height with 10-40 % less misfit); the deepest
+    /// one that still explains the data is kept (burial widens the response). One entry:
+    /// no search (the default; a coarse search measured worse on the seed table).
     pub z_offsets_m: Vec<f64>,
     /// A kernel depth explains the data while its misfit stays within this factor of the best.
     pub z_misfit_factor: f64,
@@ -220,11 +222,15 @@ impl Reconstructor {
             _ => {
                 let (z, fit) = self.fit_kernel_depth(&raw, h);
                 let factor = (raw.cell_m / self.cfg.shape_cell_m).round().max(1.0) as usize;
+                // The first offset is the surface calibration of the kernel; only deeper
+                // fits read as burial.
+                let surface = h + self.cfg.z_offsets_m.first().copied().unwrap_or(0.0);
+                let depth = (z - surface).max(0.0);
                 (
                     fit.estimate.upsampled(factor),
                     self.cfg.shape,
                     z,
-                    Some(z - h),
+                    Some(depth),
                 )
             }
         };
