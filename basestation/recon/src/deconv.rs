@@ -10,13 +10,16 @@
 use std::collections::HashMap;
 use std::sync::Arc;
 
+use realfft::RealFftPlanner;
+use rustfft::FftPlanner;
 use rustfft::num_complex::Complex;
-use rustfft::{Fft, FftPlanner};
 
+use crate::fft::{Fft2, RealFft2};
 use crate::grid::Grid;
 use crate::kernel::KernelModel;
 
 type C = Complex<f64>;
+type C32 = Complex<f32>;
 
 /// The paper's coil kernel h(x, y, z) = 1 / (x^2 + y^2 + z^2)^3 (unnormalised).
 pub fn coil_kernel(dx_m: f64, dy_m: f64, z_m: f64) -> f64 {
@@ -56,74 +59,6 @@ struct KernelKey {
     reach: usize,
 }
 
-/// 2-D FFT on a `w` x `h` row-major buffer; the spectrum is kept transposed (h fastest)
-/// so a forward/inverse pair needs one transpose each.
-struct Fft2 {
-    w: usize,
-    h: usize,
-    row_f: Arc<dyn Fft<f64>>,
-    row_i: Arc<dyn Fft<f64>>,
-    col_f: Arc<dyn Fft<f64>>,
-    col_i: Arc<dyn Fft<f64>>,
-    tmp: Vec<C>,
-    scratch: Vec<C>,
-}
-
-impl Fft2 {
-    fn new(planner: &mut FftPlanner<f64>, w: usize, h: usize) -> Self {
-        let row_f = planner.plan_fft_forward(w);
-        let row_i = planner.plan_fft_inverse(w);
-        let col_f = planner.plan_fft_forward(h);
-        let col_i = planner.plan_fft_inverse(h);
-        let scratch_len = [&row_f, &row_i, &col_f, &col_i]
-            .iter()
-            .map(|p| p.get_inplace_scratch_len())
-            .max()
-            .unwrap_or(0);
-        Self {
-            w,
-            h,
-            row_f,
-            row_i,
-            col_f,
-            col_i,
-            tmp: vec![C::default(); w * h],
-            scratch: vec![C::default(); scratch_len],
-        }
-    }
-
-    /// Spatial (row-major w x h) -> transposed spectrum, in `data`.
-    fn forward(&mut self, data: &mut [C]) {
-        self.row_f.process_with_scratch(data, &mut self.scratch);
-        transpose(data, &mut self.tmp, self.w, self.h);
-        self.col_f
-            .process_with_scratch(&mut self.tmp, &mut self.scratch);
-        data.copy_from_slice(&self.tmp);
-    }
-
-    /// Transposed spectrum -> spatial (unnormalised: multiply by 1 / (w h)).
-    fn inverse(&mut self, data: &mut [C]) {
-        self.col_i.process_with_scratch(data, &mut self.scratch);
-        transpose(data, &mut self.tmp, self.h, self.w);
-        self.row_i
-            .process_with_scratch(&mut self.tmp, &mut self.scratch);
-        data.copy_from_slice(&self.tmp);
-    }
-}
-
-fn transpose(src: &[C], dst: &mut [C], w: usize, h: usize) {
-    const B: usize = 16;
-    for jb in (0..h).step_by(B) {
-        for ib in (0..w).step_by(B) {
-            for j in jb..(jb + B).min(h) {
-                for i in ib..(ib + B).min(w) {
-                    dst[i * h + j] = src[j * w + i];
-                }
-            }
-        }
-    }
-}
-
 /// Settings of the non-negative sparse solver.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct SparseConfig {
@@ -146,7 +81,7 @@ impl Default for SparseConfig {
             iterations: 120,
             active_fraction: 0.1,
             active_margin_m: 0.04,
-            kernel_floor: 0.005,
+            kernel_floor: 0.03,
         }
     }
 }
@@ -205,6 +140,10 @@ pub struct Deconvolver {
     planner: FftPlanner<f64>,
     ffts: HashMap<(usize, usize), Fft2>,
     spectra: HashMap<KernelKey, Arc<Vec<C>>>,
+    real_planner: RealFftPlanner<f32>,
+    planner32: FftPlanner<f32>,
+    real_ffts: HashMap<(usize, usize), RealFft2>,
+    half_spectra: HashMap<KernelKey, Arc<Vec<C32>>>,
 }
 
 impl Default for Deconvolver {
@@ -217,7 +156,10 @@ impl std::fmt::Debug for Deconvolver {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Deconvolver")
             .field("cached_transforms", &self.ffts.len())
-            .field("cached_kernels", &self.spectra.len())
+            .field(
+                "cached_kernels",
+                &(self.spectra.len() + self.half_spectra.len()),
+            )
             .finish()
     }
 }
@@ -236,7 +178,49 @@ impl Deconvolver {
             planner: FftPlanner::new(),
             ffts: HashMap::new(),
             spectra: HashMap::new(),
+            real_planner: RealFftPlanner::new(),
+            planner32: FftPlanner::new(),
+            real_ffts: HashMap::new(),
+            half_spectra: HashMap::new(),
         }
+    }
+
+    fn real_fft(&mut self, w: usize, h: usize) -> &mut RealFft2 {
+        let (real, complex) = (&mut self.real_planner, &mut self.planner32);
+        self.real_ffts
+            .entry((w, h))
+            .or_insert_with(|| RealFft2::new(real, complex, w, h))
+    }
+
+    /// Half spectrum (f32, transposed) of the kernel at height `z_m`, unit sum, cut to
+    /// offsets of at most `reach` cells.
+    fn kernel_half_spectrum(
+        &mut self,
+        (w, h): (usize, usize),
+        cell_m: f64,
+        z_m: f64,
+        model: KernelModel,
+        reach: usize,
+    ) -> Arc<Vec<C32>> {
+        let key = KernelKey {
+            w,
+            h,
+            cell_bits: cell_m.to_bits(),
+            z_bits: z_m.to_bits(),
+            model_bits: model.key_bits(),
+            reach,
+        };
+        if let Some(s) = self.half_spectra.get(&key) {
+            return Arc::clone(s);
+        }
+        let k = kernel_image(w, h, cell_m, z_m, model, reach);
+        let mut image: Vec<f32> = k.iter().map(|v| *v as f32).collect();
+        let fft = self.real_fft(w, h);
+        let mut spectrum = vec![C32::default(); fft.spectrum_len()];
+        fft.forward(&mut image, &mut spectrum);
+        let s = Arc::new(spectrum);
+        self.half_spectra.insert(key, Arc::clone(&s));
+        s
     }
 
     fn layout(grid: &Grid, z_m: f64) -> Padded {
@@ -279,33 +263,10 @@ impl Deconvolver {
         if let Some(s) = self.spectra.get(&key) {
             return Arc::clone(s);
         }
-        let signed = |k: usize, n: usize| {
-            if k <= n / 2 {
-                k as isize
-            } else {
-                k as isize - n as isize
-            }
-        };
-        let mut k = vec![C::default(); w * h];
-        let mut sum = 0.0;
-        for j in 0..h {
-            let dj = signed(j, h);
-            if dj.unsigned_abs() > reach {
-                continue;
-            }
-            for i in 0..w {
-                let di = signed(i, w);
-                if di.unsigned_abs() > reach {
-                    continue;
-                }
-                let v = model.value(di as f64 * cell_m, dj as f64 * cell_m, z_m);
-                k[j * w + i] = C::new(v, 0.0);
-                sum += v;
-            }
-        }
-        for v in &mut k {
-            *v /= sum;
-        }
+        let mut k: Vec<C> = kernel_image(w, h, cell_m, z_m, model, reach)
+            .into_iter()
+            .map(|v| C::new(v, 0.0))
+            .collect();
         self.fft(w, h).forward(&mut k);
         let s = Arc::new(k);
         self.spectra.insert(key, Arc::clone(&s));
@@ -373,6 +334,7 @@ impl Deconvolver {
     /// subject to f >= 0 and f = 0 outside the active box, by FISTA, over the data domain
     /// (the box grown by the kernel's reach; cells outside the grid count as no response).
     /// lambda = `lambda_rel` x max(k * g), so the weight follows the data's own scale.
+    /// The iterations run in f32 on real-to-complex transforms.
     pub fn sparse(
         &mut self,
         grid: &Grid,
@@ -391,13 +353,12 @@ impl Deconvolver {
         let (bw, bh) = (i1 - i0, j1 - j0);
         let reach = (kernel_reach_m(model, z_m, cfg.kernel_floor) / cell).ceil() as usize;
         let (w, h) = (fast_len(bw + 2 * reach), fast_len(bh + 2 * reach));
-        let n = w * h;
-        let inv_n = 1.0 / n as f64;
-        let hs = self.kernel_spectrum((w, h), cell, z_m, model, reach);
+        let inv_n = 1.0 / (w * h) as f32;
+        let hs = self.kernel_half_spectrum((w, h), cell, z_m, model, reach);
         // Data domain: box cell (0, 0) sits at (reach, reach) of the FFT domain.
         let at = |i: usize, j: usize| (j + reach) * w + i + reach;
-        let mut g = vec![C::default(); n];
-        let mut energy = 0.0;
+        let mut g = vec![0.0f32; w * h];
+        let mut energy = 0.0f64;
         for jd in 0..h {
             let Some(j) = (jd + j0).checked_sub(reach).filter(|j| *j < grid.ny) else {
                 continue;
@@ -407,53 +368,51 @@ impl Deconvolver {
                     continue;
                 };
                 let v = grid.values[grid.index(i, j)];
-                g[jd * w + id] = C::new(v, 0.0);
+                g[jd * w + id] = v as f32;
                 energy += v * v;
             }
         }
-        let fft = self.fft(w, h);
-        let mut spectrum_g = g.clone();
-        fft.forward(&mut spectrum_g);
+        let fft = self.real_fft(w, h);
+        let mut spectrum = vec![C32::default(); fft.spectrum_len()];
+        let mut image = g.clone();
+        fft.forward(&mut image, &mut spectrum);
         // Back-projection k^T g on the box: the constant part of the gradient.
-        let mut buf: Vec<C> = spectrum_g
-            .iter()
-            .zip(hs.iter())
-            .map(|(a, k)| a * k.conj())
-            .collect();
-        fft.inverse(&mut buf);
-        let mut back = vec![0.0f64; bw * bh];
+        for (a, k) in spectrum.iter_mut().zip(hs.iter()) {
+            *a *= k.conj() * inv_n;
+        }
+        fft.inverse(&mut spectrum, &mut image);
+        let mut back = vec![0.0f32; bw * bh];
         for j in 0..bh {
             for i in 0..bw {
-                back[j * bw + i] = buf[at(i, j)].re * inv_n;
+                back[j * bw + i] = image[at(i, j)];
             }
         }
-        let bp_max = back.iter().copied().fold(0.0, f64::max);
-        let mut x = vec![0.0f64; bw * bh];
+        let bp_max = back.iter().copied().fold(0.0, f32::max);
+        let mut x = vec![0.0f32; bw * bh];
         if bp_max > 0.0 {
-            let lambda = cfg.lambda_rel * bp_max;
-            let normal: Vec<f64> = hs.iter().map(|c| c.norm_sqr() * inv_n).collect();
+            let lambda = cfg.lambda_rel as f32 * bp_max;
+            let normal: Vec<f32> = hs.iter().map(|c| c.norm_sqr() * inv_n).collect();
             // FISTA with step 1 (the unit-sum kernel's |H|^2 peaks at 1).
-            let mut y = vec![0.0f64; bw * bh];
-            let mut t = 1.0f64;
+            let mut y = vec![0.0f32; bw * bh];
+            let mut t = 1.0f32;
             for _ in 0..cfg.iterations {
-                buf.iter_mut().for_each(|b| *b = C::default());
-                for j in 0..bh {
-                    for i in 0..bw {
-                        buf[at(i, j)] = C::new(y[j * bw + i], 0.0);
-                    }
+                image.fill(0.0);
+                for (j, row) in y.chunks_exact(bw).enumerate() {
+                    image[at(0, j)..at(0, j) + bw].copy_from_slice(row);
                 }
-                fft.forward(&mut buf);
-                for (b, a) in buf.iter_mut().zip(&normal) {
+                fft.forward(&mut image, &mut spectrum);
+                for (b, a) in spectrum.iter_mut().zip(&normal) {
                     *b *= *a;
                 }
-                fft.inverse(&mut buf);
+                fft.inverse(&mut spectrum, &mut image);
                 let t_next = 0.5 * (1.0 + (1.0 + 4.0 * t * t).sqrt());
                 let momentum = (t - 1.0) / t_next;
                 for j in 0..bh {
-                    for i in 0..bw {
-                        let k = j * bw + i;
-                        let grad = buf[at(i, j)].re - back[k];
-                        let next = (y[k] - grad - lambda).max(0.0);
+                    let normal_y = &image[at(0, j)..at(0, j) + bw];
+                    let k0 = j * bw;
+                    for (i, ny) in normal_y.iter().enumerate() {
+                        let k = k0 + i;
+                        let next = (y[k] - (ny - back[k]) - lambda).max(0.0);
                         y[k] = next + momentum * (next - x[k]);
                         x[k] = next;
                     }
@@ -462,24 +421,22 @@ impl Deconvolver {
             }
         }
         // Misfit of the final estimate over the data domain.
-        buf.iter_mut().for_each(|b| *b = C::default());
-        for j in 0..bh {
-            for i in 0..bw {
-                buf[at(i, j)] = C::new(x[j * bw + i], 0.0);
-            }
+        image.fill(0.0);
+        for (j, row) in x.chunks_exact(bw).enumerate() {
+            image[at(0, j)..at(0, j) + bw].copy_from_slice(row);
         }
-        fft.forward(&mut buf);
-        for (b, k) in buf.iter_mut().zip(hs.iter()) {
-            *b *= k;
+        fft.forward(&mut image, &mut spectrum);
+        for (b, k) in spectrum.iter_mut().zip(hs.iter()) {
+            *b *= k * inv_n;
         }
-        fft.inverse(&mut buf);
-        let misfit: f64 = buf
+        fft.inverse(&mut spectrum, &mut image);
+        let misfit: f64 = image
             .iter()
             .zip(&g)
-            .map(|(m, gv)| (m.re * inv_n - gv.re).powi(2))
+            .map(|(m, gv)| f64::from(m - gv).powi(2))
             .sum();
         let mut estimate = Grid::zeros(bw, bh, grid.x_m(i0), grid.y_m(j0), cell);
-        estimate.values = x;
+        estimate.values = x.iter().map(|v| f64::from(*v)).collect();
         for j in 0..bh {
             for i in 0..bw {
                 estimate.support[j * bw + i] = grid.support[grid.index(i + i0, j + j0)];
@@ -490,6 +447,46 @@ impl Deconvolver {
             misfit_rel: misfit / energy.max(f64::MIN_POSITIVE),
         }
     }
+}
+
+/// The kernel at height `z_m` sampled on a `w` x `h` periodic domain (offset 0 at cell
+/// (0, 0), negative offsets wrapped), unit sum, cut to offsets of at most `reach` cells.
+fn kernel_image(
+    w: usize,
+    h: usize,
+    cell_m: f64,
+    z_m: f64,
+    model: KernelModel,
+    reach: usize,
+) -> Vec<f64> {
+    let signed = |k: usize, n: usize| {
+        if k <= n / 2 {
+            k as isize
+        } else {
+            k as isize - n as isize
+        }
+    };
+    let mut k = vec![0.0; w * h];
+    let mut sum = 0.0;
+    for j in 0..h {
+        let dj = signed(j, h);
+        if dj.unsigned_abs() > reach {
+            continue;
+        }
+        for i in 0..w {
+            let di = signed(i, w);
+            if di.unsigned_abs() > reach {
+                continue;
+            }
+            let v = model.value(di as f64 * cell_m, dj as f64 * cell_m, z_m);
+            k[j * w + i] = v;
+            sum += v;
+        }
+    }
+    if sum > 0.0 {
+        k.iter_mut().for_each(|v| *v /= sum);
+    }
+    k
 }
 
 /// Scalar K = S_noise / S_f: noise power from frequencies where the kernel passes

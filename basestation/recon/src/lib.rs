@@ -29,6 +29,7 @@
 pub mod classify;
 pub mod deconv;
 mod error;
+mod fft;
 pub mod grid;
 pub mod kernel;
 pub mod metrics;
