@@ -352,7 +352,9 @@ impl Deconvolver {
         };
         let (bw, bh) = (i1 - i0, j1 - j0);
         let reach = (kernel_reach_m(model, z_m, cfg.kernel_floor) / cell).ceil() as usize;
-        let (w, h) = (fast_len(bw + 2 * reach), fast_len(bh + 2 * reach));
+        // The real transform runs along rows: an even width takes its fast path.
+        let w = 2 * fast_len((bw + 2 * reach).div_ceil(2));
+        let h = fast_len(bh + 2 * reach);
         let inv_n = 1.0 / (w * h) as f32;
         let hs = self.kernel_half_spectrum((w, h), cell, z_m, model, reach);
         // Data domain: box cell (0, 0) sits at (reach, reach) of the FFT domain.

@@ -323,61 +323,47 @@ pub fn percentile(v: &mut [f64], q: f64) -> f64 {
     *m
 }
 
-/// Modified Shepard interpolation: weight ((R - d) / (R d))^2 within radius R, samples
-/// found through a bin hash of cell size R. Cells with no sample within R are unsupported (0).
+/// Modified Shepard interpolation: weight ((R - d) / (R d))^2 within radius R. Each sample
+/// is splatted onto the cells within R of it (a few per sample), so the cost follows the
+/// sample count. Cells with no sample within R are unsupported (0).
 fn interpolate(samples: &[Sample], values: &[f64], radius: f64, grid: &mut Grid) {
-    let bx = ((grid.nx as f64 * grid.cell_m) / radius).ceil() as usize + 1;
-    let by = ((grid.ny as f64 * grid.cell_m) / radius).ceil() as usize + 1;
-    let bin_of = |x: f64, y: f64| {
-        let i = (((x - grid.x0_m) / radius).floor().max(0.0) as usize).min(bx - 1);
-        let j = (((y - grid.y0_m) / radius).floor().max(0.0) as usize).min(by - 1);
-        (i, j)
-    };
-    // Counting sort of samples into bins.
-    let mut start = vec![0usize; bx * by + 1];
-    for s in samples {
-        let (i, j) = bin_of(s.x, s.y);
-        start[j * bx + i + 1] += 1;
-    }
-    for k in 1..start.len() {
-        start[k] += start[k - 1];
-    }
-    let mut fill = start.clone();
-    let mut order = vec![0usize; samples.len()];
-    for (k, s) in samples.iter().enumerate() {
-        let (i, j) = bin_of(s.x, s.y);
-        order[fill[j * bx + i]] = k;
-        fill[j * bx + i] += 1;
-    }
+    let (nx, ny, cell) = (grid.nx, grid.ny, grid.cell_m);
+    let mut wsum = vec![0.0f64; nx * ny];
+    let mut vsum = vec![0.0f64; nx * ny];
     let r2 = radius * radius;
-    let eps = (0.1 * grid.cell_m).powi(2);
-    for j in 0..grid.ny {
-        let y = grid.y_m(j);
-        for i in 0..grid.nx {
-            let x = grid.x_m(i);
-            let (ci, cj) = bin_of(x, y);
-            let (mut wsum, mut vsum) = (0.0, 0.0);
-            for bj in cj.saturating_sub(1)..=(cj + 1).min(by - 1) {
-                for bi in ci.saturating_sub(1)..=(ci + 1).min(bx - 1) {
-                    let b = bj * bx + bi;
-                    for &k in &order[start[b]..start[b + 1]] {
-                        let s = &samples[k];
-                        let d2 = (s.x - x).powi(2) + (s.y - y).powi(2);
-                        if d2 < r2 {
-                            let d = d2.sqrt();
-                            let w = ((radius - d) / radius).powi(2) / (d2 + eps);
-                            wsum += w;
-                            vsum += w * values[k];
-                        }
-                    }
+    let eps = (0.1 * cell).powi(2);
+    let inv_r = 1.0 / radius;
+    // Cell index range [lo, hi] whose centres lie within `radius` of coordinate `u`.
+    let span = |u: f64, n: usize| -> Option<(usize, usize)> {
+        let lo = ((u - radius) / cell).ceil().max(0.0);
+        let hi = ((u + radius) / cell).floor().min(n as f64 - 1.0);
+        (lo <= hi).then_some((lo as usize, hi as usize))
+    };
+    for (s, v) in samples.iter().zip(values) {
+        let (u, w) = (s.x - grid.x0_m, s.y - grid.y0_m);
+        let (Some((i0, i1)), Some((j0, j1))) = (span(u, nx), span(w, ny)) else {
+            continue;
+        };
+        for j in j0..=j1 {
+            let dy = j as f64 * cell - w;
+            let row = j * nx;
+            for i in i0..=i1 {
+                let dx = i as f64 * cell - u;
+                let d2 = dx * dx + dy * dy;
+                if d2 < r2 {
+                    let q = 1.0 - d2.sqrt() * inv_r;
+                    let weight = q * q / (d2 + eps);
+                    wsum[row + i] += weight;
+                    vsum[row + i] += weight * v;
                 }
             }
-            let idx = grid.index(i, j);
-            if wsum > 0.0 {
-                grid.values[idx] = vsum / wsum;
-            } else {
-                grid.support[idx] = false;
-            }
+        }
+    }
+    for (k, (ws, vs)) in wsum.iter().zip(&vsum).enumerate() {
+        if *ws > 0.0 {
+            grid.values[k] = vs / ws;
+        } else {
+            grid.support[k] = false;
         }
     }
 }

@@ -89,10 +89,11 @@ fn parse_csv(text: &str) -> Result<Parsed, ReconError> {
     cols[..4].copy_from_slice(&index);
     cols[4] = coil_col.unwrap_or(usize::MAX);
     for (line, row) in lines {
-        // Pick the wanted fields in one pass, without collecting the row.
-        let mut picked = [""; 5];
+        // Pick the wanted fields in one pass over the bytes, without collecting the row
+        // (',' is ASCII, so every field is valid UTF-8 again).
+        let mut picked: [&[u8]; 5] = [b""; 5];
         let mut found = 0usize;
-        for (c, field) in row.split(',').enumerate() {
+        for (c, field) in row.as_bytes().split(|b| *b == b',').enumerate() {
             found = c + 1;
             for (slot, want) in picked.iter_mut().zip(&cols) {
                 if *want == c {
@@ -112,7 +113,10 @@ fn parse_csv(text: &str) -> Result<Parsed, ReconError> {
         }
         let mut v = [0.0f64; 4];
         for ((out, field), name) in v.iter_mut().zip(&picked).zip(COLUMNS) {
-            *out = parse_number(field, line, name)?;
+            *out = match plain_decimal(field.trim_ascii()) {
+                Some(x) => x,
+                None => parse_number(&String::from_utf8_lossy(field), line, name)?,
+            };
         }
         samples.push(Sample {
             x: v[0],
@@ -121,7 +125,7 @@ fn parse_csv(text: &str) -> Result<Parsed, ReconError> {
             value: v[3],
         });
         if coil_col.is_some() {
-            labels.push(picked[4].trim().to_string());
+            labels.push(String::from_utf8_lossy(picked[4]).trim().to_string());
         }
     }
     Ok((samples, coil_col.map(|_| labels)))
@@ -133,41 +137,40 @@ const POW10: [f64; 23] = [
     1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
 ];
 
-/// Plain decimals (`-12.345`) with at most 15 significant digits and 22 decimals: the
-/// digits form an exact integer and one division by an exact power of ten rounds
-/// correctly, so the result equals `str::parse`. Anything else: None.
-fn plain_decimal(t: &str) -> Option<f64> {
-    let b = t.as_bytes();
-    let (negative, digits) = match b.first()? {
-        b'-' => (true, &b[1..]),
-        b'+' => (false, &b[1..]),
-        _ => (false, b),
+/// Plain decimals (`-12.345`) whose digits form an integer below 2^53 and that have at
+/// most 22 decimals: the digits are an exact integer and one division by an exact power
+/// of ten rounds correctly, so the result equals `str::parse`. Anything else: None.
+fn plain_decimal(t: &[u8]) -> Option<f64> {
+    let (negative, digits) = match t.first()? {
+        b'-' => (true, &t[1..]),
+        b'+' => (false, &t[1..]),
+        _ => (false, t),
     };
-    let (mut mantissa, mut significant, mut decimals) = (0u64, 0u32, 0usize);
-    let (mut dot, mut any) = (false, false);
-    for &c in digits {
-        match c {
-            b'0'..=b'9' => {
-                mantissa = mantissa * 10 + u64::from(c - b'0');
-                significant += u32::from(mantissa > 0);
-                decimals += usize::from(dot);
-                any = true;
-                if significant > 15 {
-                    return None;
-                }
-            }
-            b'.' if !dot => dot = true,
-            _ => return None,
+    if digits.is_empty() || digits.len() > 19 {
+        return None;
+    }
+    let (mut mantissa, mut dot_at) = (0u64, None);
+    for (k, &c) in digits.iter().enumerate() {
+        let d = c.wrapping_sub(b'0');
+        if d < 10 {
+            mantissa = mantissa * 10 + u64::from(d);
+        } else if c == b'.' && dot_at.is_none() {
+            dot_at = Some(k);
+        } else {
+            return None;
         }
     }
-    let scale = POW10.get(decimals).filter(|_| any)?;
-    let v = mantissa as f64 / scale;
+    let decimals = dot_at.map_or(0, |k| digits.len() - 1 - k);
+    if mantissa >= 1 << 53 || digits.len() == usize::from(dot_at.is_some()) {
+        return None;
+    }
+    let v = mantissa as f64 / POW10.get(decimals)?;
     Some(if negative { -v } else { v })
 }
 
 fn parse_number(field: &str, line: usize, column: &str) -> Result<f64, ReconError> {
     let t = field.trim().trim_matches('"');
-    if let Some(v) = plain_decimal(t) {
+    if let Some(v) = plain_decimal(t.as_bytes()) {
         return Ok(v);
     }
     let v: f64 = t.parse().map_err(|_| ReconError::BadNumber {
@@ -356,7 +359,7 @@ mod tests {
             "0.000123",
             "123456789012345",
         ] {
-            assert_eq!(plain_decimal(t), t.parse::<f64>().ok(), "{t}");
+            assert_eq!(plain_decimal(t.as_bytes()), t.parse::<f64>().ok(), "{t}");
         }
         for t in [
             "",
@@ -368,7 +371,7 @@ mod tests {
             "1234567890123456789",
             "0x10",
         ] {
-            assert_eq!(plain_decimal(t), None, "{t}");
+            assert_eq!(plain_decimal(t.as_bytes()), None, "{t}");
         }
     }
 
