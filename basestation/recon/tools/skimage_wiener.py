@@ -1,5 +1,10 @@
 """scikit-image's Wiener deconvolution on the grids exported by examples/quality.rs.
 
+`skimage_wiener.py time CSV` instead times the plain scikit-image path on one window of
+x,y,h,value rows on a 1 cm lattice (what examples/speed.rs writes): load the CSV, grid
+it, remove the median baseline, Wiener-deconvolve with the paper's kernel at the median
+height, threshold. Prints one JSON line with the median times.
+
 Each case folder holds grid.npy (baseline-removed scan), support.npy, kernel.npy (the
 paper's kernel, unit sum, centred) and truth.npy (true footprint on the same cells).
 For every case the `balance` is tuned WITH THE TRUTH IN HAND (grid search maximising
@@ -60,7 +65,50 @@ def run_case(folder):
     print(f"{os.path.basename(folder)} balance={balance:.3g} grid_iou={score:.3f} wiener={seconds * 1e3:.2f} ms")
 
 
+def paper_kernel(cell, z, margin):
+    offsets = np.arange(-margin, margin + 1) * cell
+    dx, dy = np.meshgrid(offsets, offsets)
+    k = 1.0 / (dx**2 + dy**2 + z**2) ** 3
+    return k / k.sum()
+
+
+def csv_to_mask(path, cell=0.01, balance=0.1):
+    data = np.loadtxt(path, delimiter=",", skiprows=1)
+    x, y, h, v = data[:, 0], data[:, 1], data[:, 2], data[:, 3]
+    i = np.rint((x - x.min()) / cell).astype(int)
+    j = np.rint((y - y.min()) / cell).astype(int)
+    grid = np.zeros((j.max() + 1, i.max() + 1))
+    grid[j, i] = v - np.median(v)
+    z = float(np.median(h))
+    kernel = paper_kernel(cell, z, int(np.ceil(3 * z / cell)))
+    m = kernel.shape[0] // 2 + 1
+    image = np.pad(grid, m)
+    t0 = time.perf_counter()
+    est = wiener(image, kernel, balance, clip=False)[m:-m, m:-m]
+    wiener_s = time.perf_counter() - t0
+    pos = est[est > 0]
+    mask = est > 0.3 * np.percentile(pos, 99.5) if pos.size else np.zeros_like(est, bool)
+    return mask, wiener_s
+
+
+def time_csv(path, runs=20):
+    totals, calls = [], []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        mask, wiener_s = csv_to_mask(path)
+        totals.append(time.perf_counter() - t0)
+        calls.append(wiener_s)
+    print(json.dumps({
+        "script_s": float(np.median(totals)),
+        "wiener_s": float(np.median(calls)),
+        "mask_cells": int(mask.sum()),
+    }))
+
+
 def main():
+    if sys.argv[1] == "time":
+        time_csv(sys.argv[2])
+        return
     root = sys.argv[1]
     for case in sorted(os.listdir(root)):
         folder = os.path.join(root, case)
