@@ -4,7 +4,7 @@
 //!
 //! Run: `cargo run --release -p demine-recon --example quality [-- --seed N] [--png DIR]`;
 //! `--misfit F`, `--lambda L`, `--threshold T`, `--dz D[,D..]` (kernel depth offsets),
-//! `--iterations N`, `--floor F` (kernel cut), `--wire W` (band half-width, 0: off)
+//! `--iterations N`, `--floor F` (kernel cut), `--wire W` (band half-width, 0: off), `--loop W` (closed loops' band, -1: as wires)
 //! override the best method's settings,
 //! `--no-skimage` skips the Python comparison, `--only NAME` runs one scenario.
 
@@ -212,6 +212,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(v) = arg("--wire") {
         best_cfg.wire_half_width_m = v.parse().ok().filter(|w: &f64| *w > 0.0);
+    }
+    if let Some(v) = arg("--loop") {
+        best_cfg.loop_half_width_m = v.parse().ok().filter(|w: &f64| *w >= 0.0);
     }
     if let Some(v) = arg("--threshold") {
         best_cfg.shape.threshold = demine_recon::Threshold::Fraction(v.parse()?);

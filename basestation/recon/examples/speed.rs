@@ -9,8 +9,7 @@
 use std::time::Instant;
 
 use demine_recon::{
-    Deconvolver, GriddingConfig, Method, ReconConfig, Reconstructor, grid, parse_samples_csv,
-    shape,
+    Deconvolver, GriddingConfig, Method, ReconConfig, Reconstructor, grid, parse_samples_csv, shape,
 };
 
 #[path = "../benches/window.rs"]

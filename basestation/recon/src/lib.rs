@@ -94,6 +94,10 @@ pub struct ReconConfig {
     /// A loop or wire found by the sparse path is drawn as its skeleton widened by this
     /// much each side (m); None keeps the thresholded blob.
     pub wire_half_width_m: Option<f64>,
+    /// A closed loop (a hole and no skeleton ends) is drawn as its centre line widened by
+    /// this much each side (m; 0: the one-cell line): a wire loop thin enough for its hole
+    /// to show is thinner than any width the estimate resolves. None: as an open wire.
+    pub loop_half_width_m: Option<f64>,
     /// Kernel depths tried below the median coil height by the sparse method (m), the
     /// first being the surface calibration (default -2 cm: the simulated strips fit a
     /// kernel 2 cm shallower than the coil height with 10-40 % less misfit); the deepest
@@ -125,6 +129,7 @@ impl Default for ReconConfig {
                 ..ShapeConfig::default()
             },
             wire_half_width_m: Some(0.01),
+            loop_half_width_m: Some(0.0),
             z_offsets_m: vec![-0.02],
             z_misfit_factor: 1.45,
             z_search_coarsening: 2,
@@ -241,7 +246,12 @@ impl Reconstructor {
         let mut seg = shape::segment(&estimate, &shape_cfg);
         let (class, confidence, reason) = classify::classify(&seg.features);
         if method != Method::PaperWiener && class == ShapeClass::LoopOrWire {
-            if let Some(half) = self.cfg.wire_half_width_m {
+            let closed = seg.features.holes >= 1 && seg.features.skeleton_ends == 0;
+            let half = match self.cfg.loop_half_width_m {
+                Some(h) if closed => Some(h),
+                _ => self.cfg.wire_half_width_m,
+            };
+            if let Some(half) = half {
                 seg = shape::centreline_band(&seg, &estimate, &shape_cfg, half);
             }
         }

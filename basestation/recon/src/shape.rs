@@ -31,7 +31,7 @@ pub struct ShapeConfig {
 impl Default for ShapeConfig {
     fn default() -> Self {
         Self {
-            threshold: Threshold::Fraction(0.45),
+            threshold: Threshold::Fraction(0.4),
             min_part_share: 0.15,
             min_hole_m2: 6e-4,
             min_branch_m: 0.04,
