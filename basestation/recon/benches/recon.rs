@@ -4,6 +4,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use demine_recon::{Method, ReconConfig, Reconstructor, parse_samples_csv};
 
+#[path = "support/window.rs"]
 mod window;
 use window::window_csv;
 

@@ -1,4 +1,4 @@
-//! Speed of the pipeline on the benchmark window (`benches/window.rs`), against the
+//! Speed of the pipeline on the benchmark window (`benches/support/window.rs`), against the
 //! scikit-image script on the same CSV: prints both times and their ratio.
 //!
 //! Run: `cargo run --release -p demine-recon --example speed [-- --runs N] [--no-skimage]`.
@@ -12,7 +12,7 @@ use demine_recon::{
     Deconvolver, GriddingConfig, Method, ReconConfig, Reconstructor, grid, parse_samples_csv, shape,
 };
 
-#[path = "../benches/window.rs"]
+#[path = "../benches/support/window.rs"]
 mod window;
 
 fn median(mut v: Vec<f64>) -> f64 {
