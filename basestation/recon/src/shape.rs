@@ -31,7 +31,7 @@ pub struct ShapeConfig {
 impl Default for ShapeConfig {
     fn default() -> Self {
         Self {
-            threshold: Threshold::Fraction(0.45),
+            threshold: Threshold::Fraction(0.4),
             min_part_share: 0.15,
             min_hole_m2: 6e-4,
             min_branch_m: 0.04,
@@ -112,6 +112,47 @@ pub fn segment(estimate: &Grid, cfg: &ShapeConfig) -> Segmented {
         threshold,
         features,
         geojson,
+    }
+}
+
+/// The segmented shape redrawn as its skeleton widened by `half_width_m` on each side:
+/// for wires and loops thinner than the kernel resolves, whose thresholded blob is mostly
+/// blur, the centre line is the part of the estimate that can be trusted.
+pub fn centreline_band(
+    seg: &Segmented,
+    estimate: &Grid,
+    cfg: &ShapeConfig,
+    half_width_m: f64,
+) -> Segmented {
+    let (nx, ny) = (estimate.nx, estimate.ny);
+    let line = skeleton(&seg.mask, nx, ny);
+    let r = (half_width_m / estimate.cell_m).round() as isize;
+    let mut band = vec![false; nx * ny];
+    for j in 0..ny as isize {
+        for i in 0..nx as isize {
+            if !line[j as usize * nx + i as usize] {
+                continue;
+            }
+            for dj in -r..=r {
+                for di in -r..=r {
+                    let (a, b) = (i + di, j + dj);
+                    if di * di + dj * dj <= r * r
+                        && a >= 0
+                        && b >= 0
+                        && a < nx as isize
+                        && b < ny as isize
+                    {
+                        band[b as usize * nx + a as usize] = true;
+                    }
+                }
+            }
+        }
+    }
+    Segmented {
+        features: describe(&band, estimate, cfg),
+        geojson: outline_geojson(&band, estimate),
+        mask: band,
+        threshold: seg.threshold,
     }
 }
 
