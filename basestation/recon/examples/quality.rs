@@ -181,6 +181,43 @@ fn run_skimage(root: &Path) -> bool {
     }
 }
 
+/// A scan as `demine simulate` wrote it: CSV `x,y,h,value,coil` and the truth GeoJSON.
+fn read_scan(
+    dir: &std::path::Path,
+    name: &str,
+) -> Result<demine_sim::ShapeScan, Box<dyn std::error::Error>> {
+    let text = std::fs::read_to_string(dir.join(format!("{name}.csv")))?;
+    let truth: Value = serde_json::from_str(&std::fs::read_to_string(
+        dir.join(format!("{name}.json")),
+    )?)?;
+    let mut samples = Vec::new();
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for line in text.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() < 5 {
+            return Err(format!("{name}.csv: short row {line:?}").into());
+        }
+        let (x, y): (f64, f64) = (f[0].parse()?, f[1].parse()?);
+        lo = [lo[0].min(x), lo[1].min(y)];
+        hi = [hi[0].max(x), hi[1].max(y)];
+        samples.push(demine_sim::ScanSample {
+            x,
+            y,
+            h: f[2].parse()?,
+            value: f[3].parse()?,
+            coil: f[4].parse()?,
+            t_s: 0.0,
+        });
+    }
+    Ok(demine_sim::ShapeScan {
+        samples,
+        truth,
+        window: [lo, hi],
+        target_id: name.to_string(),
+        duration_s: 0.0,
+    })
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
     let arg = |flag: &str| {
@@ -193,6 +230,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let png_dir = arg("--png").map(PathBuf::from);
     let no_skimage = args.iter().any(|a| a == "--no-skimage");
     let only = arg("--only");
+    // Files written by `demine simulate` (the agent's own shape scans) instead of
+    // the simulator's scripted scan: DIR/{scenario}.csv and DIR/{scenario}.json.
+    let inputs = arg("--inputs").map(PathBuf::from);
     let root = std::env::temp_dir().join(format!("demine-quality-{}", std::process::id()));
     let mut best_cfg = ReconConfig::with_method(Method::Best);
     if let Some(v) = arg("--misfit") {
@@ -228,7 +268,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         let t_scan = Instant::now();
         let scenario = demine_sim::load_scenario(name)?;
-        let scan = demine_sim::scripted_shape_scan(&scenario, seed)?;
+        let scan = match &inputs {
+            Some(dir) => read_scan(dir, name)?,
+            None => demine_sim::scripted_shape_scan(&scenario, seed)?,
+        };
         eprintln!(
             "{name}: {} samples scanned in {:.1} s",
             scan.samples.len(),

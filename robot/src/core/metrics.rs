@@ -111,6 +111,57 @@ impl CoverageGrid {
         self.n_covered as f64 * self.cell_m * self.cell_m
     }
 
+    /// Whether the cell holding a point is covered; `None` outside the field.
+    pub fn is_covered(&self, x_m: f64, y_m: f64) -> Option<bool> {
+        let fx = ((x_m - self.origin[0]) / self.cell_m).floor();
+        let fy = ((y_m - self.origin[1]) / self.cell_m).floor();
+        if !(fx >= 0.0 && fy >= 0.0 && fx < self.nx as f64 && fy < self.ny as f64) {
+            return None;
+        }
+        let k = fy as usize * self.nx + fx as usize;
+        self.inside[k].then_some(self.covered[k])
+    }
+
+    /// Groups of touching (8-connected) uncovered field cells with at least
+    /// `min_cells` cells, as lists of cell centres.
+    pub fn uncovered_clusters(&self, min_cells: usize) -> Vec<Vec<[f64; 2]>> {
+        let open = |k: usize| self.inside[k] && !self.covered[k];
+        let mut seen = vec![false; self.nx * self.ny];
+        let mut out = vec![];
+        for start in 0..self.nx * self.ny {
+            if seen[start] || !open(start) {
+                continue;
+            }
+            seen[start] = true;
+            let mut stack = vec![start];
+            let mut cells = vec![];
+            while let Some(k) = stack.pop() {
+                let (i, j) = ((k % self.nx) as i64, (k / self.nx) as i64);
+                cells.push([
+                    self.origin[0] + (i as f64 + 0.5) * self.cell_m,
+                    self.origin[1] + (j as f64 + 0.5) * self.cell_m,
+                ]);
+                for dj in -1..=1i64 {
+                    for di in -1..=1i64 {
+                        let (ni, nj) = (i + di, j + dj);
+                        if ni < 0 || nj < 0 || ni >= self.nx as i64 || nj >= self.ny as i64 {
+                            continue;
+                        }
+                        let nk = nj as usize * self.nx + ni as usize;
+                        if !seen[nk] && open(nk) {
+                            seen[nk] = true;
+                            stack.push(nk);
+                        }
+                    }
+                }
+            }
+            if cells.len() >= min_cells {
+                out.push(cells);
+            }
+        }
+        out
+    }
+
     /// Centres of the field cells not yet covered.
     pub fn uncovered(&self) -> Vec<[f64; 2]> {
         let mut out = vec![];

@@ -20,6 +20,7 @@ use demine_common::geometry::{Pose2, RobotGeometry};
 use serde::{Deserialize, Serialize};
 
 use super::alarm::{AlarmBook, AlarmConfig, AlarmDetector, BookEntry, Decision};
+use super::gaps::{GapParams, plan_gap_legs};
 use super::arm::{LiftPi, LiftPiConfig, SweepController, terrain_speed_limit};
 use super::heightmap::{HeightMap, HeightMapConfig};
 use super::metrics::{CoverageGrid, MissionMetrics, Stats};
@@ -96,6 +97,12 @@ pub struct AgentConfig {
     pub coverage_footprint_m: f64,
     /// The paper's baseline: no shape scans, slow stepped sweeping everywhere.
     pub slow_only: bool,
+    /// After the last lane, drive extra lanes over the holes left uncovered.
+    pub fill_gaps: bool,
+    /// Holes smaller than this many coverage cells are left.
+    pub gap_min_cells: usize,
+    /// Most holes visited.
+    pub gap_max_patches: usize,
     pub alarm: AlarmConfig,
     pub map: HeightMapConfig,
     pub profile: ProfileConfig,
@@ -138,6 +145,9 @@ impl Default for AgentConfig {
             coverage_cell_m: 0.05,
             coverage_footprint_m: 0.1,
             slow_only: false,
+            fill_gaps: true,
+            gap_min_cells: 6,
+            gap_max_patches: 60,
             alarm: AlarmConfig::default(),
             map: HeightMapConfig::default(),
             profile: ProfileConfig::default(),
@@ -349,6 +359,9 @@ struct ShapeScan {
     /// Largest channel residual in the current sweep and in the whole scan (counts).
     sweep_peak: f64,
     scan_peak: f64,
+    /// Per-coil baseline when the scan began (the tracked baseline creeps
+    /// toward a long-lasting response, so the scan measures against this one).
+    base0: [f64; 3],
     phase: ScanPhase,
 }
 
@@ -415,6 +428,8 @@ pub struct Agent {
     trail: VecDeque<[f64; 2]>,
     /// Trail points still to reverse through, nearest first.
     backtrack: VecDeque<[f64; 2]>,
+    /// Whether the holes left after the last leg have been planned for.
+    gaps_planned: bool,
     /// The last base command the wheel check refused, for diagnostics.
     refused_cmd: Option<(f64, f64)>,
 }
@@ -461,6 +476,7 @@ impl Agent {
             base_z_m: 0.0,
             last_cmd: (0.0, 0.0),
             refused_cmd: None,
+            gaps_planned: false,
             trail: VecDeque::new(),
             backtrack: VecDeque::new(),
         }
@@ -556,6 +572,7 @@ impl Agent {
         self.last_tick_s = Some(t_s);
         self.trail.clear();
         self.backtrack.clear();
+        self.gaps_planned = false;
         self.set_mode(Mode::Search);
     }
 
@@ -656,12 +673,25 @@ impl Agent {
             .geometry
             .coil_in_field(&p, joints.sweep_rad, joints.lift_rad, r.coil);
         let h_m = self.map.height_at(x, y).map(|g| z + self.base_z_m - g);
+        let ch = self.cfg.alarm.channel;
+        let base_before = self.detector.baseline(r.coil, ch);
         let update = self.detector.update(r, x, y);
         if let Activity::Scan(scan) = &mut self.activity
-            && matches!(scan.phase, ScanPhase::Sweeping { .. })
+            && let Some(b0) = scan.base0.get_mut(usize::from(r.coil))
         {
-            scan.sweep_peak = scan.sweep_peak.max(update.residual_counts);
-            scan.scan_peak = scan.scan_peak.max(update.residual_counts);
+            if b0.is_nan()
+                && let Some(b) = base_before
+            {
+                *b0 = b;
+            }
+            if matches!(scan.phase, ScanPhase::Sweeping { .. })
+                && let Some(&v) = r.counts.get(ch)
+                && b0.is_finite()
+            {
+                let residual = f64::from(v) - *b0;
+                scan.sweep_peak = scan.sweep_peak.max(residual);
+                scan.scan_peak = scan.scan_peak.max(residual);
+            }
         }
         if let Some(d) = update.detection {
             // During a shape scan, anything inside its window belongs to its alarm.
@@ -1136,6 +1166,7 @@ impl Agent {
             steps_extra: 0,
             sweep_peak: 0.0,
             scan_peak: 0.0,
+            base0: [f64::NAN; 3],
             phase: ScanPhase::Settle { until_s: t_s + 0.3 },
         }
     }
@@ -1176,6 +1207,41 @@ impl Agent {
             target: [rp.pose.x_m, rp.pose.y_m],
             heading_rad: rp.pose.yaw_rad,
         });
+    }
+
+    /// Extra lanes over the holes the plan left (see [`super::gaps`]).
+    fn plan_gaps(&mut self, pose: &Pose2) -> Vec<Leg> {
+        let Some(cov) = self.coverage.as_ref() else {
+            return vec![];
+        };
+        let Some(body) = inset_convex(&self.field, self.cfg.planner.perimeter_inset_m) else {
+            return vec![];
+        };
+        let hazards: Vec<[f64; 2]> = self.book.hazards().map(|a| [a.x_m, a.y_m]).collect();
+        let lift = self.geometry.lift_for_height(self.cfg.set_height_m);
+        let reach = self.geometry.arm_base_x_m + self.geometry.arm_length_m * lift.cos();
+        let heading = self
+            .plan
+            .as_ref()
+            .and_then(|p| p.legs.iter().find(|l| l.kind == LegKind::Lane))
+            .map(Leg::heading_rad)
+            .unwrap_or(pose.yaw_rad);
+        let params = GapParams {
+            geometry: &self.geometry,
+            body_area: &body,
+            hazards: &hazards,
+            clearance_m: self.cfg.wheel_safety_radius_m + 0.05,
+            reach_m: reach,
+            heading_rad: heading,
+            min_cells: self.cfg.gap_min_cells,
+            max_patches: self.cfg.gap_max_patches,
+        };
+        let mut legs = plan_gap_legs(cov, [pose.x_m, pose.y_m], &params);
+        let (g, c) = (self.geometry, self.cfg.planner);
+        for leg in legs.iter_mut() {
+            leg.set_keep_outs(&self.keep_outs, &g, &c);
+        }
+        legs
     }
 
     /// A new leg: backtracking never reverses past its start.
@@ -1333,6 +1399,16 @@ impl Agent {
             return Intent::still(true);
         };
         let Some(leg) = plan.legs.get(self.leg).cloned() else {
+            if !self.gaps_planned && !self.cfg.slow_only && self.cfg.fill_gaps {
+                self.gaps_planned = true;
+                let legs = self.plan_gaps(pose);
+                if !legs.is_empty() {
+                    if let Some(plan) = self.plan.as_mut() {
+                        plan.legs.extend(legs);
+                    }
+                    return Intent::still(true);
+                }
+            }
             self.set_mode(Mode::Complete);
             self.events.push(AgentEvent::MissionComplete);
             return Intent::still(true);

@@ -6,6 +6,7 @@
 //! - [`profile`]: the paper's eqs. 4-6, from laser points to the lift per sweep angle;
 //! - [`arm`]: trapezoidal sweep and PI lift control laws;
 //! - [`planner`]: perimeter + boustrophedon coverage, detours, pure pursuit;
+//! - [`gaps`]: extra lanes over the holes left after the last lane;
 //! - [`safety`]: the hard wheel-to-alarm check on every commanded motion;
 //! - [`alarm`]: baselines, the channel-3 statistic, hysteresis, merging;
 //! - [`metrics`]: coverage on a 5 cm grid, head height, time per mode;
@@ -25,6 +26,7 @@
 
 pub mod alarm;
 pub mod arm;
+pub mod gaps;
 pub mod heightmap;
 pub mod metrics;
 pub mod mission;
