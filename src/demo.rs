@@ -160,6 +160,9 @@ pub async fn run(
         opts.zenoh_listen,
         data_dir.display()
     );
+    if let Some(path) = running.base.recording_path() {
+        println!("demine demo: recording to {}", path.display());
+    }
 
     let strips = split_field(&scenario.field, opts.robots);
     let (stop_tx, stop_rx) = watch::channel(false);

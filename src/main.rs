@@ -7,6 +7,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use demine::demo::{self, DemoOptions};
+use demine::replay::{self, ReplayOptions};
+use demine_basestation::config::ReconMethod;
 
 #[derive(Parser)]
 #[command(
@@ -73,6 +75,18 @@ enum Cmd {
         truth: PathBuf,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+    },
+    /// Feed a base station's MCAP recording back through a fresh base station
+    /// (a new store), e.g. to re-reconstruct a past day with another method.
+    Replay {
+        /// The recording (`{data_dir}/recordings/*.mcap`).
+        file: PathBuf,
+        /// Store to create (default: FILE.replay.sqlite beside the recording).
+        #[arg(long)]
+        db: Option<PathBuf>,
+        /// Reconstruction method: best or wiener.
+        #[arg(long, default_value = "best")]
+        method: ReconMethod,
     },
     /// Reconstruct a shape from a CSV of samples (x,y,h,value).
     Reconstruct {
@@ -154,6 +168,23 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 out.display(),
                 truth.display()
             );
+            Ok(())
+        }
+        Cmd::Replay { file, db, method } => {
+            let rt = tokio::runtime::Runtime::new()?;
+            let summary = rt.block_on(replay::run(
+                ReplayOptions { file, db, method },
+                |p| match p.total {
+                    Some(t) if t > 0 => eprintln!(
+                        "replay: {}/{t} messages ({:.0}%), {} fed",
+                        p.read,
+                        100.0 * p.read as f64 / t as f64,
+                        p.fed
+                    ),
+                    _ => eprintln!("replay: {} messages, {} fed", p.read, p.fed),
+                },
+            ))?;
+            print!("{}", summary.table());
             Ok(())
         }
         Cmd::Reconstruct { input, out, png } => {

@@ -9,7 +9,7 @@ use std::convert::Infallible;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 
-use axum::extract::{FromRequest, Path, State};
+use axum::extract::{FromRequest, FromRequestParts, State};
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::sse::{Event, KeepAlive, Sse};
 use axum::response::{IntoResponse, Response};
@@ -70,10 +70,21 @@ impl From<axum::extract::rejection::JsonRejection> for AppError {
     }
 }
 
+impl From<axum::extract::rejection::PathRejection> for AppError {
+    fn from(r: axum::extract::rejection::PathRejection) -> Self {
+        Self::new(r.status(), r.body_text())
+    }
+}
+
 /// JSON body extractor whose rejections are [`AppError`]s.
 #[derive(FromRequest)]
 #[from_request(via(axum::Json), rejection(AppError))]
 pub struct ApiJson<T>(pub T);
+
+/// Path extractor whose rejections (e.g. `/api/targets/abc`) are [`AppError`]s.
+#[derive(FromRequestParts)]
+#[from_request(via(axum::extract::Path), rejection(AppError))]
+pub struct ApiPath<T>(pub T);
 
 type ApiResult<T> = Result<T, AppError>;
 
@@ -100,6 +111,12 @@ pub fn app(state: Arc<BaseState>) -> Router {
         .route("/api/events", get(events))
         .route("/api/export.geojson", get(export_geojson))
         .fallback(|| async { AppError::new(StatusCode::NOT_FOUND, "no such route") })
+        .method_not_allowed_fallback(|| async {
+            AppError::new(
+                StatusCode::METHOD_NOT_ALLOWED,
+                "this route does not take that method",
+            )
+        })
         .layer(axum::middleware::from_fn_with_state(
             state.clone(),
             count_requests,
@@ -264,7 +281,7 @@ async fn robots(State(state): State<Arc<BaseState>>) -> ApiResult<Json<Value>> {
 async fn robot_command(
     State(state): State<Arc<BaseState>>,
     headers: HeaderMap,
-    Path((id, action)): Path<(String, String)>,
+    ApiPath((id, action)): ApiPath<(String, String)>,
 ) -> ApiResult<Json<Value>> {
     let user = require(&state, &headers, Role::Operator)?;
     let action = match action.as_str() {
@@ -359,7 +376,7 @@ async fn targets(State(state): State<Arc<BaseState>>) -> ApiResult<Json<Value>> 
 
 async fn target(
     State(state): State<Arc<BaseState>>,
-    Path(id): Path<i64>,
+    ApiPath(id): ApiPath<i64>,
 ) -> ApiResult<Json<Value>> {
     let report = service::target_report(&state, id)
         .await?
@@ -389,7 +406,7 @@ async fn target(
 
 async fn target_image(
     State(state): State<Arc<BaseState>>,
-    Path(id): Path<i64>,
+    ApiPath(id): ApiPath<i64>,
 ) -> ApiResult<Response> {
     let png = with_store(&state.store, move |s| s.latest_reconstruction(id)).await?;
     match png {
@@ -410,7 +427,7 @@ struct DecisionBody {
 async fn decision(
     State(state): State<Arc<BaseState>>,
     headers: HeaderMap,
-    Path(id): Path<i64>,
+    ApiPath(id): ApiPath<i64>,
     ApiJson(body): ApiJson<DecisionBody>,
 ) -> ApiResult<Json<Value>> {
     let user = require(&state, &headers, Role::Operator)?;

@@ -21,6 +21,8 @@ pub struct BaseConfig {
     pub http: SocketAddr,
     /// Folder for the SQLite store and recordings.
     pub data_dir: PathBuf,
+    /// The SQLite store file; `None` is `{data_dir}/base.sqlite`.
+    pub db: Option<PathBuf>,
     /// Zenoh: embedded router listening on loopback by default.
     pub zenoh: ZenohSettings,
     /// WGS84 origin of the field's local frame.
@@ -36,14 +38,83 @@ pub struct BaseConfig {
     pub offline_after_s: f64,
     /// Operator accounts.
     pub accounts: Vec<Account>,
+    /// Which reconstruction turns a completed scan into a shape.
+    pub recon_method: ReconMethod,
+    /// MCAP recording of every raw stream received.
+    pub recording: RecordingConfig,
 }
 
+/// The reconstruction method, as configs and the CLI name it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReconMethod {
+    /// The measured best (currently the sparse non-negative deconvolution).
+    #[default]
+    Best,
+    /// The paper's Wiener filter.
+    Wiener,
+}
+
+impl ReconMethod {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ReconMethod::Best => "best",
+            ReconMethod::Wiener => "wiener",
+        }
+    }
+
+    /// The reconstruction crate's method this name stands for.
+    pub fn method(self) -> demine_recon::Method {
+        match self {
+            ReconMethod::Best => demine_recon::Method::Best,
+            ReconMethod::Wiener => demine_recon::Method::PaperWiener,
+        }
+    }
+}
+
+impl std::str::FromStr for ReconMethod {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "best" => Ok(ReconMethod::Best),
+            "wiener" => Ok(ReconMethod::Wiener),
+            other => Err(format!("unknown method {other:?}: use best or wiener")),
+        }
+    }
+}
+
+/// `[recording]`: MCAP files of everything the base station receives.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RecordingConfig {
+    /// Record at all.
+    pub enabled: bool,
+    /// Folder of the recordings; `None` is `{data_dir}/recordings`.
+    pub dir: Option<PathBuf>,
+    /// The open chunk is written out at least this often (s): a crash loses
+    /// at most this much.
+    pub flush_interval_s: f64,
+    /// A chunk is also closed once it holds this many bytes (KiB).
+    pub chunk_kib: u64,
+}
+
+impl Default for RecordingConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            dir: None,
+            flush_interval_s: 1.0,
+            chunk_kib: 1024,
+        }
+    }
+}
 impl Default for BaseConfig {
     fn default() -> Self {
         Self {
             base_id: "tent".into(),
             http: SocketAddr::from(([127, 0, 0, 1], 8080)),
             data_dir: PathBuf::from("demine-data"),
+            db: None,
             zenoh: ZenohSettings {
                 mode: Some("router".into()),
                 listen: vec!["tcp/127.0.0.1:7447".into()],
@@ -55,6 +126,8 @@ impl Default for BaseConfig {
             robots: Vec::new(),
             offline_after_s: 5.0,
             accounts: Vec::new(),
+            recon_method: ReconMethod::Best,
+            recording: RecordingConfig::default(),
         }
     }
 }
@@ -91,7 +164,35 @@ impl BaseConfig {
         Ok(cfg)
     }
 
+    /// Where the SQLite store lives.
+    pub fn db_path(&self) -> PathBuf {
+        self.db
+            .clone()
+            .unwrap_or_else(|| self.data_dir.join("base.sqlite"))
+    }
+
+    /// Where recordings go.
+    pub fn recording_dir(&self) -> PathBuf {
+        self.recording
+            .dir
+            .clone()
+            .unwrap_or_else(|| self.data_dir.join("recordings"))
+    }
+
     pub fn validate(&self) -> Result<(), ConfigError> {
+        let r = &self.recording;
+        if !(r.flush_interval_s > 0.0 && r.flush_interval_s <= 60.0) {
+            return Err(ConfigError::Invalid(format!(
+                "recording.flush_interval_s {} must be in (0, 60]",
+                r.flush_interval_s
+            )));
+        }
+        if !(4..=65_536).contains(&r.chunk_kib) {
+            return Err(ConfigError::Invalid(format!(
+                "recording.chunk_kib {} must be in [4, 65536]",
+                r.chunk_kib
+            )));
+        }
         if !demine_common::protocol::valid_robot_id(&self.base_id) {
             return Err(ConfigError::Invalid(format!(
                 "base_id {:?} must be a short [A-Za-z0-9_-] name",
@@ -118,6 +219,23 @@ mod tests {
         let cfg = BaseConfig::load(&path).expect("deploy/base.toml parses");
         assert_eq!(cfg.base_id, "tent");
         assert_eq!(cfg.zenoh.mode.as_deref(), Some("router"));
+        assert!(cfg.recording.enabled);
+        assert_eq!(cfg.recon_method, ReconMethod::Best);
+    }
+
+    #[test]
+    fn recording_and_method_parse() {
+        let cfg: BaseConfig = toml::from_str(
+            "recon_method = \"wiener\"\n[recording]\nenabled = false\ndir = \"/tmp/rec\"\n",
+        )
+        .expect("toml");
+        assert_eq!(cfg.recon_method, ReconMethod::Wiener);
+        assert!(!cfg.recording.enabled);
+        assert_eq!(cfg.recording_dir(), PathBuf::from("/tmp/rec"));
+        assert_eq!(cfg.db_path(), PathBuf::from("demine-data/base.sqlite"));
+        let bad: BaseConfig =
+            toml::from_str("[recording]\nflush_interval_s = 0.0\n").expect("toml");
+        assert!(bad.validate().is_err());
     }
 
     #[test]

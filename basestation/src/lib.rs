@@ -19,6 +19,7 @@ pub mod auth;
 pub mod config;
 pub mod metrics;
 pub mod reconstruct;
+pub mod recording;
 pub mod service;
 pub mod store;
 

@@ -13,12 +13,14 @@ pub struct Output {
     pub summary: ShapeSummary,
 }
 
-/// Reconstructs the samples that fall in the square window around (cx, cy).
+/// Reconstructs the samples that fall in the square window around (cx, cy)
+/// with the given method.
 pub fn reconstruct_samples(
     samples: &[DetectorSample],
     cx: f64,
     cy: f64,
     half_m: f64,
+    method: demine_recon::Method,
 ) -> Result<Output, demine_recon::ReconError> {
     // Each coil has its own baseline: keep them apart for the gridding.
     let mut coils: [Vec<Sample>; 3] = Default::default();
@@ -38,7 +40,7 @@ pub fn reconstruct_samples(
         .filter(|c| !c.is_empty())
         .map(Vec::as_slice)
         .collect();
-    let mut rec = Reconstructor::new(ReconConfig::default());
+    let mut rec = Reconstructor::new(ReconConfig::with_method(method));
     let r = rec.reconstruct_coils(&groups)?;
     let json = demine_recon::result_json(&r);
     let png = demine_recon::render_png(&r);

@@ -9,8 +9,8 @@ use std::time::Duration;
 
 use demine_common::keys::{self, RobotTopic};
 use demine_common::protocol::{
-    self, Alarm, Command, CommandAction, Decision, DecodeError, DetectorSample, Message, ScanState,
-    ShapeScanStatus, ShapeSummary, TargetReport, TargetState, Telemetry,
+    self, Alarm, Command, CommandAck, CommandAction, Decision, DecodeError, DetectorSample,
+    Message, ScanState, ShapeScanStatus, ShapeSummary, TargetReport, TargetState, Telemetry,
 };
 use serde_json::json;
 use tokio::sync::{broadcast, mpsc};
@@ -21,6 +21,7 @@ use crate::aggregate::{Aggregator, Assignment, TargetPoint};
 use crate::auth::Auth;
 use crate::config::BaseConfig;
 use crate::metrics::Metrics;
+use crate::recording::{RecordHandle, Recorder, RecordingError, RecordingSummary};
 use crate::store::{Store, StoreError};
 
 /// Cell size of the coverage map the dashboard shows (m): the HRATC 5 cm grid.
@@ -46,6 +47,8 @@ pub enum ServiceError {
     Task(String),
     #[error(transparent)]
     Auth(#[from] crate::auth::AuthError),
+    #[error(transparent)]
+    Recording(#[from] RecordingError),
 }
 
 fn zerr(what: &'static str) -> impl FnOnce(zenoh::Error) -> ServiceError {
@@ -72,6 +75,12 @@ pub struct BaseState {
     last_track_t: Mutex<HashMap<String, f64>>,
     /// Reconstructions waiting for their samples to be committed.
     recon_tx: mpsc::UnboundedSender<ShapeScanStatus>,
+    /// MCAP recording of every raw payload, when enabled.
+    recorder: Option<RecordHandle>,
+    /// Messages queued for the message task and not yet handled.
+    pending_messages: AtomicU64,
+    /// Completed scans not yet reconstructed.
+    pending_recons: AtomicU64,
 }
 
 /// Milliseconds since the Unix epoch: wall time for audit records only.
@@ -104,7 +113,12 @@ pub struct Base {
     tasks: Vec<tokio::task::JoinHandle<()>>,
     sample_writer: Option<std::thread::JoinHandle<()>>,
     sample_tx: Option<std::sync::mpsc::Sender<WriterMsg>>,
+    msg_tx: MessageTx,
+    recorder: Option<Recorder>,
 }
+
+/// Raw payloads of the non-detector robot keys, on their way to the message task.
+type MessageTx = mpsc::UnboundedSender<(String, Result<Message, DecodeError>)>;
 
 enum WriterMsg {
     Batch(String, Vec<DetectorSample>),
@@ -118,7 +132,7 @@ impl Base {
             path: cfg.data_dir.display().to_string(),
             source,
         })?;
-        let db_path = cfg.data_dir.join("base.sqlite");
+        let db_path = cfg.db_path();
         let store = Store::open(&db_path)?;
         let writer_store = Store::open(&db_path)?;
 
@@ -143,6 +157,16 @@ impl Base {
         let metrics = Arc::new(Metrics::default());
         let coverage = Arc::new(Mutex::new(HashSet::new()));
         let (recon_tx, recon_rx) = mpsc::unbounded_channel();
+        let recorder = if cfg.recording.enabled {
+            Some(Recorder::start(
+                &cfg.recording,
+                &cfg.recording_dir(),
+                &cfg.base_id,
+                cfg.origin,
+            )?)
+        } else {
+            None
+        };
 
         let state = Arc::new(BaseState {
             cfg,
@@ -157,6 +181,9 @@ impl Base {
             online: Mutex::new(HashMap::new()),
             last_track_t: Mutex::new(HashMap::new()),
             recon_tx,
+            recorder: recorder.as_ref().and_then(Recorder::handle),
+            pending_messages: AtomicU64::new(0),
+            pending_recons: AtomicU64::new(0),
         });
 
         // Detector samples go straight from the zenoh callback to a writer
@@ -177,9 +204,10 @@ impl Base {
             })
             .map_err(|e| ServiceError::Task(e.to_string()))?;
 
+        let (msg_tx, msg_rx) = mpsc::unbounded_channel();
         let mut tasks = Vec::new();
         tasks.push(spawn_detector_ingest(state.clone(), sample_tx.clone()).await?);
-        tasks.push(spawn_message_ingest(state.clone()).await?);
+        tasks.push(spawn_message_ingest(state.clone(), msg_tx.clone(), msg_rx).await?);
         tasks.push(spawn_liveliness(state.clone()).await?);
         tasks.push(tokio::spawn(recon_loop(
             state.clone(),
@@ -191,7 +219,64 @@ impl Base {
             tasks,
             sample_writer: Some(sample_writer),
             sample_tx: Some(sample_tx),
+            msg_tx,
+            recorder,
         })
+    }
+
+    /// Path of the MCAP file being recorded, if recording.
+    pub fn recording_path(&self) -> Option<&std::path::Path> {
+        self.recorder.as_ref().map(Recorder::path)
+    }
+
+    /// Feeds one payload as if it had arrived on `key` (replay): the same
+    /// decoding, checks, counters and handling as the zenoh path.
+    pub fn feed(&self, key: &str, bytes: &[u8]) {
+        match keys::parse_robot_key(key) {
+            Some((_, RobotTopic::Detector)) => {
+                if let Some(tx) = &self.sample_tx {
+                    ingest_detector(&self.state, tx, key, bytes);
+                }
+            }
+            Some((
+                _,
+                RobotTopic::Telemetry | RobotTopic::Alarm | RobotTopic::Scan | RobotTopic::Ack,
+            )) => queue_message(&self.state, &self.msg_tx, key, bytes),
+            _ => {}
+        }
+    }
+
+    /// Waits until everything fed or received so far is handled: messages,
+    /// committed samples and reconstructions.
+    pub async fn settle(&self) {
+        loop {
+            self.flush_samples().await;
+            let st = &self.state;
+            if st.pending_messages.load(Ordering::SeqCst) == 0
+                && st.pending_recons.load(Ordering::SeqCst) == 0
+            {
+                // One more flush: a message handled last may have queued samples.
+                self.flush_samples().await;
+                if st.pending_messages.load(Ordering::SeqCst) == 0
+                    && st.pending_recons.load(Ordering::SeqCst) == 0
+                {
+                    return;
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    }
+
+    async fn flush_samples(&self) {
+        if let Some(tx) = &self.sample_tx {
+            let (done_tx, done_rx) = std::sync::mpsc::channel();
+            if tx.send(WriterMsg::Flush(done_tx)).is_ok() {
+                let _ = tokio::task::spawn_blocking(move || {
+                    done_rx.recv_timeout(Duration::from_secs(30))
+                })
+                .await;
+            }
+        }
     }
 
     /// Stops every task, flushes pending samples and closes zenoh.
@@ -212,6 +297,15 @@ impl Base {
             let _ = tokio::task::spawn_blocking(move || h.join()).await;
         }
         let _ = self.state.session.close().await;
+        if let Some(rec) = self.recorder.take() {
+            match tokio::task::spawn_blocking(move || rec.finish()).await {
+                Ok(Ok(RecordingSummary { path, messages, .. })) => {
+                    tracing::info!(path = %path.display(), messages, "recording closed")
+                }
+                Ok(Err(e)) => tracing::error!(error = %e, "closing the recording failed"),
+                Err(e) => tracing::error!(error = %e, "closing the recording failed"),
+            }
+        }
     }
 }
 
@@ -280,7 +374,8 @@ fn stamp_coverage(coverage: &Arc<Mutex<HashSet<(i32, i32)>>>, samples: &[Detecto
         for dx in -r..=r {
             for dy in -r..=r {
                 if f64::from(dx * dx + dy * dy) <= r2 {
-                    cov.insert((cx + dx, cy + dy));
+                    // Saturating: a coordinate at the edge of i32 must not overflow.
+                    cov.insert((cx.saturating_add(dx), cy.saturating_add(dy)));
                 }
             }
         }
@@ -329,6 +424,51 @@ fn accept_robot(state: &BaseState, key_robot: &str, msg_robot: &str) -> bool {
     true
 }
 
+/// Decodes one detector payload and hands its samples to the writer thread.
+fn ingest_detector(
+    st: &BaseState,
+    sample_tx: &std::sync::mpsc::Sender<WriterMsg>,
+    key: &str,
+    bytes: &[u8],
+) {
+    Metrics::inc(&st.metrics.messages_received);
+    if let Some(r) = &st.recorder {
+        r.raw(key, bytes.to_vec());
+    }
+    let Some((robot, _)) = keys::parse_robot_key(key) else {
+        Metrics::inc(&st.metrics.bad_key);
+        return;
+    };
+    match protocol::decode(bytes) {
+        Ok(Message::DetectorBatch(b)) => {
+            if !accept_robot(st, robot, &b.robot_id) {
+                return;
+            }
+            st.metrics
+                .samples_received
+                .fetch_add(b.samples.len() as u64, Ordering::Relaxed);
+            let _ = sample_tx.send(WriterMsg::Batch(b.robot_id, b.samples));
+        }
+        Ok(other) => reject(
+            st,
+            key,
+            &DecodeError::Malformed(format!("{} message on a detector key", other.kind())),
+        ),
+        Err(e) => reject(st, key, &e),
+    }
+}
+
+/// Decodes one payload of a non-detector robot key and queues it, in order.
+fn queue_message(st: &BaseState, tx: &MessageTx, key: &str, bytes: &[u8]) {
+    if let Some(r) = &st.recorder {
+        r.raw(key, bytes.to_vec());
+    }
+    st.pending_messages.fetch_add(1, Ordering::SeqCst);
+    if tx.send((key.to_string(), protocol::decode(bytes))).is_err() {
+        st.pending_messages.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
 async fn spawn_detector_ingest(
     state: Arc<BaseState>,
     sample_tx: std::sync::mpsc::Sender<WriterMsg>,
@@ -339,30 +479,8 @@ async fn spawn_detector_ingest(
         .session
         .declare_subscriber(&key)
         .callback(move |sample| {
-            let st = &cb_state;
-            Metrics::inc(&st.metrics.messages_received);
-            let key = sample.key_expr().as_str();
-            let Some((robot, _)) = keys::parse_robot_key(key) else {
-                Metrics::inc(&st.metrics.bad_key);
-                return;
-            };
-            match demine_link::decode_sample(&sample) {
-                Ok(Message::DetectorBatch(b)) => {
-                    if !accept_robot(st, robot, &b.robot_id) {
-                        return;
-                    }
-                    st.metrics
-                        .samples_received
-                        .fetch_add(b.samples.len() as u64, Ordering::Relaxed);
-                    let _ = sample_tx.send(WriterMsg::Batch(b.robot_id, b.samples));
-                }
-                Ok(other) => reject(
-                    st,
-                    key,
-                    &DecodeError::Malformed(format!("{} message on a detector key", other.kind())),
-                ),
-                Err(e) => reject(st, key, &e),
-            }
+            let bytes = sample.payload().to_bytes();
+            ingest_detector(&cb_state, &sample_tx, sample.key_expr().as_str(), &bytes);
         })
         .advanced()
         .history(HistoryConfig::default().detect_late_publishers())
@@ -378,8 +496,9 @@ async fn spawn_detector_ingest(
 
 async fn spawn_message_ingest(
     state: Arc<BaseState>,
+    tx: MessageTx,
+    mut rx: mpsc::UnboundedReceiver<(String, Result<Message, DecodeError>)>,
 ) -> Result<tokio::task::JoinHandle<()>, ServiceError> {
-    let (tx, mut rx) = mpsc::unbounded_channel::<(String, Result<Message, DecodeError>)>();
     let mut subs = Vec::new();
     for topic in [
         RobotTopic::Telemetry,
@@ -388,14 +507,13 @@ async fn spawn_message_ingest(
         RobotTopic::Ack,
     ] {
         let tx = tx.clone();
+        let cb_state = state.clone();
         let sub = state
             .session
             .declare_subscriber(keys::all_robots(topic))
             .callback(move |sample| {
-                let _ = tx.send((
-                    sample.key_expr().as_str().to_string(),
-                    demine_link::decode_sample(&sample),
-                ));
+                let bytes = sample.payload().to_bytes();
+                queue_message(&cb_state, &tx, sample.key_expr().as_str(), &bytes);
             })
             .await
             .map_err(zerr("declaring a robot subscriber"))?;
@@ -404,73 +522,85 @@ async fn spawn_message_ingest(
     Ok(tokio::spawn(async move {
         let _subs = subs;
         while let Some((key, decoded)) = rx.recv().await {
-            Metrics::inc(&state.metrics.messages_received);
-            let Some((robot, topic)) = keys::parse_robot_key(&key) else {
-                Metrics::inc(&state.metrics.bad_key);
-                continue;
-            };
-            let msg = match decoded {
-                Ok(m) => m,
-                Err(e) => {
-                    reject(&state, &key, &e);
-                    continue;
-                }
-            };
-            if let Err(e) = handle_message(&state, robot, topic, msg).await {
-                tracing::error!(key, error = %e, "handling a message failed");
-            }
+            handle_raw(&state, &key, decoded).await;
+            state.pending_messages.fetch_sub(1, Ordering::SeqCst);
         }
     }))
 }
 
+async fn handle_raw(state: &Arc<BaseState>, key: &str, decoded: Result<Message, DecodeError>) {
+    Metrics::inc(&state.metrics.messages_received);
+    let Some((robot, topic)) = keys::parse_robot_key(key) else {
+        Metrics::inc(&state.metrics.bad_key);
+        return;
+    };
+    let msg = match decoded {
+        Ok(m) => m,
+        Err(e) => {
+            reject(state, key, &e);
+            return;
+        }
+    };
+    if let Err(e) = handle_message(state, key, robot, topic, msg).await {
+        tracing::error!(key, error = %e, "handling a message failed");
+    }
+}
+
 async fn handle_message(
     state: &Arc<BaseState>,
+    key: &str,
     robot: &str,
     topic: RobotTopic,
     msg: Message,
 ) -> Result<(), ServiceError> {
+    // A message whose robot id is refused was counted by `accept_robot`.
     match (topic, msg) {
-        (RobotTopic::Telemetry, Message::Telemetry(t))
-            if accept_robot(state, robot, &t.robot_id) =>
-        {
-            on_telemetry(state, t).await
-        }
-        (RobotTopic::Alarm, Message::Alarm(a)) if accept_robot(state, robot, &a.robot_id) => {
-            on_alarm(state, a).await
-        }
-        (RobotTopic::Scan, Message::ShapeScanStatus(s))
-            if accept_robot(state, robot, &s.robot_id) =>
-        {
-            on_scan(state, s).await
-        }
-        (RobotTopic::Ack, Message::CommandAck(a)) if accept_robot(state, robot, &a.robot_id) => {
-            Metrics::inc(&state.metrics.acks_received);
-            let ack = a.clone();
-            with_store(&state.store, move |s| s.ack_command(&ack, now_ms())).await?;
-            let _ = state.events.send(json!({"type": "ack", "robot_id": a.robot_id, "cmd_id": a.cmd_id, "accepted": a.accepted, "detail": a.detail}));
-            Ok(())
-        }
-        (_, m) => {
-            if !matches!(
-                m,
-                Message::Telemetry(_)
-                    | Message::Alarm(_)
-                    | Message::ShapeScanStatus(_)
-                    | Message::CommandAck(_)
-            ) {
-                reject(
-                    state,
-                    robot,
-                    &DecodeError::Malformed(format!(
-                        "{} message on a {} key",
-                        m.kind(),
-                        topic.as_str()
-                    )),
-                );
+        (RobotTopic::Telemetry, Message::Telemetry(t)) => {
+            if accept_robot(state, robot, &t.robot_id) {
+                on_telemetry(state, t).await?;
             }
             Ok(())
         }
+        (RobotTopic::Alarm, Message::Alarm(a)) => {
+            if accept_robot(state, robot, &a.robot_id) {
+                on_alarm(state, a).await?;
+            }
+            Ok(())
+        }
+        (RobotTopic::Scan, Message::ShapeScanStatus(s)) => {
+            if accept_robot(state, robot, &s.robot_id) {
+                on_scan(state, s).await?;
+            }
+            Ok(())
+        }
+        (RobotTopic::Ack, Message::CommandAck(a)) => {
+            if accept_robot(state, robot, &a.robot_id) {
+                on_ack(state, a).await?;
+            }
+            Ok(())
+        }
+        (_, m) => {
+            reject(
+                state,
+                key,
+                &DecodeError::Malformed(format!(
+                    "{} message on a {} key",
+                    m.kind(),
+                    topic.as_str()
+                )),
+            );
+            Ok(())
+        }
     }
+}
+
+async fn on_ack(state: &Arc<BaseState>, a: CommandAck) -> Result<(), ServiceError> {
+    let ack = a.clone();
+    with_store(&state.store, move |s| s.ack_command(&ack, now_ms())).await?;
+    // Counted once recorded, so the counter never runs ahead of the store.
+    Metrics::inc(&state.metrics.acks_received);
+    let _ = state.events.send(json!({"type": "ack", "robot_id": a.robot_id, "cmd_id": a.cmd_id, "accepted": a.accepted, "detail": a.detail}));
+    Ok(())
 }
 
 async fn on_telemetry(state: &Arc<BaseState>, t: Telemetry) -> Result<(), ServiceError> {
@@ -582,7 +712,10 @@ async fn on_scan(state: &Arc<BaseState>, s: ShapeScanStatus) -> Result<(), Servi
     .await?;
     let _ = state.events.send(json!({"type": "scan", "robot_id": s.robot_id, "alarm_id": s.alarm_id, "target_id": target_id, "state": label, "fraction": s.fraction}));
     if s.state == ScanState::Done {
-        let _ = state.recon_tx.send(s);
+        state.pending_recons.fetch_add(1, Ordering::SeqCst);
+        if state.recon_tx.send(s).is_err() {
+            state.pending_recons.fetch_sub(1, Ordering::SeqCst);
+        }
     } else {
         publish_target(state, target_id).await?;
     }
@@ -620,6 +753,7 @@ async fn recon_loop(
             Metrics::inc(&state.metrics.reconstruction_failures);
             tracing::warn!(robot = %scan.robot_id, alarm = scan.alarm_id, error = %e, "reconstruction failed");
         }
+        state.pending_recons.fetch_sub(1, Ordering::SeqCst);
     }
 }
 
@@ -642,8 +776,9 @@ async fn reconstruct_scan(
         return Ok(());
     };
     let (cx, cy, half) = (scan.x_m, scan.y_m, scan.half_size_m.max(0.2));
+    let method = state.cfg.recon_method;
     let result = tokio::task::spawn_blocking(move || {
-        crate::reconstruct::reconstruct_samples(&samples, cx, cy, half)
+        crate::reconstruct::reconstruct_samples(&samples, cx, cy, half, method.method())
     })
     .await
     .map_err(|e| ServiceError::Task(e.to_string()))?;
@@ -653,7 +788,7 @@ async fn reconstruct_scan(
     };
     let (json_v, png, class) = (out.json.clone(), out.png.clone(), out.summary.class.clone());
     with_store(&state.store, move |s| {
-        s.insert_reconstruction(target_id, "best", &json_v, &class, &png, now_ms())?;
+        s.insert_reconstruction(target_id, method.as_str(), &json_v, &class, &png, now_ms())?;
         Ok(())
     })
     .await?;
@@ -737,12 +872,11 @@ pub async fn send_command(
         issued_by: who.to_string(),
         action,
     });
-    demine_link::put(
-        &state.session,
-        &keys::robot_key(robot_id, RobotTopic::Cmd),
-        &cmd,
-    )
-    .await?;
+    let key = keys::robot_key(robot_id, RobotTopic::Cmd);
+    if let Some(r) = &state.recorder {
+        r.raw(&key, protocol::encode(&cmd));
+    }
+    demine_link::put(&state.session, &key, &cmd).await?;
     Metrics::inc(&state.metrics.commands_sent);
     Ok(cmd_id)
 }
@@ -797,6 +931,9 @@ async fn publish_target(state: &Arc<BaseState>, target_id: i64) -> Result<(), Se
         let _ = state.events.send(
             json!({"type": "target", "target_id": target_id, "state": report.state.as_str()}),
         );
+        if let Some(r) = &state.recorder {
+            r.target(&report);
+        }
         demine_link::put(
             &state.session,
             &keys::target_key(&state.cfg.base_id),

@@ -26,6 +26,13 @@ pub const MAX_PAYLOAD_BYTES: usize = 8 * 1024 * 1024;
 /// Largest number of samples accepted in one detector batch.
 pub const MAX_BATCH_SAMPLES: usize = 20_000;
 
+/// Largest field-frame coordinate accepted (m): a field is a few hundred metres
+/// across, and a coordinate beyond this is a corrupt or hostile message.
+pub const MAX_ABS_COORD_M: f64 = 1.0e6;
+
+/// Largest shape-scan half-size accepted (m).
+pub const MAX_SCAN_HALF_SIZE_M: f64 = 50.0;
+
 /// Everything that travels on the key space.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Message {
@@ -413,6 +420,19 @@ fn finite(kind: &'static str, name: &str, v: f64) -> Result<(), DecodeError> {
     }
 }
 
+/// A coordinate in metres: finite and within [`MAX_ABS_COORD_M`].
+fn coord(kind: &'static str, name: &str, v: f64) -> Result<(), DecodeError> {
+    finite(kind, name, v)?;
+    if v.abs() <= MAX_ABS_COORD_M {
+        Ok(())
+    } else {
+        Err(invalid(
+            kind,
+            format!("{name} = {v} m is beyond {MAX_ABS_COORD_M} m"),
+        ))
+    }
+}
+
 /// Robot ids are short names usable as a single zenoh key chunk.
 pub fn valid_robot_id(id: &str) -> bool {
     !id.is_empty()
@@ -429,10 +449,10 @@ pub fn validate(msg: &Message) -> Result<(), DecodeError> {
     match msg {
         Message::Telemetry(t) => {
             check_id(kind, &t.robot_id)?;
+            coord(kind, "pose.x_m", t.pose.x_m)?;
+            coord(kind, "pose.y_m", t.pose.y_m)?;
             for (n, v) in [
                 ("t_s", t.t_s),
-                ("pose.x_m", t.pose.x_m),
-                ("pose.y_m", t.pose.y_m),
                 ("pose.yaw_rad", t.pose.yaw_rad),
                 ("speed_mps", t.speed_mps),
                 ("head_height_m", t.head_height_m),
@@ -452,39 +472,36 @@ pub fn validate(msg: &Message) -> Result<(), DecodeError> {
                 if s.coil > 2 {
                     return Err(invalid(kind, format!("coil {} does not exist", s.coil)));
                 }
-                for (n, v) in [
-                    ("t_s", s.t_s),
-                    ("x_m", s.x_m),
-                    ("y_m", s.y_m),
-                    ("h_m", s.h_m),
-                ] {
-                    finite(kind, n, v)?;
+                finite(kind, "t_s", s.t_s)?;
+                for (n, v) in [("x_m", s.x_m), ("y_m", s.y_m), ("h_m", s.h_m)] {
+                    coord(kind, n, v)?;
                 }
             }
         }
         Message::Alarm(a) => {
             check_id(kind, &a.robot_id)?;
-            for (n, v) in [
-                ("x_m", a.x_m),
-                ("y_m", a.y_m),
-                ("strength", a.strength),
-                ("t_s", a.t_s),
-            ] {
-                finite(kind, n, v)?;
-            }
+            coord(kind, "x_m", a.x_m)?;
+            coord(kind, "y_m", a.y_m)?;
+            finite(kind, "strength", a.strength)?;
+            finite(kind, "t_s", a.t_s)?;
         }
         Message::ShapeScanStatus(s) => {
             check_id(kind, &s.robot_id)?;
             if s.last_seq < s.first_seq {
                 return Err(invalid(kind, "last_seq before first_seq"));
             }
-            for (n, v) in [
-                ("x_m", s.x_m),
-                ("y_m", s.y_m),
-                ("half_size_m", s.half_size_m),
-                ("fraction", s.fraction),
-            ] {
-                finite(kind, n, v)?;
+            coord(kind, "x_m", s.x_m)?;
+            coord(kind, "y_m", s.y_m)?;
+            finite(kind, "fraction", s.fraction)?;
+            if !(s.half_size_m.is_finite() && (0.0..=MAX_SCAN_HALF_SIZE_M).contains(&s.half_size_m))
+            {
+                return Err(invalid(
+                    kind,
+                    format!(
+                        "half_size_m {} is outside [0, {MAX_SCAN_HALF_SIZE_M}] m",
+                        s.half_size_m
+                    ),
+                ));
             }
         }
         Message::Command(c) => {
@@ -502,8 +519,8 @@ pub fn validate(msg: &Message) -> Result<(), DecodeError> {
         }
         Message::CommandAck(a) => check_id(kind, &a.robot_id)?,
         Message::Target(t) => {
-            finite(kind, "x_m", t.x_m)?;
-            finite(kind, "y_m", t.y_m)?;
+            coord(kind, "x_m", t.x_m)?;
+            coord(kind, "y_m", t.y_m)?;
         }
     }
     Ok(())

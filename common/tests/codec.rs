@@ -176,6 +176,54 @@ fn non_finite_and_bad_ids_are_rejected() {
 }
 
 #[test]
+fn absurd_coordinates_and_scan_sizes_are_rejected() {
+    let far = Message::Alarm(Alarm {
+        robot_id: "r1".into(),
+        alarm_id: 1,
+        x_m: 1.0e300,
+        y_m: 0.0,
+        strength: 1.0,
+        t_s: 0.0,
+    });
+    assert!(matches!(
+        decode(&encode(&far)),
+        Err(DecodeError::Invalid { .. })
+    ));
+    let far_sample = Message::DetectorBatch(DetectorBatch {
+        robot_id: "r1".into(),
+        samples: vec![DetectorSample {
+            t_s: 0.0,
+            seq: 0,
+            coil: 1,
+            x_m: 0.0,
+            y_m: -2.0e6,
+            h_m: 0.1,
+            ch: [0; 3],
+        }],
+    });
+    assert!(matches!(
+        decode(&encode(&far_sample)),
+        Err(DecodeError::Invalid { .. })
+    ));
+    let huge_scan = Message::ShapeScanStatus(ShapeScanStatus {
+        robot_id: "r1".into(),
+        alarm_id: 1,
+        state: ScanState::Done,
+        fraction: 1.0,
+        first_seq: 0,
+        last_seq: 10,
+        x_m: 0.0,
+        y_m: 0.0,
+        half_size_m: 1.0e5,
+        t_s: 0.0,
+    });
+    assert!(matches!(
+        decode(&encode(&huge_scan)),
+        Err(DecodeError::Invalid { .. })
+    ));
+}
+
+#[test]
 fn payloads_are_readable_as_generic_cbor() {
     // Another language sees a plain map with v, type and body.
     let value: ciborium::Value =

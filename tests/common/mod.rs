@@ -3,6 +3,8 @@
 
 #![allow(dead_code)]
 
+pub mod base;
+
 use std::net::{SocketAddr, TcpListener};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -78,6 +80,31 @@ pub async fn http(
     body: Option<&str>,
     cookie: Option<&str>,
 ) -> (u16, String) {
+    let r = request(addr, method, path, Some("application/json"), body, cookie).await;
+    match r.set_cookie {
+        Some(c) => (r.status, format!("{}\0{c}", r.body)),
+        None => (r.status, r.body),
+    }
+}
+
+/// What [`request`] got back.
+#[derive(Debug)]
+pub struct Reply {
+    pub status: u16,
+    pub content_type: String,
+    pub body: String,
+    pub set_cookie: Option<String>,
+}
+
+/// One HTTP/1.1 request on loopback with an optional Content-Type.
+pub async fn request(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    content_type: Option<&str>,
+    body: Option<&str>,
+    cookie: Option<&str>,
+) -> Reply {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
     let fut = async {
         let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
@@ -85,8 +112,11 @@ pub async fn http(
         let cookie_line = cookie
             .map(|c| format!("Cookie: {c}\r\n"))
             .unwrap_or_default();
+        let type_line = content_type
+            .map(|c| format!("Content-Type: {c}\r\n"))
+            .unwrap_or_default();
         let req = format!(
-            "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/json\r\n{cookie_line}Content-Length: {}\r\n\r\n{body}",
+            "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n{type_line}{cookie_line}Content-Length: {}\r\n\r\n{body}",
             body.len()
         );
         s.write_all(req.as_bytes()).await.expect("write");
@@ -99,14 +129,15 @@ pub async fn http(
             .and_then(|c| c.parse().ok())
             .unwrap_or(0);
         let (head, rest) = text.split_once("\r\n\r\n").unwrap_or((&text, ""));
-        let set_cookie = head
-            .lines()
-            .find(|l| l.to_ascii_lowercase().starts_with("set-cookie:"))
-            .map(|l| {
-                l.split_once(':')
-                    .map(|x| x.1.trim().split(';').next().unwrap_or("").to_string())
-                    .unwrap_or_default()
-            });
+        let header = |name: &str| {
+            head.lines()
+                .find(|l| l.to_ascii_lowercase().starts_with(name))
+                .and_then(|l| l.split_once(':'))
+                .map(|x| x.1.trim().to_string())
+        };
+        let set_cookie =
+            header("set-cookie:").map(|v| v.split(';').next().unwrap_or("").to_string());
+        let content_type = header("content-type:").unwrap_or_default();
         let body = if head
             .to_ascii_lowercase()
             .contains("transfer-encoding: chunked")
@@ -115,9 +146,11 @@ pub async fn http(
         } else {
             rest.to_string()
         };
-        match set_cookie {
-            Some(c) => (status, format!("{body}\0{c}")),
-            None => (status, body),
+        Reply {
+            status,
+            content_type,
+            body,
+            set_cookie,
         }
     };
     tokio::time::timeout(Duration::from_secs(20), fut)

@@ -1,0 +1,408 @@
+//! Acceptance tests of the base station through its public interfaces only:
+//! fake robots publish on zenoh (loopback, ports chosen at run time), the
+//! test reads back over HTTP and zenoh. Covers ingest, merging two robots'
+//! alarms into one target, the reconstruction published on
+//! `demine/base/{base_id}/target`, a decision reaching the robot and its ack
+//! being recorded, login and roles, the GeoJSON export, and JSON errors.
+
+mod common;
+
+use std::time::Duration;
+
+use common::base::{Harness, OPERATOR, VIEWER, alarm, l_scan, line_samples, test_config};
+use demine_basestation::store::Store;
+use demine_common::keys::{self, RobotTopic};
+use demine_common::protocol::{
+    CommandAck, CommandAction, Decision, DetectorBatch, Message, TargetReport,
+};
+use serde_json::Value;
+
+/// Waits for the next message on a subscriber that satisfies `want`.
+async fn next_matching<T>(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    what: &str,
+    mut want: impl FnMut(Message) -> Option<T>,
+) -> T {
+    let fut = async {
+        loop {
+            let sample = sub.recv_async().await.expect("subscriber open");
+            if let Ok(msg) = demine_link::decode_sample(&sample) {
+                if let Some(v) = want(msg) {
+                    return v;
+                }
+            }
+        }
+    };
+    tokio::time::timeout(Duration::from_secs(60), fut)
+        .await
+        .unwrap_or_else(|_| panic!("timed out waiting for {what}"))
+}
+
+fn json(body: &str) -> Value {
+    serde_json::from_str(body).unwrap_or_else(|e| panic!("not JSON ({e}): {body}"))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ingest_merge_reconstruct_decide_and_ack() {
+    let cfg = test_config("accept-flow");
+    let base_id = cfg.base_id.clone();
+    let origin = cfg.origin;
+    let h = Harness::start(cfg).await;
+    let targets_sub = h
+        .robot
+        .declare_subscriber(keys::target_key(&base_id))
+        .await
+        .expect("target subscriber");
+    let cmd_r1 = h
+        .robot
+        .declare_subscriber(keys::robot_key("r1", RobotTopic::Cmd))
+        .await
+        .expect("cmd subscriber");
+    let cmd_r2 = h
+        .robot
+        .declare_subscriber(keys::robot_key("r2", RobotTopic::Cmd))
+        .await
+        .expect("cmd subscriber");
+
+    // Two robots alarm on the same object, 22 cm apart: one target.
+    let scan = l_scan(0);
+    h.send("r1", RobotTopic::Alarm, &alarm("r1", 1, scan.x_m, scan.y_m))
+        .await;
+    h.send(
+        "r2",
+        RobotTopic::Alarm,
+        &alarm("r2", 4, scan.x_m + 0.2, scan.y_m + 0.1),
+    )
+    .await;
+    h.wait_metric("demine_alarms_received_total", 2).await;
+    let (status, body) = common::http_get(h.http, "/api/targets").await;
+    assert_eq!(status, 200, "{body}");
+    let targets = json(&body)["targets"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    assert_eq!(targets.len(), 1, "two alarms 22 cm apart merge: {body}");
+    let target_id = targets[0]["target_id"].as_i64().expect("target id");
+    let (_, body) = common::http_get(h.http, &format!("/api/targets/{target_id}")).await;
+    let robots: Vec<String> = json(&body)["alarms"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|x| x["robot_id"].as_str().map(String::from))
+                .collect()
+        })
+        .unwrap_or_default();
+    assert_eq!(robots.len(), 2, "{body}");
+    assert!(robots.contains(&"r1".into()) && robots.contains(&"r2".into()));
+
+    // Ingest: r1's shape scan arrives; every sample is stored once.
+    scan.publish(&h, "r1", 1).await;
+    let report: TargetReport = next_matching(&targets_sub, "a reconstruction", |m| match m {
+        Message::Target(t) if t.shape.is_some() => Some(t),
+        _ => None,
+    })
+    .await;
+    assert_eq!(report.target_id as i64, target_id);
+    assert_eq!(report.base_id, base_id);
+    assert_eq!(report.alarms.len(), 2, "{report:?}");
+    assert_eq!(
+        h.metric("demine_samples_stored_total").await,
+        scan.samples.len() as u64
+    );
+    assert_eq!(h.metric("demine_reconstructions_total").await, 1);
+    let (status, _) =
+        common::http_get(h.http, &format!("/api/targets/{target_id}/image.png")).await;
+    assert_eq!(status, 200);
+    let (_, cov) = common::http_get(h.http, "/api/coverage").await;
+    assert!(
+        !json(&cov)["cells"]
+            .as_array()
+            .map(Vec::is_empty)
+            .unwrap_or(true)
+    );
+
+    // A decision reaches both robots that alarmed on the target.
+    let path = format!("/api/targets/{target_id}/decision");
+    let avoid = r#"{"decision":"avoid","note":"L shape"}"#;
+    let op = h.login(OPERATOR).await;
+    let (status, body) = common::http(h.http, "POST", &path, Some(avoid), Some(&op)).await;
+    assert_eq!(status, 200, "{body}");
+    let decision_of = |robot_alarm: u64| {
+        move |m: Message| match m {
+            Message::Command(c) => match c.action {
+                CommandAction::Decision { alarm_id, decision } if alarm_id == robot_alarm => {
+                    Some((c.cmd_id, decision, c.issued_by))
+                }
+                _ => None,
+            },
+            _ => None,
+        }
+    };
+    let (cmd1, d1, by) = next_matching(&cmd_r1, "r1's decision", decision_of(1)).await;
+    let (_, d2, _) = next_matching(&cmd_r2, "r2's decision", decision_of(4)).await;
+    assert_eq!((d1, d2), (Decision::Avoid, Decision::Avoid));
+    assert_eq!(by, OPERATOR.0);
+    let decided: TargetReport = next_matching(&targets_sub, "the decided report", |m| match m {
+        Message::Target(t) if t.decision.is_some() => Some(t),
+        _ => None,
+    })
+    .await;
+    assert_eq!(decided.decision, Some(Decision::Avoid));
+
+    // The robot's ack is recorded against the command.
+    h.send(
+        "r1",
+        RobotTopic::Ack,
+        &Message::CommandAck(CommandAck {
+            robot_id: "r1".into(),
+            cmd_id: cmd1,
+            accepted: true,
+            detail: "holding clear".into(),
+            t_s: 120.0,
+        }),
+    )
+    .await;
+    h.wait_metric("demine_acks_received_total", 1).await;
+    let reader = Store::open(&h.data_dir.join("base.sqlite")).expect("open the store");
+    assert_eq!(reader.command_ack("r1", cmd1).expect("ack"), Some(true));
+    assert_eq!(reader.decisions(target_id).expect("decisions").len(), 1);
+
+    // GeoJSON export (RFC 7946): lon/lat near the configured origin, closed rings.
+    let reply = common::request(h.http, "GET", "/api/export.geojson", None, None, None).await;
+    assert_eq!(reply.status, 200);
+    assert!(
+        reply.content_type.starts_with("application/geo+json"),
+        "{}",
+        reply.content_type
+    );
+    let geo = json(&reply.body);
+    assert_eq!(geo["type"], "FeatureCollection");
+    let features = geo["features"].as_array().expect("features");
+    let mut kinds = Vec::new();
+    for f in features {
+        assert_eq!(f["type"], "Feature");
+        assert!(f["properties"].is_object());
+        let g = &f["geometry"];
+        kinds.push(g["type"].as_str().unwrap_or("").to_string());
+        check_geometry(g, origin.lon_deg, origin.lat_deg);
+    }
+    assert!(kinds.contains(&"Point".to_string()), "{kinds:?}");
+    assert!(kinds.contains(&"MultiPolygon".to_string()), "{kinds:?}");
+
+    h.stop().await;
+}
+
+/// Every position is [lon, lat] within 0.01 degree of the origin; every
+/// polygon ring is closed with at least four positions.
+fn check_geometry(g: &Value, lon0: f64, lat0: f64) {
+    let pos = |p: &Value| {
+        let a = p.as_array().expect("position array");
+        assert_eq!(a.len(), 2, "{p}");
+        let (lon, lat) = (a[0].as_f64().expect("lon"), a[1].as_f64().expect("lat"));
+        assert!(
+            (lon - lon0).abs() < 0.01 && (lat - lat0).abs() < 0.01,
+            "position {p} is not [lon, lat] near ({lon0}, {lat0})"
+        );
+    };
+    let ring = |r: &Value| {
+        let pts = r.as_array().expect("ring");
+        assert!(pts.len() >= 4, "a linear ring has >= 4 positions: {r}");
+        assert_eq!(pts.first(), pts.last(), "ring not closed: {r}");
+        pts.iter().for_each(pos);
+    };
+    let c = &g["coordinates"];
+    match g["type"].as_str() {
+        Some("Point") => pos(c),
+        Some("Polygon") => c.as_array().expect("rings").iter().for_each(ring),
+        Some("MultiPolygon") => c
+            .as_array()
+            .expect("polygons")
+            .iter()
+            .flat_map(|p| p.as_array().cloned().unwrap_or_default())
+            .for_each(|r| ring(&r)),
+        other => panic!("unexpected geometry {other:?}"),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn plain_ingest_stores_every_sample_once() {
+    let h = Harness::start(test_config("accept-ingest")).await;
+    let samples = line_samples(0, 3000);
+    for chunk in samples.chunks(300) {
+        let batch = Message::DetectorBatch(DetectorBatch {
+            robot_id: "r1".into(),
+            samples: chunk.to_vec(),
+        });
+        h.send("r1", RobotTopic::Detector, &batch).await;
+    }
+    // The same batch again (a recovery repeat) is skipped, not stored twice.
+    let again = Message::DetectorBatch(DetectorBatch {
+        robot_id: "r1".into(),
+        samples: samples[..300].to_vec(),
+    });
+    h.send("r1", RobotTopic::Detector, &again).await;
+    h.wait_metric("demine_samples_received_total", 3300).await;
+    h.wait_metric("demine_samples_duplicate_total", 300).await;
+    assert_eq!(h.metric("demine_samples_stored_total").await, 3000);
+    let reader = Store::open(&h.data_dir.join("base.sqlite")).expect("open the store");
+    assert_eq!(reader.sample_count("r1").expect("count"), 3000);
+    assert_eq!(reader.max_seq("r1").expect("max"), Some(2999));
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn login_and_roles_guard_every_write() {
+    let h = Harness::start(test_config("accept-roles")).await;
+    h.send("r1", RobotTopic::Alarm, &alarm("r1", 1, 1.0, 1.0))
+        .await;
+    h.wait_metric("demine_targets_created_total", 1).await;
+    let decide = r#"{"decision":"ignore"}"#;
+    let mission = r#"{"robot_id":"r1","field":[[0,0],[4,0],[4,4],[0,4]]}"#;
+    let writes = [
+        ("/api/targets/1/decision", decide),
+        ("/api/robots/r1/pause", ""),
+        ("/api/missions", mission),
+    ];
+
+    // No session: 401 for every write and for /api/me.
+    for (path, body) in writes {
+        let (status, reply) = common::http(h.http, "POST", path, Some(body), None).await;
+        assert_eq!(status, 401, "{path}: {reply}");
+        assert!(json(&reply)["error"].is_string());
+    }
+    let (status, _) = common::http_get(h.http, "/api/me").await;
+    assert_eq!(status, 401);
+    let bad = r#"{"username":"operator","password":"wrong"}"#;
+    let (status, reply) = common::http(h.http, "POST", "/api/login", Some(bad), None).await;
+    assert_eq!(status, 401, "{reply}");
+
+    // A viewer reads everything and changes nothing: 403.
+    let viewer = h.login(VIEWER).await;
+    for (path, body) in writes {
+        let (status, reply) = common::http(h.http, "POST", path, Some(body), Some(&viewer)).await;
+        assert_eq!(status, 403, "{path}: {reply}");
+        assert!(json(&reply)["error"].is_string());
+    }
+    for path in [
+        "/api/targets",
+        "/api/robots",
+        "/api/audit",
+        "/api/targets/1",
+    ] {
+        let (status, reply) = common::http(h.http, "GET", path, None, Some(&viewer)).await;
+        assert_eq!(status, 200, "{path}: {reply}");
+    }
+    let (_, me) = common::http(h.http, "GET", "/api/me", None, Some(&viewer)).await;
+    assert_eq!(json(&me)["role"], "viewer");
+
+    // An operator may; after logout the cookie is worthless.
+    let op = h.login(OPERATOR).await;
+    for (path, body) in writes {
+        let (status, reply) = common::http(h.http, "POST", path, Some(body), Some(&op)).await;
+        assert_eq!(status, 200, "{path}: {reply}");
+    }
+    let (status, _) = common::http(h.http, "POST", "/api/logout", None, Some(&op)).await;
+    assert_eq!(status, 200);
+    let (status, _) = common::http(h.http, "POST", writes[1].0, None, Some(&op)).await;
+    assert_eq!(status, 401);
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_http_requests_get_json_errors() {
+    let h = Harness::start(test_config("accept-http")).await;
+    let op = h.login(OPERATOR).await;
+    let big = format!(
+        r#"{{"username":"{}","password":"x"}}"#,
+        "a".repeat(3 * 1024 * 1024)
+    );
+    let json_type = Some("application/json");
+    let cases: Vec<(&str, &str, Option<&str>, Option<&str>, bool, u16)> = vec![
+        (
+            "POST",
+            "/api/login",
+            json_type,
+            Some("{not json"),
+            false,
+            400,
+        ),
+        (
+            "POST",
+            "/api/login",
+            json_type,
+            Some(r#"{"username":"x"}"#),
+            false,
+            422,
+        ),
+        (
+            "POST",
+            "/api/login",
+            Some("text/plain"),
+            Some("hello"),
+            false,
+            415,
+        ),
+        ("POST", "/api/login", None, Some("{}"), false, 415),
+        ("POST", "/api/login", json_type, Some(&big), false, 413),
+        ("GET", "/api/nope", None, None, false, 404),
+        ("GET", "/api/targets/abc", None, None, false, 400),
+        ("GET", "/api/targets/999", None, None, false, 404),
+        ("GET", "/api/targets/999/image.png", None, None, false, 404),
+        ("DELETE", "/api/targets", None, None, false, 405),
+        ("GET", "/api/login", None, None, false, 405),
+        (
+            "POST",
+            "/api/targets/1/decision",
+            json_type,
+            Some(r#"{"decision":"maybe"}"#),
+            true,
+            422,
+        ),
+        (
+            "POST",
+            "/api/targets/999/decision",
+            json_type,
+            Some(r#"{"decision":"avoid"}"#),
+            true,
+            404,
+        ),
+        ("POST", "/api/robots/r1/dance", None, None, true, 400),
+        ("POST", "/api/robots/bad.id/pause", None, None, true, 400),
+        (
+            "POST",
+            "/api/missions",
+            json_type,
+            Some(r#"{"robot_id":"r1","field":[[0,0],[1,1]]}"#),
+            true,
+            422,
+        ),
+        (
+            "POST",
+            "/api/missions",
+            json_type,
+            Some(r#"{"robot_id":"r1","field":[[0,0],[1,1],[1e9,0]]}"#),
+            true,
+            422,
+        ),
+    ];
+    for (method, path, ctype, body, auth, want) in cases {
+        let cookie = auth.then_some(op.as_str());
+        let r = common::request(h.http, method, path, ctype, body, cookie).await;
+        assert_eq!(r.status, want, "{method} {path}: {}", r.body);
+        assert!(
+            r.content_type.starts_with("application/json"),
+            "{method} {path}: content type {:?}",
+            r.content_type
+        );
+        let v = json(&r.body);
+        assert!(
+            v["error"].as_str().is_some_and(|e| !e.is_empty()),
+            "{method} {path}: {}",
+            r.body
+        );
+    }
+    // The base station still serves after all of that.
+    let (status, _) = common::http_get(h.http, "/healthz").await;
+    assert_eq!(status, 200);
+    h.stop().await;
+}
