@@ -352,10 +352,9 @@ async fn mission(
 }
 
 async fn targets(State(state): State<Arc<BaseState>>) -> ApiResult<Json<Value>> {
-    let rows = with_store(&state.store, |s| s.targets()).await?;
+    let rows = service::targets_with_reports(&state).await?;
     let mut list = Vec::new();
-    for t in rows {
-        let report = service::target_report(&state, t.target_id).await?;
+    for (t, report) in rows {
         let outline = report
             .as_ref()
             .and_then(|r| r.shape.as_ref())
@@ -479,15 +478,14 @@ async fn events(
 }
 
 async fn export_geojson(State(state): State<Arc<BaseState>>) -> ApiResult<Response> {
-    let rows = with_store(&state.store, |s| s.targets()).await?;
+    let rows = service::targets_with_reports(&state).await?;
     let origin = state.cfg.origin;
     let ll = |x: f64, y: f64| {
         let (lat, lon) = origin.to_wgs84(x, y);
         json!([lon, lat])
     };
     let mut features = Vec::new();
-    for t in rows {
-        let report = service::target_report(&state, t.target_id).await?;
+    for (t, report) in rows {
         let props = json!({
             "target_id": t.target_id,
             "state": t.state,

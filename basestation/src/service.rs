@@ -888,42 +888,67 @@ pub async fn target_report(
 ) -> Result<Option<TargetReport>, ServiceError> {
     let base_id = state.cfg.base_id.clone();
     with_store(&state.store, move |s| {
-        let Some(t) = s.target(target_id)? else {
-            return Ok(None);
-        };
-        let alarms = s.alarms_of_target(target_id)?;
-        let recon = s.latest_reconstruction(target_id)?;
-        let decisions = s.decisions(target_id)?;
-        let shape = recon.and_then(|(j, _)| crate::reconstruct::summary_from_json(&j));
-        let state = match t.state.as_str() {
-            "scanning" => TargetState::Scanning,
-            "reconstructed" => TargetState::Reconstructed,
-            "decided" => TargetState::Decided,
-            "cleared" => TargetState::Cleared,
-            _ => TargetState::New,
-        };
-        Ok(Some(TargetReport {
-            base_id,
-            target_id: t.target_id as u64,
-            state,
-            x_m: t.x_m,
-            y_m: t.y_m,
-            alarms: alarms
-                .iter()
-                .map(|a| (a.robot_id.clone(), a.alarm_id as u64))
-                .collect(),
-            shape,
-            decision: decisions.last().map(|d| {
-                if d.decision == "ignore" {
-                    Decision::Ignore
-                } else {
-                    Decision::Avoid
-                }
-            }),
-            decided_by: decisions.last().map(|d| d.decided_by.clone()),
-        }))
+        report_from_store(s, &base_id, target_id)
     })
     .await
+}
+
+/// Every target with its public report, read in one visit to the store.
+pub async fn targets_with_reports(
+    state: &Arc<BaseState>,
+) -> Result<Vec<(crate::store::TargetRow, Option<TargetReport>)>, ServiceError> {
+    let base_id = state.cfg.base_id.clone();
+    with_store(&state.store, move |s| {
+        let mut out = Vec::new();
+        for t in s.targets()? {
+            let report = report_from_store(s, &base_id, t.target_id)?;
+            out.push((t, report));
+        }
+        Ok(out)
+    })
+    .await
+}
+
+/// A target's report from the store (no I/O beyond SQLite).
+pub fn report_from_store(
+    s: &Store,
+    base_id: &str,
+    target_id: i64,
+) -> Result<Option<TargetReport>, StoreError> {
+    let Some(t) = s.target(target_id)? else {
+        return Ok(None);
+    };
+    let alarms = s.alarms_of_target(target_id)?;
+    let recon = s.latest_reconstruction(target_id)?;
+    let decisions = s.decisions(target_id)?;
+    let shape = recon.and_then(|(j, _)| crate::reconstruct::summary_from_json(&j));
+    let state = match t.state.as_str() {
+        "scanning" => TargetState::Scanning,
+        "reconstructed" => TargetState::Reconstructed,
+        "decided" => TargetState::Decided,
+        "cleared" => TargetState::Cleared,
+        _ => TargetState::New,
+    };
+    Ok(Some(TargetReport {
+        base_id: base_id.to_string(),
+        target_id: t.target_id as u64,
+        state,
+        x_m: t.x_m,
+        y_m: t.y_m,
+        alarms: alarms
+            .iter()
+            .map(|a| (a.robot_id.clone(), a.alarm_id as u64))
+            .collect(),
+        shape,
+        decision: decisions.last().map(|d| {
+            if d.decision == "ignore" {
+                Decision::Ignore
+            } else {
+                Decision::Avoid
+            }
+        }),
+        decided_by: decisions.last().map(|d| d.decided_by.clone()),
+    }))
 }
 
 async fn publish_target(state: &Arc<BaseState>, target_id: i64) -> Result<(), ServiceError> {
