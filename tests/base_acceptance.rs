@@ -308,6 +308,16 @@ async fn login_and_roles_guard_every_write() {
     h.stop().await;
 }
 
+/// (method, path, content type, body, logged in as operator, expected status).
+type HttpCase<'a> = (
+    &'a str,
+    &'a str,
+    Option<&'a str>,
+    Option<&'a str>,
+    bool,
+    u16,
+);
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn bad_http_requests_get_json_errors() {
     let h = Harness::start(test_config("accept-http")).await;
@@ -317,7 +327,7 @@ async fn bad_http_requests_get_json_errors() {
         "a".repeat(3 * 1024 * 1024)
     );
     let json_type = Some("application/json");
-    let cases: Vec<(&str, &str, Option<&str>, Option<&str>, bool, u16)> = vec![
+    let cases: Vec<HttpCase> = vec![
         (
             "POST",
             "/api/login",
