@@ -13,9 +13,10 @@ use std::time::Instant;
 
 use demine_recon::deconv::{coil_kernel, kernel_margin};
 use demine_recon::metrics::{Raster, bbox, iou, orientation_error_deg, tolerant_iou};
-use demine_recon::shape::{outline_geojson, segment};
+use demine_recon::shape::{outline_geojson, segment, skeleton_tips};
 use demine_recon::{
-    Grid, Method, ReconConfig, Reconstruction, Reconstructor, Sample, ShapeClass, render_png,
+    Features, Grid, Method, ReconConfig, Reconstruction, Reconstructor, Sample, ShapeClass,
+    ShapeConfig, render_png,
 };
 use serde_json::Value;
 
@@ -45,9 +46,53 @@ struct Score {
     orientation_err_deg: f64,
     length_err_m: f64,
     width_m: f64,
+    /// Area over skeleton length (m): the strip width the shape implies.
+    mean_width_m: f64,
     ends: usize,
+    branches: usize,
+    /// Truth arm tips (skeleton ends) with an estimated tip within `TIP_MATCH_M`.
+    tips_found: usize,
+    tips_truth: usize,
     class: String,
     ms: f64,
+}
+
+/// An estimated skeleton end this close to a true one finds that arm (m).
+const TIP_MATCH_M: f64 = 0.05;
+
+/// Skeleton ends of the true footprint, rasterised at 1 cm like the estimates.
+fn truth_tips(truth: &Value, window: [[f64; 2]; 2]) -> Vec<[f64; 2]> {
+    let cell = 0.01;
+    let mut r = Raster::empty(
+        window[0][0] - 0.05,
+        window[0][1] - 0.05,
+        window[1][0] + 0.05,
+        window[1][1] + 0.05,
+        cell,
+    );
+    r.fill_geojson(truth);
+    let grid = Grid::zeros(r.nx, r.ny, r.x0_m + 0.5 * cell, r.y0_m + 0.5 * cell, cell);
+    skeleton_tips(&r.cells, &grid, &ShapeConfig::default())
+}
+
+/// How many of `truth` tips have their own estimated tip within `TIP_MATCH_M` (greedy).
+fn tips_found(estimated: &[[f64; 2]], truth: &[[f64; 2]]) -> usize {
+    let mut free: Vec<[f64; 2]> = estimated.to_vec();
+    let mut found = 0;
+    for t in truth {
+        let nearest = free
+            .iter()
+            .enumerate()
+            .map(|(k, e)| (k, (e[0] - t[0]).hypot(e[1] - t[1])))
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        if let Some((k, d)) = nearest
+            && d <= TIP_MATCH_M
+        {
+            free.swap_remove(k);
+            found += 1;
+        }
+    }
+    found
 }
 
 fn score(shape: &Value, truth: &Value, window: [[f64; 2]; 2]) -> (f64, f64, f64, f64, f64) {
@@ -75,24 +120,60 @@ fn score(shape: &Value, truth: &Value, window: [[f64; 2]; 2]) -> (f64, f64, f64,
     )
 }
 
-fn scored(r: &Reconstruction, truth: &Value, window: [[f64; 2]; 2], ms: f64) -> Score {
-    let (iou, tolerant, dilated, orientation_err_deg, length_err_m) =
-        score(&r.shape, truth, window);
+#[allow(clippy::too_many_arguments)]
+fn scored(
+    shape: &Value,
+    features: &Features,
+    class: String,
+    tips: &[[f64; 2]],
+    truth: &Value,
+    window: [[f64; 2]; 2],
+    true_tips: &[[f64; 2]],
+    ms: f64,
+) -> Score {
+    let (iou, tolerant, dilated, orientation_err_deg, length_err_m) = score(shape, truth, window);
     Score {
         iou,
         tolerant,
         dilated,
         orientation_err_deg,
         length_err_m,
-        width_m: r.features.width_m,
-        ends: r.features.skeleton_ends,
-        class: r.class.to_string(),
+        width_m: features.width_m,
+        mean_width_m: features.mean_width_m,
+        ends: features.skeleton_ends,
+        branches: features.skeleton_branches,
+        tips_found: tips_found(tips, true_tips),
+        tips_truth: true_tips.len(),
+        class,
         ms,
     }
 }
 
+fn scored_recon(
+    r: &Reconstruction,
+    shape_cfg: &ShapeConfig,
+    truth: &Value,
+    window: [[f64; 2]; 2],
+    true_tips: &[[f64; 2]],
+    ms: f64,
+) -> Score {
+    let tips = skeleton_tips(&r.mask, &r.estimate, shape_cfg);
+    scored(
+        &r.shape,
+        &r.features,
+        r.class.to_string(),
+        &tips,
+        truth,
+        window,
+        true_tips,
+        ms,
+    )
+}
+
 struct Case {
     name: &'static str,
+    true_tips: Vec<[f64; 2]>,
+    truth_elongation: f64,
     truth: Value,
     window: [[f64; 2]; 2],
     best: Score,
@@ -187,9 +268,8 @@ fn read_scan(
     name: &str,
 ) -> Result<demine_sim::ShapeScan, Box<dyn std::error::Error>> {
     let text = std::fs::read_to_string(dir.join(format!("{name}.csv")))?;
-    let truth: Value = serde_json::from_str(&std::fs::read_to_string(
-        dir.join(format!("{name}.json")),
-    )?)?;
+    let truth: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join(format!("{name}.json")))?)?;
     let mut samples = Vec::new();
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
     for line in text.lines().skip(1) {
@@ -256,9 +336,36 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Some(v) = arg("--loop") {
         best_cfg.loop_half_width_m = v.parse().ok().filter(|w: &f64| *w >= 0.0);
     }
+    if args.iter().any(|a| a == "--no-trust") {
+        best_cfg.sparse.trust_support = false;
+    }
+    if args.iter().any(|a| a == "--offset") {
+        best_cfg.sparse.fit_offset = true;
+    }
+    if args.iter().any(|a| a == "--trust-window") {
+        best_cfg.sparse.trust_window = true;
+    }
+    if args.iter().any(|a| a == "--no-ridge") {
+        best_cfg.shape.ridge = None;
+    }
+    if let Some(v) = arg("--ridge-floor") {
+        if let Some(r) = best_cfg.shape.ridge.as_mut() {
+            r.floor_fraction = v.parse()?;
+        }
+    }
+    if let Some(v) = arg("--ridge-arm") {
+        if let Some(r) = best_cfg.shape.ridge.as_mut() {
+            r.min_arm_m = v.parse()?;
+        }
+    }
+    if let Some(v) = arg("--taper") {
+        best_cfg.sparse_taper_cells = v.parse()?;
+    }
     if let Some(v) = arg("--threshold") {
         best_cfg.shape.threshold = demine_recon::Threshold::Fraction(v.parse()?);
     }
+    let best_shape = best_cfg.shape;
+    let paper_shape = ReconConfig::default().wiener_shape;
     let mut best_r = Reconstructor::new(best_cfg);
     let mut paper_r = Reconstructor::new(ReconConfig::with_method(Method::PaperWiener));
     let mut cases = Vec::new();
@@ -310,10 +417,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 &scan.truth,
             )?;
         }
+        let true_tips = truth_tips(&scan.truth, scan.window);
         cases.push(Case {
             name,
-            best: scored(&best, &scan.truth, scan.window, best_ms),
-            paper: scored(&paper, &scan.truth, scan.window, paper_ms),
+            best: scored_recon(
+                &best,
+                &best_shape,
+                &scan.truth,
+                scan.window,
+                &true_tips,
+                best_ms,
+            ),
+            paper: scored_recon(
+                &paper,
+                &paper_shape,
+                &scan.truth,
+                scan.window,
+                &true_tips,
+                paper_ms,
+            ),
+            true_tips,
+            truth_elongation: truth_elongation(&scan.truth, scan.window),
             truth: scan.truth,
             window: scan.window,
             paper_recon: paper,
@@ -337,22 +461,20 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             est.support = c.paper_recon.raw_grid.support.clone();
             let seg = segment(&est, &shape_cfg);
             let gj = outline_geojson(&seg.mask, &est);
-            let (iou, tolerant, dilated, orientation_err_deg, length_err_m) =
-                score(&gj, &c.truth, c.window);
             let (class, _, _) = demine_recon::classify::classify(&seg.features);
             let ms = result["wiener_s"].as_f64().unwrap_or(f64::NAN) * 1e3;
+            let tips = skeleton_tips(&seg.mask, &est, &shape_cfg);
             c.skimage_ms = Some(ms);
-            c.skimage = Some(Score {
-                iou,
-                tolerant,
-                dilated,
-                orientation_err_deg,
-                length_err_m,
-                width_m: seg.features.width_m,
-                ends: seg.features.skeleton_ends,
-                class: class.to_string(),
+            c.skimage = Some(scored(
+                &gj,
+                &seg.features,
+                class.to_string(),
+                &tips,
+                &c.truth,
+                c.window,
+                &c.true_tips,
                 ms,
-            });
+            ));
         }
     }
     let _ = std::fs::remove_dir_all(&root);
@@ -362,14 +484,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
 fn row(name: &str, method: &str, s: &Score) {
     println!(
-        "| {name:<16} | {method:<14} | {:>5.3} | {:>5.3} | {:>5.3} | {:>5.1} | {:>5.1} | {:>5.1} | {:>2} | {:<12} | {:>7.1} |",
+        "| {name:<16} | {method:<14} | {:>5.3} | {:>5.3} | {:>5.3} | {:>5.1} | {:>5.1} | {:>5.1} | {:>5.1} | {:>4} | {:>2} | {:>4} | {:<12} | {:>7.1} |",
         s.iou,
         s.tolerant,
         s.dilated,
         s.orientation_err_deg,
         s.length_err_m * 100.0,
         s.width_m * 100.0,
+        s.mean_width_m * 100.0,
         s.ends,
+        s.branches,
+        format!("{}/{}", s.tips_found, s.tips_truth),
         s.class,
         s.ms
     );
@@ -382,10 +507,10 @@ fn mean(v: impl Iterator<Item = f64>) -> f64 {
 
 fn print_table(cases: &[Case], skimage_ok: bool) {
     println!(
-        "| scenario         | method         |  IoU  | IoU±2 | IoU+2 | orErr | lenEr | width | ends | class        |    ms   |"
+        "| scenario         | method         |  IoU  | IoU±2 | IoU+2 | orErr | lenEr | width | mwid  | ends | br | arms | class        |    ms   |"
     );
     println!(
-        "|------------------|----------------|-------|-------|-------|-------|-------|-------|----|--------------|---------|"
+        "|------------------|----------------|-------|-------|-------|-------|-------|-------|-------|------|----|------|--------------|---------|"
     );
     for c in cases {
         row(c.name, "best", &c.best);
@@ -444,4 +569,130 @@ fn print_table(cases: &[Case], skimage_ok: bool) {
     }
     let loop_class = cases[10].best.class == ShapeClass::LoopOrWire.to_string();
     println!("copper loop classified loop_or_wire: {loop_class}");
+    println!();
+    print_checks(cases);
+}
+
+/// The acceptance targets, one PASS / FAIL line each, for the best method.
+fn print_checks(cases: &[Case]) {
+    let strips: Vec<&Case> = cases
+        .iter()
+        .filter(|c| c.name != "seed-copper-loop")
+        .collect();
+    let check = |ok: bool, what: &str, got: String| {
+        println!("{} {what}: {got}", if ok { "PASS" } else { "FAIL" });
+    };
+    let strip_mean = mean(strips.iter().map(|c| c.best.iou));
+    check(
+        strip_mean >= 0.55,
+        "strips mean IoU >= 0.55",
+        format!("{strip_mean:.3}"),
+    );
+    let (low_name, low) = strips
+        .iter()
+        .map(|c| (c.name, c.best.iou))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap_or(("-", f64::NAN));
+    check(
+        low >= 0.35,
+        "no strip case below IoU 0.35",
+        format!("lowest {low_name} {low:.3}"),
+    );
+    if let Some(copper) = cases.iter().find(|c| c.name == "seed-copper-loop") {
+        let ok =
+            copper.best.tolerant >= 0.6 && copper.best.class == ShapeClass::LoopOrWire.to_string();
+        check(
+            ok,
+            "copper loop IoU±2 >= 0.6 and loop/wire class",
+            format!("{:.3} {}", copper.best.tolerant, copper.best.class),
+        );
+    }
+    let all_tol = mean(cases.iter().map(|c| c.best.tolerant));
+    check(
+        all_tol >= 0.90,
+        "mean IoU±2 over all cases >= 0.90",
+        format!("{all_tol:.3} over {}", cases.len()),
+    );
+    let elongated: Vec<String> = cases
+        .iter()
+        .filter(|c| c.truth_elongation >= 2.5)
+        .map(|c| format!("{} {:.1}", c.name, c.best.orientation_err_deg))
+        .collect();
+    let worst = cases
+        .iter()
+        .filter(|c| c.truth_elongation >= 2.5)
+        .map(|c| c.best.orientation_err_deg)
+        .fold(0.0, f64::max);
+    check(
+        worst <= 10.0,
+        "orientation error <= 10 deg for elongated shapes (truth length/width >= 2.5)",
+        elongated.join(", "),
+    );
+    let es: Vec<&Case> = cases
+        .iter()
+        .filter(|c| c.name.starts_with("seed-E"))
+        .collect();
+    let e_ok = !es.is_empty()
+        && es
+            .iter()
+            .all(|c| c.best.ends == 3 && c.best.tips_truth == 3 && c.best.tips_found == 3);
+    check(
+        e_ok,
+        "E's inner bar resolved: three skeleton ends, each within 5 cm of a true arm tip",
+        es.iter()
+            .map(|c| {
+                format!(
+                    "{} ends {} arms {}/{}",
+                    c.name, c.best.ends, c.best.tips_found, c.best.tips_truth
+                )
+            })
+            .collect::<Vec<_>>()
+            .join(", "),
+    );
+    let is: Vec<&Case> = cases
+        .iter()
+        .filter(|c| c.name.starts_with("seed-I"))
+        .collect();
+    let i_ok = is
+        .iter()
+        .all(|c| (0.015..=0.06).contains(&c.best.mean_width_m));
+    check(
+        i_ok,
+        "I's width (area / skeleton length) within 2x of 3 cm",
+        is.iter()
+            .map(|c| format!("{} {:.1} cm", c.name, c.best.mean_width_m * 100.0))
+            .collect::<Vec<_>>()
+            .join(", "),
+    );
+    let theirs: Vec<f64> = cases
+        .iter()
+        .filter_map(|c| c.skimage.as_ref().map(|s| s.iou))
+        .collect();
+    if theirs.len() == cases.len() {
+        let (ours, theirs) = (
+            mean(cases.iter().map(|c| c.best.iou)),
+            mean(theirs.into_iter()),
+        );
+        check(
+            ours > theirs,
+            "beats scikit-image Wiener on mean IoU",
+            format!("{ours:.3} vs {theirs:.3}"),
+        );
+    } else {
+        println!("n/a  beats scikit-image Wiener on mean IoU: skimage unavailable");
+    }
+}
+
+/// Length over width of the true footprint along its principal axis.
+fn truth_elongation(truth: &Value, window: [[f64; 2]; 2]) -> f64 {
+    let mut r = Raster::empty(
+        window[0][0],
+        window[0][1],
+        window[1][0],
+        window[1][1],
+        SCORE_CELL_M,
+    );
+    r.fill_geojson(truth);
+    let a = r.axes();
+    a.length / a.width.max(SCORE_CELL_M)
 }

@@ -72,6 +72,16 @@ pub struct SparseConfig {
     pub active_margin_m: f64,
     /// The kernel is cut where it falls below this share of its peak.
     pub kernel_floor: f64,
+    /// Measure the fit only where the grid's cells are backed by samples: a gap in the
+    /// coverage says nothing. False: unsupported cells count as no response.
+    pub trust_support: bool,
+    /// Measure the fit only inside the scan window. False (the default): the ground around
+    /// the window counts as no response, which the robot's window around an alarm, with
+    /// its margin, makes true, and which keeps the metal from spreading to the border.
+    pub trust_window: bool,
+    /// Fit a constant offset of the data with the metal (a baseline taken where the
+    /// target's wide skirt still reaches is too high by that much).
+    pub fit_offset: bool,
 }
 
 impl Default for SparseConfig {
@@ -82,6 +92,9 @@ impl Default for SparseConfig {
             active_fraction: 0.1,
             active_margin_m: 0.04,
             kernel_floor: 0.03,
+            trust_support: true,
+            trust_window: false,
+            fit_offset: false,
         }
     }
 }
@@ -360,20 +373,39 @@ impl Deconvolver {
         // Data domain: box cell (0, 0) sits at (reach, reach) of the FFT domain.
         let at = |i: usize, j: usize| (j + reach) * w + i + reach;
         let mut g = vec![0.0f32; w * h];
+        // Cells of the data domain (the box and the kernel's reach around it) backed by
+        // samples: only there is the fit measured.
+        let (dw, dh) = (bw + 2 * reach, bh + 2 * reach);
+        let mut trusted = vec![0.0f32; w * h];
         let mut energy = 0.0f64;
-        for jd in 0..h {
+        for jd in 0..dh {
             let Some(j) = (jd + j0).checked_sub(reach).filter(|j| *j < grid.ny) else {
+                // Beyond the scan window: no response, trusted or not.
+                if !cfg.trust_window {
+                    trusted[jd * w..jd * w + dw].fill(1.0);
+                }
                 continue;
             };
-            for id in 0..w {
+            for id in 0..dw {
                 let Some(i) = (id + i0).checked_sub(reach).filter(|i| *i < grid.nx) else {
+                    trusted[jd * w + id] = if cfg.trust_window { 0.0 } else { 1.0 };
                     continue;
                 };
-                let v = grid.values[grid.index(i, j)];
+                let k = grid.index(i, j);
+                if cfg.trust_support && !grid.support[k] {
+                    continue;
+                }
+                let v = grid.values[k];
                 g[jd * w + id] = v as f32;
+                trusted[jd * w + id] = 1.0;
                 energy += v * v;
             }
         }
+        // Is every cell of the data domain trusted? Then K^T M K = K^T K is one
+        // multiplication by |H|^2; otherwise the residual is masked in between.
+        let masked = (0..dh).any(|jd| trusted[jd * w..jd * w + dw].contains(&0.0));
+        let n_trusted: f32 = trusted.iter().sum();
+        let g_sum: f32 = g.iter().sum();
         let fft = self.real_fft(w, h);
         let mut spectrum = vec![C32::default(); fft.spectrum_len()];
         let mut image = g.clone();
@@ -394,6 +426,8 @@ impl Deconvolver {
         if bp_max > 0.0 {
             let lambda = cfg.lambda_rel as f32 * bp_max;
             let normal: Vec<f32> = hs.iter().map(|c| c.norm_sqr() * inv_n).collect();
+            let forward: Vec<C32> = hs.iter().map(|c| c * inv_n).collect();
+            let adjoint: Vec<C32> = hs.iter().map(|c| c.conj() * inv_n).collect();
             // FISTA with step 1 (the unit-sum kernel's |H|^2 peaks at 1).
             let mut y = vec![0.0f32; bw * bh];
             let mut t = 1.0f32;
@@ -402,10 +436,40 @@ impl Deconvolver {
                 for (j, row) in y.chunks_exact(bw).enumerate() {
                     image[at(0, j)..at(0, j) + bw].copy_from_slice(row);
                 }
-                fft.forward(&mut image, &mut spectrum);
-                for (b, a) in spectrum.iter_mut().zip(&normal) {
-                    *b *= *a;
-                }
+                // The gradient K^T M (I - P) (K y - g), P the mean over the trusted
+                // cells: the best constant offset is fitted away in closed form.
+                let shift = if masked {
+                    fft.forward(&mut image, &mut spectrum);
+                    for (b, a) in spectrum.iter_mut().zip(&forward) {
+                        *b *= *a;
+                    }
+                    fft.inverse(&mut spectrum, &mut image);
+                    let mut sum = 0.0f32;
+                    for ((v, m), gv) in image.iter_mut().zip(&trusted).zip(&g) {
+                        *v = (*v - gv) * m;
+                        sum += *v;
+                    }
+                    let mean = if cfg.fit_offset { sum / n_trusted } else { 0.0 };
+                    for (v, m) in image.iter_mut().zip(&trusted) {
+                        *v -= mean * m;
+                    }
+                    fft.forward(&mut image, &mut spectrum);
+                    for (b, a) in spectrum.iter_mut().zip(&adjoint) {
+                        *b *= *a;
+                    }
+                    0.0
+                } else {
+                    let y_sum: f32 = y.iter().sum();
+                    fft.forward(&mut image, &mut spectrum);
+                    for (b, a) in spectrum.iter_mut().zip(&normal) {
+                        *b *= *a;
+                    }
+                    if cfg.fit_offset {
+                        (y_sum - g_sum) / n_trusted
+                    } else {
+                        0.0
+                    }
+                };
                 fft.inverse(&mut spectrum, &mut image);
                 let t_next = 0.5 * (1.0 + (1.0 + 4.0 * t * t).sqrt());
                 let momentum = (t - 1.0) / t_next;
@@ -414,7 +478,8 @@ impl Deconvolver {
                     let k0 = j * bw;
                     for (i, ny) in normal_y.iter().enumerate() {
                         let k = k0 + i;
-                        let next = (y[k] - (ny - back[k]) - lambda).max(0.0);
+                        let grad = if masked { *ny } else { ny - back[k] - shift };
+                        let next = (y[k] - grad - lambda).max(0.0);
                         y[k] = next + momentum * (next - x[k]);
                         x[k] = next;
                     }
@@ -432,11 +497,19 @@ impl Deconvolver {
             *b *= k * inv_n;
         }
         fft.inverse(&mut spectrum, &mut image);
-        let misfit: f64 = image
+        let mut residual: Vec<f64> = image
             .iter()
             .zip(&g)
-            .map(|(m, gv)| f64::from(m - gv).powi(2))
-            .sum();
+            .zip(&trusted)
+            .map(|((m, gv), t)| f64::from((m - gv) * t))
+            .collect();
+        if cfg.fit_offset {
+            let mean = residual.iter().sum::<f64>() / f64::from(n_trusted.max(1.0));
+            for (r, t) in residual.iter_mut().zip(&trusted) {
+                *r -= mean * f64::from(*t);
+            }
+        }
+        let misfit: f64 = residual.iter().map(|r| r * r).sum();
         let mut estimate = Grid::zeros(bw, bh, grid.x_m(i0), grid.y_m(j0), cell);
         estimate.values = x.iter().map(|v| f64::from(*v)).collect();
         for j in 0..bh {

@@ -34,6 +34,7 @@ pub mod grid;
 pub mod kernel;
 pub mod metrics;
 mod render;
+pub mod ridge;
 pub mod sample;
 pub mod shape;
 
@@ -46,6 +47,7 @@ pub use error::ReconError;
 pub use grid::{Grid, GriddingConfig};
 pub use kernel::KernelModel;
 pub use render::render_png;
+pub use ridge::RidgeConfig;
 pub use sample::{
     Sample, parse_coil_samples_csv, parse_grid_csv, parse_samples_csv, validate_samples,
 };
@@ -87,6 +89,9 @@ pub struct ReconConfig {
     /// Point-spread function of the sparse path (the Wiener path keeps the paper's).
     pub kernel: KernelModel,
     pub sparse: SparseConfig,
+    /// Border taper of the sparse path's grid (cells; 0: none, the solver zero-pads and
+    /// fits only where samples are).
+    pub sparse_taper_cells: usize,
     /// Segmentation of the sparse estimate.
     pub shape: ShapeConfig,
     /// Segmentation of the Wiener estimate.
@@ -123,9 +128,11 @@ impl Default for ReconConfig {
                 radius_m: kernel::VMP3_COIL_RADIUS_M,
             },
             sparse: SparseConfig::default(),
+            sparse_taper_cells: 4,
             shape: ShapeConfig::default(),
             wiener_shape: ShapeConfig {
                 threshold: Threshold::Fraction(0.3),
+                ridge: None,
                 ..ShapeConfig::default()
             },
             wire_half_width_m: Some(0.01),
@@ -210,8 +217,11 @@ impl Reconstructor {
         let method = self.cfg.method.resolved();
         let gridding = match method {
             Method::PaperWiener => self.cfg.gridding.clone(),
+            // The sparse solver zero-pads and measures its fit where samples are: a taper
+            // would only bend the data it trusts.
             _ => GriddingConfig {
                 cell_m: self.cfg.work_cell_m,
+                taper_cells: self.cfg.sparse_taper_cells,
                 ..self.cfg.gridding.clone()
             },
         };

@@ -5,6 +5,7 @@ use serde::Serialize;
 use serde_json::{Value, json};
 
 use crate::grid::{Grid, percentile};
+use crate::ridge::{RidgeConfig, add_ridge_arms};
 
 /// How the estimate is cut into metal / no metal.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -26,6 +27,8 @@ pub struct ShapeConfig {
     pub min_hole_m2: f64,
     /// Skeleton spurs shorter than this are pruned (m).
     pub min_branch_m: f64,
+    /// Ridge arms drawn into the thresholded mask (None: the threshold alone).
+    pub ridge: Option<RidgeConfig>,
 }
 
 impl Default for ShapeConfig {
@@ -35,6 +38,7 @@ impl Default for ShapeConfig {
             min_part_share: 0.15,
             min_hole_m2: 6e-4,
             min_branch_m: 0.04,
+            ridge: None,
         }
     }
 }
@@ -89,20 +93,28 @@ pub fn segment(estimate: &Grid, cfg: &ShapeConfig) -> Segmented {
         .filter(|(v, s)| **s && **v > 0.0)
         .map(|(v, _)| *v)
         .collect();
+    let robust_max = if positive.is_empty() {
+        f64::INFINITY
+    } else {
+        let mut p = positive.clone();
+        percentile(&mut p, 0.995)
+    };
     let threshold = match cfg.threshold {
         _ if positive.is_empty() => f64::INFINITY,
         Threshold::Otsu => otsu(&positive),
-        Threshold::Fraction(f) => {
-            let mut p = positive.clone();
-            f * percentile(&mut p, 0.995)
-        }
+        Threshold::Fraction(f) => f * robust_max,
     };
-    let raw: Vec<bool> = estimate
+    let mut raw: Vec<bool> = estimate
         .values
         .iter()
         .zip(&estimate.support)
         .map(|(v, s)| *s && *v > threshold)
         .collect();
+    if let Some(ridge) = &cfg.ridge
+        && robust_max.is_finite()
+    {
+        raw = add_ridge_arms(&raw, estimate, robust_max, ridge);
+    }
     let mask = keep_parts(&raw, nx, ny, cfg.min_part_share);
     let mask = fill_small_holes(&mask, nx, ny, cfg.min_hole_m2 / estimate.cell_m.powi(2));
     let features = describe(&mask, estimate, cfg);
@@ -306,8 +318,7 @@ fn describe(mask: &[bool], grid: &Grid, cfg: &ShapeConfig) -> Features {
     let skel = skeleton(mask, nx, ny);
     let prune_cells = (cfg.min_branch_m / c).max(2.0);
     let (skel, branches, ends) = prune_and_count(skel, nx, ny, prune_cells);
-    let skel_cells = skel.iter().filter(|s| **s).count();
-    let skeleton_length_m = (skel_cells as f64 * c).max(c);
+    let skeleton_length_m = ((polyline_cells(&skel, nx, ny) + 1.0) * c).max(c);
     Features {
         area_m2,
         length_m: pca.length,
@@ -323,6 +334,46 @@ fn describe(mask: &[bool], grid: &Grid, cfg: &ShapeConfig) -> Features {
         mean_width_m: area_m2 / skeleton_length_m,
         fill: area_m2 / (pca.length * pca.width).max(c * c),
     }
+}
+
+/// Where the pruned skeleton of `mask` ends (arm tips), in the grid's x/y frame (m): the
+/// points [`Features::skeleton_ends`] counts.
+pub fn skeleton_tips(mask: &[bool], grid: &Grid, cfg: &ShapeConfig) -> Vec<[f64; 2]> {
+    let (nx, ny) = (grid.nx, grid.ny);
+    let prune_cells = (cfg.min_branch_m / grid.cell_m).max(2.0);
+    let (skel, _, _) = prune_and_count(skeleton(mask, nx, ny), nx, ny, prune_cells);
+    let (_, _, ends) = branch_pieces(&skel, nx, ny);
+    ends.iter()
+        .enumerate()
+        .filter(|(_, e)| **e)
+        .map(|(k, _)| [grid.x_m(k % nx), grid.y_m(k / nx)])
+        .collect()
+}
+
+/// Length of a one-cell-wide skeleton in cells: its steps between neighbours, a diagonal
+/// step counting sqrt 2 unless the two cells also meet through a common side neighbour.
+fn polyline_cells(s: &[bool], nx: usize, ny: usize) -> f64 {
+    let at = |i: usize, j: isize| -> bool {
+        j >= 0 && (j as usize) < ny && i < nx && s[j as usize * nx + i]
+    };
+    let mut len = 0.0;
+    for j in 0..ny {
+        for i in 0..nx {
+            if !s[j * nx + i] {
+                continue;
+            }
+            let j = j as isize;
+            let (east, north) = (at(i + 1, j), at(i, j + 1));
+            len += f64::from(u8::from(east)) + f64::from(u8::from(north));
+            if at(i + 1, j + 1) && !east && !north {
+                len += std::f64::consts::SQRT_2;
+            }
+            if i > 0 && at(i - 1, j + 1) && !at(i - 1, j) && !north {
+                len += std::f64::consts::SQRT_2;
+            }
+        }
+    }
+    len
 }
 
 /// Principal axes of a point set of cells of size `cell`.
