@@ -260,6 +260,9 @@ pub fn grid_coils(coils: &[&[Sample]], cfg: &GriddingConfig) -> Result<Gridded, 
 
 /// Robust baseline from the samples near the window border: a least-squares line over
 /// sample order through the border samples (when `detrend`), then their median residual.
+/// Share of the record (in sample order) the baseline samples must span to fit a drift.
+const MIN_DRIFT_SPAN: f64 = 0.5;
+
 /// Returns (baseline at sample 0, drift per sample, robust sigma of the border residuals).
 fn baseline_and_drift(
     samples: &[Sample],
@@ -287,7 +290,18 @@ fn baseline_and_drift(
     let mut vals: Vec<f64> = border.iter().map(|b| b.1).collect();
     let cut = percentile(&mut vals, 0.8);
     let low: Vec<(f64, f64)> = border.iter().copied().filter(|b| b.1 <= cut).collect();
-    let drift = if detrend { slope(&low) } else { 0.0 };
+    // A drift line needs border samples from much of the record: a coil that reaches the
+    // border only in a short stretch (the middle coil of a wide window) would extrapolate
+    // its slope over the whole record.
+    let span = match (low.first(), low.last()) {
+        (Some(a), Some(b)) if samples.len() > 1 => (b.0 - a.0) / (samples.len() - 1) as f64,
+        _ => 0.0,
+    };
+    let drift = if detrend && span >= MIN_DRIFT_SPAN {
+        slope(&low)
+    } else {
+        0.0
+    };
     let mut resid: Vec<f64> = low.iter().map(|(t, v)| v - drift * t).collect();
     let base = median(&mut resid);
     let mut dev: Vec<f64> = resid.iter().map(|r| (r - base).abs()).collect();
@@ -439,6 +453,30 @@ mod tests {
         let centre = g.grid.values[g.grid.index(20, 20)];
         assert!((centre - 500.0).abs() < 5.0, "centre {centre}");
         assert!(g.grid.values[g.grid.index(8, 30)].abs() < 1.0);
+    }
+
+    #[test]
+    fn no_drift_from_a_short_stretch_of_border_samples() {
+        // The coil meets the border only in its first 50 samples, which happen to rise;
+        // a line through them would be extrapolated over the 1000-sample record.
+        let s: Vec<Sample> = (0..1000)
+            .map(|k| {
+                let (x, value) = if k < 50 {
+                    (0.05, -98000.0 + 5.0 * k as f64)
+                } else {
+                    (0.5, -98000.0)
+                };
+                Sample {
+                    x,
+                    y: 0.2 + (k % 60) as f64 * 0.01,
+                    h: 0.1,
+                    value,
+                }
+            })
+            .collect();
+        let (base, drift, _) = baseline_and_drift(&s, (0.0, 1.0, 0.0, 1.0), 0.1, true);
+        assert_eq!(drift, 0.0);
+        assert!((base + 98000.0).abs() < 200.0, "baseline {base}");
     }
 
     #[test]
