@@ -678,6 +678,44 @@ mod tests {
     }
 
     #[test]
+    fn a_coverage_gap_is_not_read_as_no_response() {
+        // A spot whose response is cut by an unscanned band (values 0, unsupported): fitted
+        // only where samples are, the spot stays where it is and the fit stays close.
+        let mut d = Deconvolver::new();
+        let model = KernelModel::CoilLoop { radius_m: 0.085 };
+        let mut g = Grid::zeros(30, 30, 0.0, 0.0, 0.02);
+        let spot = g.index(15, 15);
+        g.values[spot] = 1.0;
+        let mut blurred = d.convolve(&g, 0.1, model);
+        for j in 0..30 {
+            for i in 19..23 {
+                let k = blurred.index(i, j);
+                blurred.values[k] = 0.0;
+                blurred.support[k] = false;
+            }
+        }
+        let trusted = d.sparse(&blurred, 0.1, model, &SparseConfig::default());
+        let blind = d.sparse(
+            &blurred,
+            0.1,
+            model,
+            &SparseConfig {
+                trust_support: false,
+                ..SparseConfig::default()
+            },
+        );
+        assert!(
+            trusted.misfit_rel < 0.5 * blind.misfit_rel,
+            "trusted {} blind {}",
+            trusted.misfit_rel,
+            blind.misfit_rel
+        );
+        let e = &trusted.estimate;
+        let (x, y) = (g.x_m(15), g.y_m(15));
+        assert!(at(e, x, y) > 3.0 * at(e, x + 0.08, y).abs());
+    }
+
+    #[test]
     fn flat_grid_gives_an_empty_estimate() {
         let mut d = Deconvolver::new();
         let g = Grid::zeros(30, 30, 0.0, 0.0, 0.02);

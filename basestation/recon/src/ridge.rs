@@ -153,3 +153,57 @@ fn dilate(mask: &[bool], nx: usize, ny: usize, r: usize) -> Vec<bool> {
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A horizontal ridge of height `peak` along row `row`, falling off across it.
+    fn bar(grid: &mut Grid, row: usize, i0: usize, i1: usize, peak: f64) {
+        for j in 0..grid.ny {
+            for i in i0..i1 {
+                let d = j as f64 - row as f64;
+                let k = grid.index(i, j);
+                grid.values[k] += peak * (-d * d / 8.0).exp();
+            }
+        }
+    }
+
+    #[test]
+    fn ridge_cells_follow_the_crest_of_a_bar() {
+        let mut g = Grid::zeros(40, 30, 0.0, 0.0, 0.01);
+        bar(&mut g, 15, 5, 35, 1.0);
+        let r = ridge_cells(&g, 0.1, 2);
+        for i in 8..32 {
+            assert!(r[g.index(i, 15)], "crest cell ({i}, 15)");
+            assert!(
+                !r[g.index(i, 11)] && !r[g.index(i, 19)],
+                "flank at column {i}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_weak_arm_that_leaves_the_mask_is_drawn_in() {
+        // A strong vertical spine and a weak bar from it: the threshold keeps the spine.
+        let mut g = Grid::zeros(40, 30, 0.0, 0.0, 0.01);
+        for j in 2..28 {
+            for i in 0..40 {
+                let d = i as f64 - 5.0;
+                let k = g.index(i, j);
+                g.values[k] += (-d * d / 8.0).exp();
+            }
+        }
+        bar(&mut g, 15, 8, 30, 0.3);
+        let mask: Vec<bool> = g.values.iter().map(|v| *v > 0.5).collect();
+        assert!(!mask[g.index(20, 15)]);
+        let with_arm = add_ridge_arms(&mask, &g, 1.0, &RidgeConfig::default());
+        assert!(with_arm[g.index(20, 15)], "the arm's crest");
+        assert!(!with_arm[g.index(20, 5)], "nothing beside the arm");
+        // Without a ridge that leaves the mask nothing changes.
+        let mut plain = Grid::zeros(40, 30, 0.0, 0.0, 0.01);
+        bar(&mut plain, 15, 5, 35, 1.0);
+        let m: Vec<bool> = plain.values.iter().map(|v| *v > 0.05).collect();
+        assert_eq!(add_ridge_arms(&m, &plain, 1.0, &RidgeConfig::default()), m);
+    }
+}

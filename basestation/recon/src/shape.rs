@@ -831,6 +831,44 @@ mod tests {
     }
 
     #[test]
+    fn tips_of_an_e_are_its_three_arm_ends() {
+        let e = [
+            "..........",
+            ".#######..",
+            ".##.......",
+            ".######...",
+            ".##.......",
+            ".#######..",
+            "..........",
+        ];
+        let big = blow_up(&e, 3);
+        let refs: Vec<&str> = big.iter().map(String::as_str).collect();
+        let (mask, grid) = picture(&refs);
+        let cfg = ShapeConfig {
+            min_branch_m: 0.03,
+            ..ShapeConfig::default()
+        };
+        let tips = skeleton_tips(&mask, &grid, &cfg);
+        assert_eq!(tips.len(), 3, "{tips:?}");
+        // All three on the right, open side of the E.
+        assert!(tips.iter().all(|t| t[0] > 0.12), "{tips:?}");
+    }
+
+    #[test]
+    fn skeleton_length_counts_diagonal_steps() {
+        let n = 20;
+        let mut diagonal = vec![false; n * n];
+        let mut straight = vec![false; n * n];
+        for k in 0..n {
+            diagonal[k * n + k] = true;
+            straight[5 * n + k] = true;
+        }
+        assert!((polyline_cells(&straight, n, n) - 19.0).abs() < 1e-9);
+        let d = polyline_cells(&diagonal, n, n);
+        assert!((d - 19.0 * std::f64::consts::SQRT_2).abs() < 1e-9, "{d}");
+    }
+
+    #[test]
     fn outline_of_a_square_with_hole() {
         let (mask, grid) = picture(&["#####", "#####", "##.##", "#####", "#####"]);
         let rings = outline_rings(&mask, &grid);
