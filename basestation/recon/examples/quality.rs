@@ -358,6 +358,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             r.min_arm_m = v.parse()?;
         }
     }
+    if let Some(v) = arg("--lag") {
+        best_cfg.gridding.lag_samples = v.parse()?;
+    }
+    if args.iter().any(|a| a == "--ridge") {
+        best_cfg.shape.ridge = Some(demine_recon::RidgeConfig::default());
+    }
     if let Some(v) = arg("--taper") {
         best_cfg.sparse_taper_cells = v.parse()?;
     }
