@@ -1,10 +1,16 @@
 //! Quality table of the reconstruction on the paper's eleven seed scenarios, scanned by the
-//! simulator: IoU against the true footprint, orientation and length errors and class, for
-//! the best method, the paper's Wiener filter and scikit-image's Wiener tuned on the truth.
+//! simulator: IoU against the true footprint, orientation and length errors, widths,
+//! skeleton ends, branches and arm tips found, and class, for the best method, the paper's
+//! Wiener filter and scikit-image's Wiener tuned on the truth; then one PASS / FAIL line per
+//! acceptance target of issue 5.
 //!
 //! Run: `cargo run --release -p demine-recon --example quality [-- --seed N] [--png DIR]`;
+//! `--inputs DIR` reads the robot agent's own scans (`DIR/{scenario}.csv` and `.json`, as
+//! `demine simulate` writes them) instead of the scripted scan.
 //! `--misfit F`, `--lambda L`, `--threshold T`, `--dz D[,D..]` (kernel depth offsets),
-//! `--iterations N`, `--floor F` (kernel cut), `--wire W` (band half-width, 0: off), `--loop W` (closed loops' band, -1: as wires)
+//! `--iterations N`, `--floor F` (kernel cut), `--wire W` (band half-width, 0: off),
+//! `--loop W` (closed loops' band, -1: as wires), `--lag N`, `--taper N`, `--ridge`,
+//! `--ridge-floor F`, `--ridge-arm M`, `--offset`, `--trust-window`, `--no-trust`
 //! override the best method's settings,
 //! `--no-skimage` skips the Python comparison, `--only NAME` runs one scenario.
 
