@@ -5,6 +5,7 @@
 //! per mode, two-speed vs slow-only time ratio).
 //!
 //! `cargo run --release -p demine-robot --example mission_report [scenario] [max_s] [two-speed]`
+//! (alarm levels for trials: see `config_from_env`)
 //! (`two-speed` skips the slow baseline).
 
 use demine_robot::core::metrics::{CoverageGrid, MissionMetrics};
@@ -110,9 +111,19 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
                 for line in &trail {
                     eprintln!("  {line}");
                 }
-                eprintln!("safe stop at t={:.0} s: {}", hw.sim().time_s(), agent.describe());
+                eprintln!(
+                    "safe stop at t={:.0} s: {}",
+                    hw.sim().time_s(),
+                    agent.describe()
+                );
                 for a in agent.alarms() {
-                    eprintln!("  alarm {} at ({:.2}, {:.2}) hazard {}", a.id, a.x_m, a.y_m, a.is_hazard());
+                    eprintln!(
+                        "  alarm {} at ({:.2}, {:.2}) hazard {}",
+                        a.id,
+                        a.x_m,
+                        a.y_m,
+                        a.is_hazard()
+                    );
                 }
             }
             break;
@@ -165,7 +176,10 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         .take(12)
         .map(|((i, j), n)| format!("({:.1},{:.1}):{n}", *i as f64 * 0.5, *j as f64 * 0.5))
         .collect();
-    eprintln!("uncovered 5 cm cells by 0.5 m block (corner: count): {}", holes.join(" "));
+    eprintln!(
+        "uncovered 5 cm cells by 0.5 m block (corner: count): {}",
+        holes.join(" ")
+    );
     Report {
         time_s: hw.sim().time_s(),
         complete: agent.mode() == Mode::Complete,
@@ -220,6 +234,30 @@ fn print(name: &str, r: &Report) {
     );
 }
 
+/// The default agent settings, with the alarm levels overridable for trials:
+/// `DEMINE_ALARM_THRESHOLD`, `DEMINE_ALARM_RELEASE` (counts), `DEMINE_SHAPE_WINDOW`,
+/// `DEMINE_SHAPE_CROSS_MAX` (m), `DEMINE_FILL_GAPS` (0/1).
+fn config_from_env() -> AgentConfig {
+    let num = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+    let mut cfg = AgentConfig::default();
+    if let Some(v) = num("DEMINE_ALARM_THRESHOLD") {
+        cfg.alarm.threshold = v;
+    }
+    if let Some(v) = num("DEMINE_ALARM_RELEASE") {
+        cfg.alarm.release = v;
+    }
+    if let Some(v) = num("DEMINE_SHAPE_WINDOW") {
+        cfg.shape_window_m = v;
+    }
+    if let Some(v) = num("DEMINE_SHAPE_CROSS_MAX") {
+        cfg.shape_cross_max_m = v;
+    }
+    if let Some(v) = num("DEMINE_FILL_GAPS") {
+        cfg.fill_gaps = v != 0.0;
+    }
+    cfg
+}
+
 fn main() {
     let mut args = std::env::args().skip(1);
     let name = args.next().unwrap_or_else(|| "demo-minefield".to_string());
@@ -234,7 +272,8 @@ fn main() {
             std::process::exit(2);
         }
     };
-    let fast = run(&scenario, AgentConfig::default(), max_s);
+    let base = config_from_env();
+    let fast = run(&scenario, base.clone(), max_s);
     print("two-speed (search + shape scans)", &fast);
     if args.next().as_deref() == Some("two-speed") {
         return;
@@ -243,7 +282,7 @@ fn main() {
         &scenario,
         AgentConfig {
             slow_only: true,
-            ..AgentConfig::default()
+            ..base
         },
         max_s,
     );

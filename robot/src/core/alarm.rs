@@ -63,8 +63,8 @@ impl Default for AlarmConfig {
         Self {
             channel: 2,
             unit: ThresholdUnit::Counts,
-            threshold: 220.0,
-            release: 110.0,
+            threshold: 450.0,
+            release: 200.0,
             baseline_tau_s: 4.0,
             noise_tau_s: 8.0,
             min_sigma_counts: 2.0,

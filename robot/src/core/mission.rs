@@ -20,8 +20,8 @@ use demine_common::geometry::{Pose2, RobotGeometry};
 use serde::{Deserialize, Serialize};
 
 use super::alarm::{AlarmBook, AlarmConfig, AlarmDetector, BookEntry, Decision};
-use super::gaps::{GapParams, plan_gap_legs};
 use super::arm::{LiftPi, LiftPiConfig, SweepController, terrain_speed_limit};
+use super::gaps::{GapParams, plan_gap_legs};
 use super::heightmap::{HeightMap, HeightMapConfig};
 use super::metrics::{CoverageGrid, MissionMetrics, Stats};
 use super::planner::{
@@ -60,6 +60,10 @@ pub struct AgentConfig {
     pub shape_max_extra_steps: u32,
     /// Side of the square window around an alarm the middle coil must cover (m).
     pub shape_window_m: f64,
+    /// Farthest to the side of the robot's line the window's centre goes (m):
+    /// an alarm raised at the end of a wide search sweep is scanned with the
+    /// window shifted back toward the line, where the 80-degree arc reaches.
+    pub shape_cross_max_m: f64,
     /// Detector response time (s): the coil must not cross more than its footprint in it.
     pub detector_response_s: f64,
     /// Along-track coverage of one pass of the head (m): the coil footprint diameter.
@@ -125,6 +129,7 @@ impl Default for AgentConfig {
             shape_window_behind_m: 0.15,
             shape_max_extra_steps: 30,
             shape_window_m: 0.6,
+            shape_cross_max_m: 1.0,
             detector_response_s: 0.1,
             coil_coverage_m: 0.2,
             sweep_overlap_m: 0.03,
@@ -375,8 +380,13 @@ enum SlowPhase {
 enum Activity {
     Follow,
     Scan(ShapeScan),
-    Hold { alarm_id: u64 },
-    Reposition { target: [f64; 2], heading_rad: f64 },
+    Hold {
+        alarm_id: u64,
+    },
+    Reposition {
+        target: [f64; 2],
+        heading_rad: f64,
+    },
     /// Reversing along the wheels' own trail (`Agent::backtrack`) to rejoin a changed path.
     Backtrack,
 }
@@ -539,7 +549,8 @@ impl Agent {
             self.cfg.planner.coil_footprint_radius_m,
         );
         let reach = self.geometry.arm_base_x_m + self.geometry.arm_length_m;
-        let corner = |a: f64, c: f64| [from[0] + a * u[0] + c * n[0], from[1] + a * u[1] + c * n[1]];
+        let corner =
+            |a: f64, c: f64| [from[0] + a * u[0] + c * n[0], from[1] + a * u[1] + c * n[1]];
         let len = leg.length_m();
         let poly = vec![
             corner(reach, -w),
@@ -1134,7 +1145,8 @@ impl Agent {
         let (s, c) = pose.yaw_rad.sin_cos();
         let (dx, dy) = (ax - pose.x_m, ay - pose.y_m);
         let along = dx * c + dy * s;
-        let cross = -dx * s + dy * c;
+        let reach = self.cfg.shape_cross_max_m.abs();
+        let cross = (-dx * s + dy * c).clamp(-reach, reach);
         let half = self.cfg.shape_window_m / 2.0;
         // The alarm marks where the coil first met the object, so most of the
         // window lies ahead of it.
