@@ -416,7 +416,12 @@ fn accept_robot(state: &BaseState, key_robot: &str, msg_robot: &str) -> bool {
         }
         return false;
     }
-    if !state.cfg.robots.is_empty() && !state.cfg.robots.iter().any(|r| r == key_robot) {
+    known_robot(state, key_robot)
+}
+
+/// Checks that a robot id is one the config accepts (any, if it lists none).
+fn known_robot(state: &BaseState, robot: &str) -> bool {
+    if !state.cfg.robots.is_empty() && !state.cfg.robots.iter().any(|r| r == robot) {
         if state
             .metrics
             .bad_unknown_robot
@@ -424,7 +429,7 @@ fn accept_robot(state: &BaseState, key_robot: &str, msg_robot: &str) -> bool {
             == 0
         {
             tracing::warn!(
-                robot = key_robot,
+                robot,
                 "message from a robot id not in the config (logged once)"
             );
         }
@@ -990,9 +995,17 @@ async fn spawn_liveliness(
         .map_err(zerr("declaring the liveliness subscriber"))?;
     Ok(tokio::spawn(async move {
         while let Ok(sample) = sub.recv_async().await {
-            let Some((robot, _)) = keys::parse_robot_key(sample.key_expr().as_str()) else {
+            // A forged token (an id that cannot be a robot's, or one the config
+            // does not list) is counted like any other bad input, never shown.
+            let Some((robot, _)) = keys::parse_robot_key(sample.key_expr().as_str())
+                .filter(|(r, _)| protocol::valid_robot_id(r))
+            else {
+                Metrics::inc(&state.metrics.bad_key);
                 continue;
             };
+            if !known_robot(&state, robot) {
+                continue;
+            }
             let online = sample.kind() == SampleKind::Put;
             let robot = robot.to_string();
             if let Ok(mut map) = state.online.lock() {
