@@ -184,12 +184,10 @@ async fn assert_refused(mut cfg: zenoh::Config, who: &str) {
     // Give up after a few seconds instead of retrying forever.
     cfg.insert_json5("connect/timeout_ms", "3000")
         .expect("connect timeout");
-    match tokio::time::timeout(WAIT, zenoh::open(cfg)).await {
-        Ok(Ok(session)) => {
-            let _ = session.close().await;
-            panic!("{who}: opened a session through the mTLS router");
-        }
-        Ok(Err(_)) | Err(_) => {}
+    // An error or no session within WAIT both mean refused.
+    if let Ok(Ok(session)) = tokio::time::timeout(WAIT, zenoh::open(cfg)).await {
+        let _ = session.close().await;
+        panic!("{who}: opened a session through the mTLS router");
     }
 }
 
