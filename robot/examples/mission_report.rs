@@ -48,7 +48,12 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
     let mut peak = vec![0.0f64; scenario.targets.len()];
     let mut trail: std::collections::VecDeque<String> = std::collections::VecDeque::new();
     let mut next_trail_s = 0.0;
+    // Legs of the first plan: whatever comes after them are gap lanes.
+    let mut first_plan_legs: Option<usize> = None;
     while hw.sim().time_s() < max_s {
+        if first_plan_legs.is_none() {
+            first_plan_legs = agent.plan().map(|p| p.legs.len());
+        }
         let frame = hw.poll();
         let (f, j) = (frame.pose, frame.joints);
         for scan in &frame.laser {
@@ -129,6 +134,18 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
             break;
         }
     }
+    if let (Some(n), Some(plan)) = (first_plan_legs, agent.plan()) {
+        let extra: Vec<String> = plan.legs[n.min(plan.legs.len())..]
+            .iter()
+            .map(|l| {
+                format!(
+                    "{:?} ({:.2},{:.2})->({:.2},{:.2})",
+                    l.kind, l.start[0], l.start[1], l.end[0], l.end[1]
+                )
+            })
+            .collect();
+        eprintln!("gap legs after the plan's {n}: {}", extra.join(", "));
+    }
     let detected_by = |t: &demine_sim::TargetSpec| {
         agent
             .alarms()
@@ -170,7 +187,7 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
             .or_default() += 1;
     }
     let mut worst: Vec<_> = blocks.into_iter().collect();
-    worst.sort_by(|a, b| b.1.cmp(&a.1));
+    worst.sort_by_key(|b| std::cmp::Reverse(b.1));
     let holes: Vec<String> = worst
         .iter()
         .take(12)

@@ -41,7 +41,11 @@ pub struct GapParams<'a> {
 
 /// Extra legs (connector, lane, connector, lane, ...) from `start` over the holes.
 pub fn plan_gap_legs(cov: &CoverageGrid, start: [f64; 2], p: &GapParams) -> Vec<Leg> {
-    let mut patches: Vec<([f64; 2], f64)> = cov
+    let patches_of = cov;
+    // The wheels may cross specks too small to be patches.
+    let filled = cov.with_specks_filled(p.min_cells);
+    let cov = &filled;
+    let mut patches: Vec<([f64; 2], f64)> = patches_of
         .uncovered_clusters(p.min_cells)
         .into_iter()
         .map(|cells| {
@@ -59,6 +63,7 @@ pub fn plan_gap_legs(cov: &CoverageGrid, start: [f64; 2], p: &GapParams) -> Vec<
     let mut legs = vec![];
     let mut here = start;
     let mut visited = 0;
+    let ground = StandMap::new(cov, p);
     while !patches.is_empty() && visited < p.max_patches {
         // Nearest patch next.
         let k = (0..patches.len())
@@ -70,9 +75,14 @@ pub fn plan_gap_legs(cov: &CoverageGrid, start: [f64; 2], p: &GapParams) -> Vec<
             .unwrap_or(0);
         let (c, e) = patches.swap_remove(k);
         visited += 1;
-        if let Some((b0, b1)) = lane_for_patch(cov, here, c, e, p) {
-            if (b0[0] - here[0]).hypot(b0[1] - here[1]) > 0.05 {
-                legs.push(Leg::new(LegKind::Connector, here, b0, 1.0));
+        let reach = ground.distances_from(here);
+        if let Some((b0, b1, via)) = lane_for_patch(cov, here, c, e, p, &ground, &reach) {
+            let mut from = here;
+            for q in via.into_iter().chain(std::iter::once(b0)) {
+                if (q[0] - from[0]).hypot(q[1] - from[1]) > 0.05 {
+                    legs.push(Leg::new(LegKind::Connector, from, q, 1.0));
+                    from = q;
+                }
             }
             legs.push(Leg::new(LegKind::Lane, b0, b1, 1.0));
             here = b1;
@@ -81,15 +91,22 @@ pub fn plan_gap_legs(cov: &CoverageGrid, start: [f64; 2], p: &GapParams) -> Vec<
     legs
 }
 
+/// A gap lane: its start, its end, and the connector's waypoints before it.
+type GapLane = ([f64; 2], [f64; 2], Vec<[f64; 2]>);
+
 /// The first of eight headings whose lane over the patch at `c` (radius `e`)
 /// is safe to reach from `here`: (lane start, lane end).
+/// The connector is straight when its wheels stay on swept ground, else the
+/// waypoints `via` of a path over ground where the robot can stand and turn.
 fn lane_for_patch(
     cov: &CoverageGrid,
     here: [f64; 2],
     c: [f64; 2],
     e: f64,
     p: &GapParams,
-) -> Option<([f64; 2], [f64; 2])> {
+    ground: &StandMap,
+    reach: &[u32],
+) -> Option<GapLane> {
     let order = [
         0.0,
         PI,
@@ -121,8 +138,23 @@ fn lane_for_patch(
         }
         // The connector only on swept ground; the lane's own wheel tracks are
         // swept by the head ahead of the body as it goes.
-        if body_path_ok(cov, here, b0, p, false) && body_path_ok(cov, b0, b1, p, true) {
-            return Some((b0, b1));
+        if !body_path_ok(cov, b0, b1, p, true) {
+            continue;
+        }
+        if body_path_ok(cov, here, b0, p, false) {
+            return Some((b0, b1, vec![]));
+        }
+        // Every run of the path is held to the straight connector's own test.
+        if let Some(via) = ground.path(reach, here, b0) {
+            let mut stops = vec![here];
+            stops.extend(via.iter().copied());
+            stops.push(b0);
+            if stops
+                .windows(2)
+                .all(|w| body_path_ok(cov, w[0], w[1], p, false))
+            {
+                return Some((b0, b1, via));
+            }
         }
     }
     None
@@ -140,6 +172,7 @@ fn body_path_ok(
     let len = (b[0] - a[0]).hypot(b[1] - a[1]);
     let yaw = (b[1] - a[1]).atan2(b[0] - a[0]);
     let steps = (len / 0.05).ceil().max(1.0) as usize;
+    let mut entered = false;
     for s in 0..=steps {
         let t = s as f64 / steps as f64;
         let pose = Pose2 {
@@ -147,7 +180,11 @@ fn body_path_ok(
             y_m: a[1] + (b[1] - a[1]) * t,
             yaw_rad: yaw,
         };
-        if !contains(p.body_area, pose.x_m, pose.y_m) {
+        // A path may start outside the body area (the robot stands at a lane's
+        // end) but, once in, stays in.
+        if contains(p.body_area, pose.x_m, pose.y_m) {
+            entered = true;
+        } else if entered || s == steps {
             return false;
         }
         for w in wheel_points(p.geometry, &pose) {
@@ -158,7 +195,7 @@ fn body_path_ok(
                 return false;
             }
             let swept = cov.is_covered(w[0], w[1]) == Some(true);
-            if !swept && !(head_leads && s > 0) {
+            if !(swept || (head_leads && s > 0)) {
                 return false;
             }
         }
@@ -181,6 +218,168 @@ fn can_turn_at(cov: &CoverageGrid, q: [f64; 2], p: &GapParams) -> bool {
         cov.is_covered(q[0] + r * a.cos(), q[1] + r * a.sin()) == Some(true)
     })
 }
+
+/// Where the body may stand with any heading: a lattice over the body area
+/// (and a margin round it) whose nodes have every point of the wheels' turning circle on swept ground
+/// and clear of every hazard. Connectors run from node to node on it.
+struct StandMap {
+    lo: [f64; 2],
+    step: f64,
+    nx: usize,
+    ny: usize,
+    free: Vec<bool>,
+}
+
+impl StandMap {
+    const STEP_M: f64 = 0.05;
+
+    fn new(cov: &CoverageGrid, p: &GapParams) -> Self {
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for q in p.body_area {
+            for k in 0..2 {
+                lo[k] = lo[k].min(q[k]);
+                hi[k] = hi[k].max(q[k]);
+            }
+        }
+        let step = Self::STEP_M;
+        // Room round the body area for where the robot stands at lane ends.
+        for k in 0..2 {
+            lo[k] -= 0.5;
+            hi[k] += 0.5;
+        }
+        if !(lo[0].is_finite() && hi[0].is_finite() && lo[1].is_finite() && hi[1].is_finite()) {
+            return Self {
+                lo: [0.0; 2],
+                step,
+                nx: 0,
+                ny: 0,
+                free: vec![],
+            };
+        }
+        let nx = (((hi[0] - lo[0]) / step).ceil() as usize + 1).min(4000);
+        let ny = (((hi[1] - lo[1]) / step).ceil() as usize + 1).min(4000);
+        let mut free = vec![false; nx * ny];
+        for j in 0..ny {
+            for i in 0..nx {
+                let q = [lo[0] + step * i as f64, lo[1] + step * j as f64];
+                // Swept ground lies inside the field, so the wheels do too.
+                free[j * nx + i] = can_turn_at(cov, q, p);
+            }
+        }
+        Self {
+            lo,
+            step,
+            nx,
+            ny,
+            free,
+        }
+    }
+
+    fn node(&self, q: [f64; 2]) -> Option<usize> {
+        let i = ((q[0] - self.lo[0]) / self.step).round();
+        let j = ((q[1] - self.lo[1]) / self.step).round();
+        (i >= 0.0 && j >= 0.0 && (i as usize) < self.nx && (j as usize) < self.ny)
+            .then(|| j as usize * self.nx + i as usize)
+    }
+
+    fn at(&self, k: usize) -> [f64; 2] {
+        [
+            self.lo[0] + self.step * (k % self.nx) as f64,
+            self.lo[1] + self.step * (k / self.nx) as f64,
+        ]
+    }
+
+    fn is_free(&self, q: [f64; 2]) -> bool {
+        self.node(q).is_some_and(|k| self.free[k])
+    }
+
+    /// Steps (8-connected) from `from` to every node; `u32::MAX` where unreachable.
+    /// The start node itself need not be free: the robot stands there already.
+    fn distances_from(&self, from: [f64; 2]) -> Vec<u32> {
+        let mut dist = vec![u32::MAX; self.free.len()];
+        let Some(s) = self.node(from) else {
+            return dist;
+        };
+        dist[s] = 0;
+        let mut queue = std::collections::VecDeque::from([s]);
+        while let Some(k) = queue.pop_front() {
+            let (i, j) = ((k % self.nx) as i64, (k / self.nx) as i64);
+            for (di, dj) in NEIGHBOURS {
+                let (a, b) = (i + di, j + dj);
+                if a < 0 || b < 0 || a >= self.nx as i64 || b >= self.ny as i64 {
+                    continue;
+                }
+                let n = b as usize * self.nx + a as usize;
+                if self.free[n] && dist[n] == u32::MAX {
+                    dist[n] = dist[k] + 1;
+                    queue.push_back(n);
+                }
+            }
+        }
+        dist
+    }
+
+    /// Waypoints (without `from` and `to`) of a path to `to`, cut into the
+    /// fewest straight runs that stay on free ground.
+    fn path(&self, dist: &[u32], from: [f64; 2], to: [f64; 2]) -> Option<Vec<[f64; 2]>> {
+        let mut k = self.node(to)?;
+        if dist.get(k).is_none_or(|d| *d == u32::MAX) {
+            return None;
+        }
+        // Walk downhill from the goal back to the start.
+        let mut nodes = vec![k];
+        while dist[k] > 0 {
+            let (i, j) = ((k % self.nx) as i64, (k / self.nx) as i64);
+            let next = NEIGHBOURS.iter().find_map(|(di, dj)| {
+                let (a, b) = (i + di, j + dj);
+                if a < 0 || b < 0 || a >= self.nx as i64 || b >= self.ny as i64 {
+                    return None;
+                }
+                let n = b as usize * self.nx + a as usize;
+                (dist[n] == dist[k] - 1).then_some(n)
+            })?;
+            k = next;
+            nodes.push(k);
+        }
+        nodes.reverse();
+        let points: Vec<[f64; 2]> = std::iter::once(from)
+            .chain(nodes.iter().skip(1).map(|&n| self.at(n)))
+            .chain(std::iter::once(to))
+            .collect();
+        let mut via = vec![];
+        let mut anchor = 0;
+        while anchor + 1 < points.len() {
+            let mut far = anchor + 1;
+            while far + 1 < points.len() && self.straight_free(points[anchor], points[far + 1]) {
+                far += 1;
+            }
+            if far + 1 < points.len() {
+                via.push(points[far]);
+            }
+            anchor = far;
+        }
+        Some(via)
+    }
+
+    fn straight_free(&self, a: [f64; 2], b: [f64; 2]) -> bool {
+        let n = ((b[0] - a[0]).hypot(b[1] - a[1]) / (self.step / 2.0)).ceil() as usize;
+        (1..=n.max(1)).all(|s| {
+            let t = s as f64 / n.max(1) as f64;
+            self.is_free([a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t])
+        })
+    }
+}
+
+const NEIGHBOURS: [(i64, i64); 8] = [
+    (1, 0),
+    (-1, 0),
+    (0, 1),
+    (0, -1),
+    (1, 1),
+    (1, -1),
+    (-1, 1),
+    (-1, -1),
+];
 
 #[cfg(test)]
 mod tests {
@@ -287,6 +486,62 @@ mod tests {
                     assert!((w[0] + 0.2).hypot(w[1]) >= 0.32, "wheel at {w:?}");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn a_hole_behind_unswept_ground_is_reached_round_it_on_swept_ground() {
+        let g = RobotGeometry::default();
+        let field = square(4.0);
+        let mut cov = CoverageGrid::new(&field, 0.05);
+        // Swept: a band along y = -2 and a band along x = 2 (an L); the hole
+        // sits in the x = 2 band at y = 1.5. A straight run from (-2.5, -2) to
+        // the hole crosses the unswept middle.
+        for i in 0..160 {
+            for j in 0..160 {
+                let (x, y) = (
+                    -4.0 + 0.05 * i as f64 + 0.025,
+                    -4.0 + 0.05 * j as f64 + 0.025,
+                );
+                let band = (y + 2.0).abs() < 1.2 || (x - 2.0).abs() < 1.2;
+                if band && (x - 2.0).hypot(y - 1.5) > 0.15 {
+                    cov.mark_disk(x, y, 0.01);
+                }
+            }
+        }
+        let body = square(3.5);
+        let p = GapParams {
+            geometry: &g,
+            body_area: &body,
+            hazards: &[],
+            clearance_m: 0.32,
+            reach_m: 1.1,
+            heading_rad: 0.5 * PI,
+            min_cells: 4,
+            max_patches: 10,
+        };
+        let start = [-2.5, -2.0];
+        let legs = plan_gap_legs(&cov, start, &p);
+        assert!(
+            legs.iter().any(|l| l.kind == LegKind::Lane),
+            "no lane: {legs:?}"
+        );
+        assert!(
+            legs.iter().filter(|l| l.kind == LegKind::Connector).count() >= 2,
+            "expected a bent connector: {legs:?}"
+        );
+        assert!((legs[0].start[0] - start[0]).hypot(legs[0].start[1] - start[1]) < 1e-9);
+        for w in legs.windows(2) {
+            assert!((w[0].end[0] - w[1].start[0]).hypot(w[0].end[1] - w[1].start[1]) < 1e-9);
+        }
+        for leg in &legs {
+            assert!(body_path_ok(
+                &cov,
+                leg.start,
+                leg.end,
+                &p,
+                leg.kind == LegKind::Lane
+            ));
         }
     }
 }

@@ -162,6 +162,22 @@ impl CoverageGrid {
         out
     }
 
+    /// A copy with every uncovered patch smaller than `min_cells` counted as
+    /// covered: specks between sweeps, far smaller than the detector's reach,
+    /// that must not forbid the wheels a path (the patches at least that big
+    /// stay open).
+    pub fn with_specks_filled(&self, min_cells: usize) -> CoverageGrid {
+        let mut g = self.clone();
+        for cells in self.uncovered_clusters(1) {
+            if cells.len() < min_cells {
+                for c in cells {
+                    g.mark_disk(c[0], c[1], self.cell_m / 4.0);
+                }
+            }
+        }
+        g
+    }
+
     /// Centres of the field cells not yet covered.
     pub fn uncovered(&self) -> Vec<[f64; 2]> {
         let mut out = vec![];

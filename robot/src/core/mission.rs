@@ -107,6 +107,8 @@ pub struct AgentConfig {
     pub gap_min_cells: usize,
     /// Most holes visited.
     pub gap_max_patches: usize,
+    /// Rounds of gap lanes: each round plans over what the last one left.
+    pub gap_rounds: u32,
     pub alarm: AlarmConfig,
     pub map: HeightMapConfig,
     pub profile: ProfileConfig,
@@ -153,6 +155,7 @@ impl Default for AgentConfig {
             fill_gaps: true,
             gap_min_cells: 6,
             gap_max_patches: 60,
+            gap_rounds: 3,
             alarm: AlarmConfig::default(),
             map: HeightMapConfig::default(),
             profile: ProfileConfig::default(),
@@ -439,7 +442,8 @@ pub struct Agent {
     /// Trail points still to reverse through, nearest first.
     backtrack: VecDeque<[f64; 2]>,
     /// Whether the holes left after the last leg have been planned for.
-    gaps_planned: bool,
+    /// Rounds of gap lanes planned so far in this mission.
+    gap_rounds: u32,
     /// The last base command the wheel check refused, for diagnostics.
     refused_cmd: Option<(f64, f64)>,
 }
@@ -486,7 +490,7 @@ impl Agent {
             base_z_m: 0.0,
             last_cmd: (0.0, 0.0),
             refused_cmd: None,
-            gaps_planned: false,
+            gap_rounds: 0,
             trail: VecDeque::new(),
             backtrack: VecDeque::new(),
         }
@@ -583,7 +587,7 @@ impl Agent {
         self.last_tick_s = Some(t_s);
         self.trail.clear();
         self.backtrack.clear();
-        self.gaps_planned = false;
+        self.gap_rounds = 0;
         self.set_mode(Mode::Search);
     }
 
@@ -1411,8 +1415,8 @@ impl Agent {
             return Intent::still(true);
         };
         let Some(leg) = plan.legs.get(self.leg).cloned() else {
-            if !self.gaps_planned && !self.cfg.slow_only && self.cfg.fill_gaps {
-                self.gaps_planned = true;
+            if self.gap_rounds < self.cfg.gap_rounds && !self.cfg.slow_only && self.cfg.fill_gaps {
+                self.gap_rounds += 1;
                 let legs = self.plan_gaps(pose);
                 if !legs.is_empty() {
                     if let Some(plan) = self.plan.as_mut() {
