@@ -110,9 +110,19 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
                 for line in &trail {
                     eprintln!("  {line}");
                 }
-                eprintln!("safe stop at t={:.0} s: {}", hw.sim().time_s(), agent.describe());
+                eprintln!(
+                    "safe stop at t={:.0} s: {}",
+                    hw.sim().time_s(),
+                    agent.describe()
+                );
                 for a in agent.alarms() {
-                    eprintln!("  alarm {} at ({:.2}, {:.2}) hazard {}", a.id, a.x_m, a.y_m, a.is_hazard());
+                    eprintln!(
+                        "  alarm {} at ({:.2}, {:.2}) hazard {}",
+                        a.id,
+                        a.x_m,
+                        a.y_m,
+                        a.is_hazard()
+                    );
                 }
             }
             break;
@@ -165,7 +175,10 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         .take(12)
         .map(|((i, j), n)| format!("({:.1},{:.1}):{n}", *i as f64 * 0.5, *j as f64 * 0.5))
         .collect();
-    eprintln!("uncovered 5 cm cells by 0.5 m block (corner: count): {}", holes.join(" "));
+    eprintln!(
+        "uncovered 5 cm cells by 0.5 m block (corner: count): {}",
+        holes.join(" ")
+    );
     Report {
         time_s: hw.sim().time_s(),
         complete: agent.mode() == Mode::Complete,

@@ -9,7 +9,7 @@
 //! was at that instant (interpolated between control ticks), so the file holds
 //! the sensor's lag, noise and drift but not the pose estimate's jitter.
 
-use demine_sim::{Scenario, ScanSample, Simulator};
+use demine_sim::{ScanSample, Scenario, Simulator};
 use thiserror::Error;
 
 use crate::core::{Agent, AgentConfig, AgentEvent, Mode};

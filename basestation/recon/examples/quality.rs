@@ -187,9 +187,8 @@ fn read_scan(
     name: &str,
 ) -> Result<demine_sim::ShapeScan, Box<dyn std::error::Error>> {
     let text = std::fs::read_to_string(dir.join(format!("{name}.csv")))?;
-    let truth: Value = serde_json::from_str(&std::fs::read_to_string(
-        dir.join(format!("{name}.json")),
-    )?)?;
+    let truth: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join(format!("{name}.json")))?)?;
     let mut samples = Vec::new();
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
     for line in text.lines().skip(1) {

@@ -90,7 +90,16 @@ fn lane_for_patch(
     e: f64,
     p: &GapParams,
 ) -> Option<([f64; 2], [f64; 2])> {
-    let order = [0.0, PI, 0.5 * PI, -0.5 * PI, 0.25 * PI, 0.75 * PI, -0.25 * PI, -0.75 * PI];
+    let order = [
+        0.0,
+        PI,
+        0.5 * PI,
+        -0.5 * PI,
+        0.25 * PI,
+        0.75 * PI,
+        -0.25 * PI,
+        -0.75 * PI,
+    ];
     for rel in order {
         let h = p.heading_rad + rel;
         let d = [h.cos(), h.sin()];
@@ -121,7 +130,13 @@ fn lane_for_patch(
 
 /// The body driven straight from `a` to `b`: inside the field, every wheel on
 /// swept ground (unless `head_leads`) and clear of every hazard.
-fn body_path_ok(cov: &CoverageGrid, a: [f64; 2], b: [f64; 2], p: &GapParams, head_leads: bool) -> bool {
+fn body_path_ok(
+    cov: &CoverageGrid,
+    a: [f64; 2],
+    b: [f64; 2],
+    p: &GapParams,
+    head_leads: bool,
+) -> bool {
     let len = (b[0] - a[0]).hypot(b[1] - a[1]);
     let yaw = (b[1] - a[1]).atan2(b[0] - a[0]);
     let steps = (len / 0.05).ceil().max(1.0) as usize;
@@ -136,8 +151,7 @@ fn body_path_ok(cov: &CoverageGrid, a: [f64; 2], b: [f64; 2], p: &GapParams, hea
             return false;
         }
         for w in wheel_points(p.geometry, &pose) {
-            if p
-                .hazards
+            if p.hazards
                 .iter()
                 .any(|h| (w[0] - h[0]).hypot(w[1] - h[1]) < p.clearance_m)
             {
@@ -156,8 +170,7 @@ fn body_path_ok(cov: &CoverageGrid, a: [f64; 2], b: [f64; 2], p: &GapParams, hea
 fn can_turn_at(cov: &CoverageGrid, q: [f64; 2], p: &GapParams) -> bool {
     let g = p.geometry;
     let r = (g.wheelbase_m / 2.0).hypot(g.track_width_m / 2.0);
-    if p
-        .hazards
+    if p.hazards
         .iter()
         .any(|h| (q[0] - h[0]).hypot(q[1] - h[1]) < r + p.clearance_m)
     {
@@ -185,7 +198,10 @@ mod tests {
         // Everything swept but a 30 cm hole at (1, 1).
         for i in 0..120 {
             for j in 0..120 {
-                let (x, y) = (-3.0 + 0.05 * i as f64 + 0.025, -3.0 + 0.05 * j as f64 + 0.025);
+                let (x, y) = (
+                    -3.0 + 0.05 * i as f64 + 0.025,
+                    -3.0 + 0.05 * j as f64 + 0.025,
+                );
                 if (x - 1.0).hypot(y - 1.0) > 0.15 {
                     cov.mark_disk(x, y, 0.01);
                 }
@@ -216,7 +232,10 @@ mod tests {
             l.to_leg(1.0, 1.0)
         };
         assert!(c0.abs() < 0.05, "hole {c0:.2} m off the head's line");
-        assert!(a0 > 0.0 && a0 < lane.length_m(), "hole not between the head's ends");
+        assert!(
+            a0 > 0.0 && a0 < lane.length_m(),
+            "hole not between the head's ends"
+        );
     }
 
     #[test]
@@ -227,7 +246,10 @@ mod tests {
         // Only a strip around y = 0 is swept; the hole sits in it at x = 1.
         for i in 0..120 {
             for j in 0..120 {
-                let (x, y) = (-3.0 + 0.05 * i as f64 + 0.025, -3.0 + 0.05 * j as f64 + 0.025);
+                let (x, y) = (
+                    -3.0 + 0.05 * i as f64 + 0.025,
+                    -3.0 + 0.05 * j as f64 + 0.025,
+                );
                 if y.abs() < 0.8 && (x - 1.0).hypot(y) > 0.15 {
                     cov.mark_disk(x, y, 0.01);
                 }
@@ -247,7 +269,13 @@ mod tests {
             max_patches: 10,
         };
         for leg in plan_gap_legs(&cov, [-2.0, 0.0], &p) {
-            assert!(body_path_ok(&cov, leg.start, leg.end, &p, leg.kind == LegKind::Lane));
+            assert!(body_path_ok(
+                &cov,
+                leg.start,
+                leg.end,
+                &p,
+                leg.kind == LegKind::Lane
+            ));
             let yaw = leg.heading_rad();
             for t in [0.0, 0.5, 1.0] {
                 let pose = Pose2 {

@@ -20,8 +20,8 @@ use demine_common::geometry::{Pose2, RobotGeometry};
 use serde::{Deserialize, Serialize};
 
 use super::alarm::{AlarmBook, AlarmConfig, AlarmDetector, BookEntry, Decision};
-use super::gaps::{GapParams, plan_gap_legs};
 use super::arm::{LiftPi, LiftPiConfig, SweepController, terrain_speed_limit};
+use super::gaps::{GapParams, plan_gap_legs};
 use super::heightmap::{HeightMap, HeightMapConfig};
 use super::metrics::{CoverageGrid, MissionMetrics, Stats};
 use super::planner::{
@@ -31,6 +31,9 @@ use super::planner::{
 use super::profile::{ProfileConfig, ProfileRequest, SweepProfile, fuse_scan, map_profile};
 use super::safety::check_motion;
 use super::sensors::{DetectorReading, JointReadings, LaserScan, PoseFix};
+
+mod snapshot;
+pub use snapshot::{MissionSnapshot, SavedActivity, SavedLeg};
 
 /// Agent parameters. Every field has a default; a TOML file may set any subset.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -375,8 +378,13 @@ enum SlowPhase {
 enum Activity {
     Follow,
     Scan(ShapeScan),
-    Hold { alarm_id: u64 },
-    Reposition { target: [f64; 2], heading_rad: f64 },
+    Hold {
+        alarm_id: u64,
+    },
+    Reposition {
+        target: [f64; 2],
+        heading_rad: f64,
+    },
     /// Reversing along the wheels' own trail (`Agent::backtrack`) to rejoin a changed path.
     Backtrack,
 }
@@ -539,7 +547,8 @@ impl Agent {
             self.cfg.planner.coil_footprint_radius_m,
         );
         let reach = self.geometry.arm_base_x_m + self.geometry.arm_length_m;
-        let corner = |a: f64, c: f64| [from[0] + a * u[0] + c * n[0], from[1] + a * u[1] + c * n[1]];
+        let corner =
+            |a: f64, c: f64| [from[0] + a * u[0] + c * n[0], from[1] + a * u[1] + c * n[1]];
         let len = leg.length_m();
         let poly = vec![
             corner(reach, -w),
