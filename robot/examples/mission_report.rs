@@ -6,7 +6,7 @@
 //!
 //! `cargo run --release -p demine-robot --example mission_report [scenario] [max_s] [two-speed]`
 //! (alarm levels for trials: see `config_from_env`)
-//! (`two-speed` skips the slow baseline).
+//! (`two-speed` skips the slow baseline, `slow-only` runs only the baseline).
 
 use demine_robot::core::metrics::{CoverageGrid, MissionMetrics};
 use demine_robot::core::safety::wheel_points;
@@ -231,7 +231,7 @@ fn print(name: &str, r: &Report) {
     );
     println!("  head-ground contacts  {}", r.contacts);
     println!(
-        "  coverage (truth)      {:.2} % of 5 cm cells; agent's own {:.2} %",
+        "  coverage (truth)      {:.3} % of 5 cm cells; agent's own {:.3} %",
         100.0 * r.coverage,
         100.0 * r.metrics.coverage_fraction
     );
@@ -290,9 +290,22 @@ fn main() {
         }
     };
     let base = config_from_env();
+    let only = args.next();
+    if only.as_deref() == Some("slow-only") {
+        let slow = run(
+            &scenario,
+            AgentConfig {
+                slow_only: true,
+                ..base
+            },
+            max_s,
+        );
+        print("slow only (paper baseline)", &slow);
+        return;
+    }
     let fast = run(&scenario, base.clone(), max_s);
     print("two-speed (search + shape scans)", &fast);
-    if args.next().as_deref() == Some("two-speed") {
+    if only.as_deref() == Some("two-speed") {
         return;
     }
     let slow = run(
