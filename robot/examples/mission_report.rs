@@ -291,7 +291,7 @@ fn main() {
     };
     let base = config_from_env();
     let only = args.next();
-    if only.as_deref() == Some("slow-only") {
+    let run_slow = |base: AgentConfig| {
         let slow = run(
             &scenario,
             AgentConfig {
@@ -301,6 +301,10 @@ fn main() {
             max_s,
         );
         print("slow only (paper baseline)", &slow);
+        slow
+    };
+    if only.as_deref() == Some("slow-only") {
+        run_slow(base);
         return;
     }
     let fast = run(&scenario, base.clone(), max_s);
@@ -308,15 +312,7 @@ fn main() {
     if only.as_deref() == Some("two-speed") {
         return;
     }
-    let slow = run(
-        &scenario,
-        AgentConfig {
-            slow_only: true,
-            ..base
-        },
-        max_s,
-    );
-    print("slow only (paper baseline)", &slow);
+    let slow = run_slow(base);
     println!(
         "== slow-only / two-speed time ratio: {:.2}",
         slow.time_s / fast.time_s

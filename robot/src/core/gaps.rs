@@ -389,23 +389,27 @@ mod tests {
         vec![[-h, -h], [h, -h], [h, h], [-h, h]]
     }
 
-    #[test]
-    fn a_hole_in_swept_ground_gets_a_lane_whose_head_crosses_it() {
-        let g = RobotGeometry::default();
-        let field = square(3.0);
-        let mut cov = CoverageGrid::new(&field, 0.05);
-        // Everything swept but a 30 cm hole at (1, 1).
-        for i in 0..120 {
-            for j in 0..120 {
-                let (x, y) = (
-                    -3.0 + 0.05 * i as f64 + 0.025,
-                    -3.0 + 0.05 * j as f64 + 0.025,
-                );
-                if (x - 1.0).hypot(y - 1.0) > 0.15 {
+    /// A coverage grid over `field` (a square of half-side `h`) with the cells
+    /// whose centres pass `swept` marked covered.
+    fn swept_where(h: f64, swept: impl Fn(f64, f64) -> bool) -> CoverageGrid {
+        let mut cov = CoverageGrid::new(&square(h), 0.05);
+        let n = (2.0 * h / 0.05).round() as usize;
+        for i in 0..n {
+            for j in 0..n {
+                let (x, y) = (-h + 0.05 * i as f64 + 0.025, -h + 0.05 * j as f64 + 0.025);
+                if swept(x, y) {
                     cov.mark_disk(x, y, 0.01);
                 }
             }
         }
+        cov
+    }
+
+    #[test]
+    fn a_hole_in_swept_ground_gets_a_lane_whose_head_crosses_it() {
+        let g = RobotGeometry::default();
+        // Everything swept but a 30 cm hole at (1, 1).
+        let cov = swept_where(3.0, |x, y| (x - 1.0).hypot(y - 1.0) > 0.15);
         let body = square(2.5);
         let p = GapParams {
             geometry: &g,
@@ -440,20 +444,8 @@ mod tests {
     #[test]
     fn no_lane_drives_the_wheels_near_a_hazard_or_onto_unswept_ground() {
         let g = RobotGeometry::default();
-        let field = square(3.0);
-        let mut cov = CoverageGrid::new(&field, 0.05);
         // Only a strip around y = 0 is swept; the hole sits in it at x = 1.
-        for i in 0..120 {
-            for j in 0..120 {
-                let (x, y) = (
-                    -3.0 + 0.05 * i as f64 + 0.025,
-                    -3.0 + 0.05 * j as f64 + 0.025,
-                );
-                if y.abs() < 0.8 && (x - 1.0).hypot(y) > 0.15 {
-                    cov.mark_disk(x, y, 0.01);
-                }
-            }
-        }
+        let cov = swept_where(3.0, |x, y| y.abs() < 0.8 && (x - 1.0).hypot(y) > 0.15);
         let body = square(2.5);
         // A hazard right where the eastward lane's body would stop.
         let hazards = [[-0.2, 0.0]];
@@ -492,23 +484,13 @@ mod tests {
     #[test]
     fn a_hole_behind_unswept_ground_is_reached_round_it_on_swept_ground() {
         let g = RobotGeometry::default();
-        let field = square(4.0);
-        let mut cov = CoverageGrid::new(&field, 0.05);
         // Swept: a band along y = -2 and a band along x = 2 (an L); the hole
         // sits in the x = 2 band at y = 1.5. A straight run from (-2.5, -2) to
         // the hole crosses the unswept middle.
-        for i in 0..160 {
-            for j in 0..160 {
-                let (x, y) = (
-                    -4.0 + 0.05 * i as f64 + 0.025,
-                    -4.0 + 0.05 * j as f64 + 0.025,
-                );
-                let band = (y + 2.0).abs() < 1.2 || (x - 2.0).abs() < 1.2;
-                if band && (x - 2.0).hypot(y - 1.5) > 0.15 {
-                    cov.mark_disk(x, y, 0.01);
-                }
-            }
-        }
+        let cov = swept_where(4.0, |x, y| {
+            let band = (y + 2.0).abs() < 1.2 || (x - 2.0).abs() < 1.2;
+            band && (x - 2.0).hypot(y - 1.5) > 0.15
+        });
         let body = square(3.5);
         let p = GapParams {
             geometry: &g,
