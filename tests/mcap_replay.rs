@@ -124,6 +124,10 @@ async fn recordings_open_in_python_and_replay_with_another_method() {
     tokio::time::timeout(Duration::from_secs(60), fut)
         .await
         .expect("a reconstruction in time");
+    // Every batch is recorded on arrival, before it is stored: once all are
+    // stored, all are in the recording (the reconstruction may come earlier).
+    h.wait_metric("demine_samples_stored_total", scan.samples.len() as u64)
+        .await;
     let data_dir = h.stop().await;
     let file = recording_of(&data_dir);
 
