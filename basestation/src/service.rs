@@ -743,7 +743,7 @@ async fn recon_loop(
     sample_tx: std::sync::mpsc::Sender<WriterMsg>,
 ) {
     while let Some(scan) = rx.recv().await {
-        // Wait (bounded) for the scan's last sample to be committed.
+        // Wait (bounded) for the scan's samples to be committed.
         let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
         loop {
             let (done_tx, done_rx) = std::sync::mpsc::channel();
@@ -753,12 +753,16 @@ async fn recon_loop(
                 })
                 .await;
             }
-            let robot = scan.robot_id.clone();
-            let max = with_store(&state.store, move |s| s.max_seq(&robot))
-                .await
-                .ok()
-                .flatten();
-            if max.is_some_and(|m| m >= scan.last_seq) || tokio::time::Instant::now() > deadline {
+            // Every sample of the scan, not just its last: batches can arrive
+            // out of order (history replies after live ones).
+            let (robot, first, last) = (scan.robot_id.clone(), scan.first_seq, scan.last_seq);
+            let want = last.saturating_sub(first) + 1;
+            let have = with_store(&state.store, move |s| {
+                Ok(s.samples_in_range(&robot, first, last)?.len() as u64)
+            })
+            .await
+            .ok();
+            if have.is_some_and(|n| n >= want) || tokio::time::Instant::now() > deadline {
                 break;
             }
             tokio::time::sleep(Duration::from_millis(100)).await;
