@@ -92,9 +92,17 @@ impl Harness {
         }
     }
 
-    /// Publishes a message on a robot key, as a robot would.
+    /// Publishes a message on a robot key, as a robot would, waiting rather
+    /// than dropping when the link is busy (a burst of batches on a loaded
+    /// machine must not lose any: the tests count them).
     pub async fn send(&self, robot_id: &str, topic: RobotTopic, msg: &Message) {
-        demine_link::put(&self.robot, &keys::robot_key(robot_id, topic), msg)
+        self.robot
+            .put(
+                keys::robot_key(robot_id, topic),
+                demine_common::protocol::encode(msg),
+            )
+            .encoding(demine_link::cbor())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
             .await
             .expect("put");
     }
