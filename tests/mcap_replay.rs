@@ -17,38 +17,7 @@ use serde_json::Value;
 
 /// A venv with the Python `mcap` reader, created once under the target dir.
 fn python_env() -> PathBuf {
-    let target = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("target")
-        .join("py-mcap-venv");
-    let py = target.join("bin").join("python");
-    let ready = target.join(".ready");
-    if !ready.exists() {
-        let ok = Command::new("python3")
-            .args(["-m", "venv"])
-            .arg(&target)
-            .status()
-            .map(|s| s.success())
-            .unwrap_or(false);
-        assert!(
-            ok,
-            "python3 -m venv failed: python3 with venv is needed for this test"
-        );
-        let ok = Command::new(&py)
-            .args([
-                "-m",
-                "pip",
-                "install",
-                "--quiet",
-                "--disable-pip-version-check",
-                "mcap==1.6.0",
-            ])
-            .status()
-            .map(|s| s.success())
-            .unwrap_or(false);
-        assert!(ok, "pip install mcap failed (PyPI must be reachable)");
-        std::fs::write(&ready, "ok").expect("mark venv ready");
-    }
-    py
+    common::python_venv("py-mcap-venv", &["mcap==1.6.0"])
 }
 
 /// Lists channels with their encoding, schema and message count, and the

@@ -11,42 +11,7 @@ use std::time::{Duration, Instant};
 
 /// A venv with eclipse-zenoh and cbor2, created once under the target dir.
 fn python_env() -> PathBuf {
-    let target = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("target")
-        .join("py-zenoh-venv");
-    let py = target.join("bin").join("python");
-    let ready = target.join(".ready");
-    if !ready.exists() {
-        let ok = Command::new("python3")
-            .args(["-m", "venv"])
-            .arg(&target)
-            .status()
-            .map(|s| s.success())
-            .unwrap_or(false);
-        assert!(
-            ok,
-            "python3 -m venv failed: python3 with venv is needed for this test"
-        );
-        let ok = Command::new(&py)
-            .args([
-                "-m",
-                "pip",
-                "install",
-                "--quiet",
-                "--disable-pip-version-check",
-                "eclipse-zenoh==1.10.2",
-                "cbor2",
-            ])
-            .status()
-            .map(|s| s.success())
-            .unwrap_or(false);
-        assert!(
-            ok,
-            "pip install eclipse-zenoh cbor2 failed (PyPI must be reachable)"
-        );
-        std::fs::write(&ready, "ok").expect("mark venv ready");
-    }
-    py
+    common::python_venv("py-zenoh-venv", &["eclipse-zenoh==1.10.2", "cbor2"])
 }
 
 #[test]

@@ -7,6 +7,7 @@ pub mod base;
 
 use std::net::{SocketAddr, TcpListener};
 use std::path::PathBuf;
+use std::process::Command;
 use std::time::Duration;
 
 /// A loopback port that was free a moment ago.
@@ -172,4 +173,45 @@ fn dechunk(s: &str) -> String {
         rest = tail[n..].trim_start_matches("\r\n");
     }
     out
+}
+
+/// A Python venv under the target dir named `name`, with `packages` installed
+/// by pip once (a `.ready` file marks it done); returns its interpreter.
+pub fn python_venv(name: &str, packages: &[&str]) -> PathBuf {
+    let target = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("target")
+        .join(name);
+    let py = target.join("bin").join("python");
+    let ready = target.join(".ready");
+    if !ready.exists() {
+        let ok = Command::new("python3")
+            .args(["-m", "venv"])
+            .arg(&target)
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false);
+        assert!(
+            ok,
+            "python3 -m venv failed: python3 with venv is needed for this test"
+        );
+        let ok = Command::new(&py)
+            .args([
+                "-m",
+                "pip",
+                "install",
+                "--quiet",
+                "--disable-pip-version-check",
+            ])
+            .args(packages)
+            .status()
+            .map(|s| s.success())
+            .unwrap_or(false);
+        assert!(
+            ok,
+            "pip install {} failed (PyPI must be reachable)",
+            packages.join(" ")
+        );
+        std::fs::write(&ready, "ok").expect("mark venv ready");
+    }
+    py
 }
