@@ -9,12 +9,12 @@ mod common;
 use std::io::Write;
 use std::sync::{Arc, Mutex};
 
-use common::base::{Harness, alarm, line_samples, test_config};
+use common::base::{Harness, alarm, line_samples, telemetry_body, test_config};
 use demine_common::geometry::Pose2;
 use demine_common::keys::RobotTopic;
 use demine_common::protocol::{
     CommandAck, DetectorBatch, DetectorSample, MAX_BATCH_SAMPLES, MAX_PAYLOAD_BYTES, Message,
-    MissionProgress, RobotMode, ScanState, ShapeScanStatus, Telemetry, encode,
+    ScanState, ShapeScanStatus, Telemetry, encode,
 };
 
 /// Log lines at WARN and above, captured for the whole test binary.
@@ -54,25 +54,12 @@ const TOPICS: [RobotTopic; 5] = [
 
 fn telemetry(robot_id: &str, x_m: f64) -> Message {
     Message::Telemetry(Telemetry {
-        robot_id: robot_id.into(),
-        t_s: 1.0,
-        seq: 1,
         pose: Pose2 {
             x_m,
             y_m: 1.0,
             yaw_rad: 0.0,
         },
-        lat_deg: 40.0,
-        lon_deg: -8.0,
-        speed_mps: 0.2,
-        mode: RobotMode::Search,
-        mission: MissionProgress::default(),
-        sweep_rad: 0.0,
-        lift_rad: 0.0,
-        head_height_m: 0.1,
-        head_contacts: 0,
-        alarms_raised: 0,
-        stop_reason: None,
+        ..telemetry_body(robot_id)
     })
 }
 

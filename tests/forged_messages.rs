@@ -10,7 +10,7 @@ mod common;
 
 use std::time::Duration;
 
-use common::base::{Harness, alarm, line_samples, test_config};
+use common::base::{Harness, alarm, line_samples, telemetry_body, test_config};
 use demine_common::keys::{self, RobotTopic};
 use demine_common::protocol::{DetectorBatch, Message, encode};
 
@@ -20,10 +20,7 @@ const KEY_OWNER: &str = "r1";
 
 /// A well-formed message of the kind a robot topic carries, signed `robot_id`.
 fn forged(topic: RobotTopic, robot_id: &str) -> Message {
-    use demine_common::geometry::Pose2;
-    use demine_common::protocol::{
-        CommandAck, MissionProgress, RobotMode, ScanState, ShapeScanStatus, Telemetry,
-    };
+    use demine_common::protocol::{CommandAck, ScanState, ShapeScanStatus};
     match topic {
         RobotTopic::Detector => Message::DetectorBatch(DetectorBatch {
             robot_id: robot_id.into(),
@@ -48,27 +45,7 @@ fn forged(topic: RobotTopic, robot_id: &str) -> Message {
             detail: String::new(),
             t_s: 1.0,
         }),
-        RobotTopic::Telemetry => Message::Telemetry(Telemetry {
-            robot_id: robot_id.into(),
-            t_s: 1.0,
-            seq: 1,
-            pose: Pose2 {
-                x_m: 1.0,
-                y_m: 1.0,
-                yaw_rad: 0.0,
-            },
-            lat_deg: 40.0,
-            lon_deg: -8.0,
-            speed_mps: 0.2,
-            mode: RobotMode::Search,
-            mission: MissionProgress::default(),
-            sweep_rad: 0.0,
-            lift_rad: 0.0,
-            head_height_m: 0.1,
-            head_contacts: 0,
-            alarms_raised: 0,
-            stop_reason: None,
-        }),
+        RobotTopic::Telemetry => Message::Telemetry(telemetry_body(robot_id)),
         // On alarm, and on the keys the base station does not read (cmd,
         // alive): an alarm, the forgery that would do harm (a target no robot saw).
         _ => alarm(robot_id, 1, 1.0, 1.0),

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use common::base::{Harness, alarm, l_scan, test_config};
+use common::base::{Harness, alarm, l_scan, telemetry_body, test_config};
 use demine_common::keys::{self, RobotTopic};
 use demine_common::protocol::{Message, TargetReport};
 use serde_json::Value;
@@ -197,9 +197,8 @@ async fn recordings_open_in_python_and_replay_with_another_method() {
 
 fn telemetry(robot_id: &str, lat_deg: f64, lon_deg: f64) -> Message {
     use demine_common::geometry::Pose2;
-    use demine_common::protocol::{MissionProgress, RobotMode, Telemetry};
+    use demine_common::protocol::Telemetry;
     Message::Telemetry(Telemetry {
-        robot_id: robot_id.into(),
         t_s: 0.0,
         seq: 0,
         pose: Pose2 {
@@ -210,13 +209,6 @@ fn telemetry(robot_id: &str, lat_deg: f64, lon_deg: f64) -> Message {
         lat_deg,
         lon_deg,
         speed_mps: 0.3,
-        mode: RobotMode::Search,
-        mission: MissionProgress::default(),
-        sweep_rad: 0.0,
-        lift_rad: 0.0,
-        head_height_m: 0.1,
-        head_contacts: 0,
-        alarms_raised: 0,
-        stop_reason: None,
+        ..telemetry_body(robot_id)
     })
 }

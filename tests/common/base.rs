@@ -269,3 +269,30 @@ pub fn alarm(robot_id: &str, alarm_id: u64, x_m: f64, y_m: f64) -> Message {
         t_s: 10.0,
     })
 }
+
+/// A plain searching robot's telemetry; tests change the fields they need.
+pub fn telemetry_body(robot_id: &str) -> demine_common::protocol::Telemetry {
+    use demine_common::geometry::Pose2;
+    use demine_common::protocol::{MissionProgress, RobotMode, Telemetry};
+    Telemetry {
+        robot_id: robot_id.into(),
+        t_s: 1.0,
+        seq: 1,
+        pose: Pose2 {
+            x_m: 1.0,
+            y_m: 1.0,
+            yaw_rad: 0.0,
+        },
+        lat_deg: 40.0,
+        lon_deg: -8.0,
+        speed_mps: 0.2,
+        mode: RobotMode::Search,
+        mission: MissionProgress::default(),
+        sweep_rad: 0.0,
+        lift_rad: 0.0,
+        head_height_m: 0.1,
+        head_contacts: 0,
+        alarms_raised: 0,
+        stop_reason: None,
+    }
+}
