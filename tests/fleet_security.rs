@@ -294,6 +294,8 @@ async fn mtls_and_acl_keep_every_node_to_its_own_keys() {
     let (_s1, mut at_base) = watch(&base, "demine/**").await;
     let (_s2, mut cmd1) = watch(&husky1_cmd, &keys::robot_key(HUSKY_1, RobotTopic::Cmd)).await;
     let (_s3, mut cmd2) = watch(&husky2, &keys::robot_key(HUSKY_2, RobotTopic::Cmd)).await;
+    let (_s4, mut stored1) =
+        watch(&husky1_cmd, &keys::robot_key(HUSKY_1, RobotTopic::Stored)).await;
 
     // (b) husky-1's own telemetry reaches the base station...
     let own = keys::robot_key(HUSKY_1, RobotTopic::Telemetry);
@@ -308,6 +310,9 @@ async fn mtls_and_acl_keep_every_node_to_its_own_keys() {
         keys::robot_key(HUSKY_2, RobotTopic::Cmd),
         keys::all_robots(RobotTopic::Cmd),
         keys::target_key(BASE_ID),
+        // Acknowledging its own spool (or another robot's) unstored.
+        keys::robot_key(HUSKY_1, RobotTopic::Stored),
+        keys::robot_key(HUSKY_2, RobotTopic::Stored),
     ];
     for key in &forgeries {
         put(&husky1, key, b"forged").await;
@@ -336,6 +341,10 @@ async fn mtls_and_acl_keep_every_node_to_its_own_keys() {
     assert!(leaked.is_empty(), "forged puts got through: {leaked:?}");
     assert!(drain(&mut cmd1).is_empty(), "husky-1 commanded itself");
     assert!(drain(&mut cmd2).is_empty(), "husky-1 commanded husky-2");
+    assert!(
+        drain(&mut stored1).is_empty(),
+        "husky-1 acknowledged its own spool"
+    );
     let alive: Vec<String> = tokio::time::timeout(WAIT, async {
         let replies = base
             .liveliness()
@@ -372,6 +381,14 @@ async fn mtls_and_acl_keep_every_node_to_its_own_keys() {
         &keys::robot_key(HUSKY_2, RobotTopic::Cmd),
         &mut cmd2,
         b"pause husky-2",
+    )
+    .await;
+    // ... and acknowledges what it stored.
+    put_until_seen(
+        &base,
+        &keys::robot_key(HUSKY_1, RobotTopic::Stored),
+        &mut stored1,
+        b"stored husky-1",
     )
     .await;
 

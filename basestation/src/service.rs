@@ -10,7 +10,8 @@ use std::time::Duration;
 use demine_common::keys::{self, RobotTopic};
 use demine_common::protocol::{
     self, Alarm, Command, CommandAck, CommandAction, Decision, DecodeError, DetectorSample,
-    Message, ScanState, ShapeScanStatus, ShapeSummary, TargetReport, TargetState, Telemetry,
+    Message, SamplesStored, ScanState, ShapeScanStatus, ShapeSummary, TargetReport, TargetState,
+    Telemetry,
 };
 use serde_json::json;
 use tokio::sync::{broadcast, mpsc};
@@ -193,6 +194,7 @@ impl Base {
         let (sample_tx, sample_rx) = std::sync::mpsc::channel::<WriterMsg>();
         let writer_metrics = metrics.clone();
         let writer_events = state.events.clone();
+        let (stored_tx, stored_rx) = mpsc::unbounded_channel();
         let sample_writer = std::thread::Builder::new()
             .name("sample-writer".into())
             .spawn(move || {
@@ -202,6 +204,7 @@ impl Base {
                     writer_metrics,
                     coverage,
                     writer_events,
+                    stored_tx,
                 )
             })
             .map_err(|e| ServiceError::Task(e.to_string()))?;
@@ -217,6 +220,7 @@ impl Base {
         tasks.push(spawn_detector_ingest(state.clone(), sample_tx.clone()).await?);
         tasks.push(spawn_message_ingest(state.clone(), msg_tx.clone(), msg_rx).await?);
         tasks.push(spawn_liveliness(state.clone()).await?);
+        tasks.push(tokio::spawn(acknowledge_stored(state.clone(), stored_rx)));
         tasks.push(tokio::spawn(recon_loop(
             state.clone(),
             recon_rx,
@@ -324,9 +328,12 @@ fn sample_writer_loop(
     metrics: Arc<Metrics>,
     coverage: Arc<Mutex<HashSet<(i32, i32)>>>,
     events: broadcast::Sender<serde_json::Value>,
+    stored_tx: mpsc::UnboundedSender<(String, u64)>,
 ) {
     let _span = tracing::info_span!("sample_writer").entered();
     let started = std::time::Instant::now();
+    // Per robot: one past the contiguous stored prefix of its sequence numbers.
+    let mut watermarks: HashMap<String, u64> = HashMap::new();
     while let Ok(first) = rx.recv() {
         let mut pending: Vec<WriterMsg> = vec![first];
         // Group whatever else is already queued into the same transactions.
@@ -359,6 +366,16 @@ fn sample_writer_loop(
                     stamp_coverage(&coverage, &samples);
                     let _ =
                         events.send(json!({"type": "samples", "robot_id": robot, "count": added}));
+                    let from = watermarks.get(&robot).copied().unwrap_or(0);
+                    match store.contiguous_from(&robot, from) {
+                        Ok(next) => {
+                            watermarks.insert(robot.clone(), next);
+                            let _ = stored_tx.send((robot, next));
+                        }
+                        Err(e) => {
+                            tracing::error!(robot = %robot, error = %e, "reading the stored watermark failed")
+                        }
+                    }
                 }
                 Err(e) => tracing::error!(robot = %robot, error = %e, "storing samples failed"),
             }
@@ -369,6 +386,49 @@ fn sample_writer_loop(
         );
         for f in flushes {
             let _ = f.send(());
+        }
+    }
+}
+
+/// Tells each robot which of its samples are committed (`SamplesStored` on
+/// `demine/robot/{id}/stored`): at most every 200 ms after new commits, and
+/// every second again for every robot heard from, so a robot that was cut off
+/// learns the state as soon as its link is back. The robot drops what is
+/// acknowledged from its spool and re-sends the rest.
+async fn acknowledge_stored(state: Arc<BaseState>, mut rx: mpsc::UnboundedReceiver<(String, u64)>) {
+    let mut latest: HashMap<String, u64> = HashMap::new();
+    let mut dirty: HashSet<String> = HashSet::new();
+    let mut tick = tokio::time::interval(Duration::from_millis(200));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let mut ticks = 0u64;
+    loop {
+        tokio::select! {
+            update = rx.recv() => {
+                let Some((robot, next)) = update else { return };
+                let w = latest.entry(robot.clone()).or_insert(0);
+                if next > *w {
+                    *w = next;
+                    dirty.insert(robot);
+                }
+            }
+            _ = tick.tick() => {
+                ticks += 1;
+                let all = ticks % 5 == 0;
+                for (robot, next) in &latest {
+                    if !all && !dirty.contains(robot) {
+                        continue;
+                    }
+                    let msg = Message::SamplesStored(SamplesStored {
+                        robot_id: robot.clone(),
+                        next_seq: *next,
+                    });
+                    let key = keys::robot_key(robot, RobotTopic::Stored);
+                    if let Err(e) = demine_link::put(&state.session, &key, &msg).await {
+                        tracing::debug!(robot = %robot, error = %e, "acknowledging stored samples failed");
+                    }
+                }
+                dirty.clear();
+            }
         }
     }
 }

@@ -344,6 +344,31 @@ impl Store {
             .map_err(sql("counting samples"))
     }
 
+    /// One past the end of the contiguous run of a robot's stored sequence
+    /// numbers that starts at `from` (`from` itself when `from` is missing):
+    /// with `from` a known watermark, the new watermark. Reads only the rows
+    /// from `from` up to the first gap.
+    pub fn contiguous_from(&self, robot_id: &str, from: u64) -> Result<u64, StoreError> {
+        let mut stmt = self
+            .conn
+            .prepare_cached(
+                "SELECT seq FROM samples WHERE robot_id = ?1 AND seq >= ?2 ORDER BY seq",
+            )
+            .map_err(sql("preparing the watermark query"))?;
+        let mut rows = stmt
+            .query(params![robot_id, from as i64])
+            .map_err(sql("querying the watermark"))?;
+        let mut next = from;
+        while let Some(row) = rows.next().map_err(sql("reading the watermark"))? {
+            let seq = row.get::<_, i64>(0).map_err(sql("reading a seq"))? as u64;
+            if seq != next {
+                break;
+            }
+            next += 1;
+        }
+        Ok(next)
+    }
+
     /// Highest stored sequence number of a robot, if any.
     pub fn max_seq(&self, robot_id: &str) -> Result<Option<u64>, StoreError> {
         self.conn
@@ -861,6 +886,17 @@ mod tests {
         assert_eq!(s.sample_count("r1").expect("count"), 10);
         assert_eq!(s.samples_in_range("r1", 2, 4).expect("range").len(), 3);
         assert_eq!(s.max_seq("r1").expect("max"), Some(9));
+    }
+
+    #[test]
+    fn the_watermark_stops_at_the_first_gap() {
+        let mut s = Store::open_in_memory().expect("store");
+        let batch: Vec<_> = (0..5).chain(7..9).map(sample).collect();
+        s.insert_samples("r1", &batch).expect("insert");
+        for (from, want) in [(0, 5), (3, 5), (5, 5), (7, 9), (20, 20)] {
+            assert_eq!(s.contiguous_from("r1", from).expect("watermark"), want);
+        }
+        assert_eq!(s.contiguous_from("r2", 0).expect("no samples"), 0);
     }
 
     #[test]

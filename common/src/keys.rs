@@ -7,6 +7,7 @@
 //! demine/robot/{robot_id}/scan        robot -> all    ShapeScanStatus
 //! demine/robot/{robot_id}/ack         robot -> base   CommandAck
 //! demine/robot/{robot_id}/cmd         base -> robot   Command
+//! demine/robot/{robot_id}/stored      base -> robot   SamplesStored (spool acknowledgement)
 //! demine/robot/{robot_id}/alive       liveliness token of a running robot agent
 //! demine/base/{base_id}/target        base -> all     TargetReport (reconstructions, decisions)
 //! demine/base/{base_id}/alive         liveliness token of a running base station
@@ -25,10 +26,11 @@ pub enum RobotTopic {
     Ack,
     Cmd,
     Alive,
+    Stored,
 }
 
 impl RobotTopic {
-    pub const ALL: [RobotTopic; 7] = [
+    pub const ALL: [RobotTopic; 8] = [
         RobotTopic::Telemetry,
         RobotTopic::Detector,
         RobotTopic::Alarm,
@@ -36,6 +38,7 @@ impl RobotTopic {
         RobotTopic::Ack,
         RobotTopic::Cmd,
         RobotTopic::Alive,
+        RobotTopic::Stored,
     ];
 
     pub fn as_str(&self) -> &'static str {
@@ -47,6 +50,7 @@ impl RobotTopic {
             RobotTopic::Ack => "ack",
             RobotTopic::Cmd => "cmd",
             RobotTopic::Alive => "alive",
+            RobotTopic::Stored => "stored",
         }
     }
 

@@ -43,6 +43,7 @@ pub enum Message {
     Command(Command),
     CommandAck(CommandAck),
     Target(TargetReport),
+    SamplesStored(SamplesStored),
 }
 
 impl Message {
@@ -56,6 +57,7 @@ impl Message {
             Message::Command(_) => "command",
             Message::CommandAck(_) => "command_ack",
             Message::Target(_) => "target",
+            Message::SamplesStored(_) => "samples_stored",
         }
     }
 }
@@ -245,6 +247,18 @@ pub struct CommandAck {
     pub t_s: f64,
 }
 
+/// The base station's acknowledgement of a robot's detector samples: every
+/// sample with `seq < next_seq` is committed to its store. Sent on
+/// `demine/robot/{robot_id}/stored` after commits and repeated every second;
+/// the robot drops those samples from its spool and re-sends the rest. Added
+/// to protocol v1 as a new message type (older decoders reject it as unknown).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SamplesStored {
+    pub robot_id: String,
+    /// One past the highest sequence number of the contiguous stored prefix.
+    pub next_seq: u64,
+}
+
 /// Lifecycle of a target at the base station.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -334,6 +348,7 @@ impl Serialize for EnvelopeOut<'_> {
             Message::Command(b) => m.serialize_entry("body", b)?,
             Message::CommandAck(b) => m.serialize_entry("body", b)?,
             Message::Target(b) => m.serialize_entry("body", b)?,
+            Message::SamplesStored(b) => m.serialize_entry("body", b)?,
         }
         m.end()
     }
@@ -390,6 +405,7 @@ pub fn decode(bytes: &[u8]) -> Result<Message, DecodeError> {
         "command" => Message::Command(body(env.body, "command")?),
         "command_ack" => Message::CommandAck(body(env.body, "command_ack")?),
         "target" => Message::Target(body(env.body, "target")?),
+        "samples_stored" => Message::SamplesStored(body(env.body, "samples_stored")?),
         other => {
             return Err(DecodeError::Malformed(format!(
                 "unknown message type {:?}",
@@ -518,6 +534,7 @@ pub fn validate(msg: &Message) -> Result<(), DecodeError> {
             }
         }
         Message::CommandAck(a) => check_id(kind, &a.robot_id)?,
+        Message::SamplesStored(a) => check_id(kind, &a.robot_id)?,
         Message::Target(t) => {
             coord(kind, "x_m", t.x_m)?;
             coord(kind, "y_m", t.y_m)?;

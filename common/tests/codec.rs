@@ -368,3 +368,27 @@ proptest! {
         let _ = decode(&bytes);
     }
 }
+
+/// The spool acknowledgement: its envelope is stable and it round-trips;
+/// an impossible robot id is refused.
+#[test]
+fn samples_stored_round_trips() {
+    let msg = Message::SamplesStored(demine_common::protocol::SamplesStored {
+        robot_id: "r1".into(),
+        next_seq: 1234,
+    });
+    let bytes = encode(&msg);
+    assert!(
+        hex(&bytes).starts_with("a361760164747970656e73616d706c65735f73746f726564"),
+        "{}",
+        hex(&bytes)
+    );
+    assert_eq!(decode(&bytes), Ok(msg));
+    let bad = encode(&Message::SamplesStored(
+        demine_common::protocol::SamplesStored {
+            robot_id: "no/slash".into(),
+            next_seq: 0,
+        },
+    ));
+    assert!(decode(&bad).is_err());
+}

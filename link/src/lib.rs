@@ -117,6 +117,13 @@ impl ZenohSettings {
         if !self.listen.is_empty() {
             set(&mut cfg, "listen/endpoints", &json_list(&self.listen))?;
         }
+        if self.config_file.is_none() {
+            // A radio link comes back within a second or two; the default
+            // back-off (up to 4 s between tries) would leave a robot paused
+            // that long after its base station is reachable again. A native
+            // config file keeps whatever it says.
+            set(&mut cfg, "connect/retry", RECONNECT_RETRY)?;
+        }
         if !self.scouting {
             set(&mut cfg, "scouting/multicast/enabled", "false")?;
             set(&mut cfg, "scouting/gossip/enabled", "false")?;
@@ -149,6 +156,10 @@ fn set(cfg: &mut zenoh::Config, key: &'static str, json: &str) -> Result<(), Lin
             reason: e.to_string(),
         })
 }
+
+/// How often a lost connection is retried: 250 ms, doubling up to 1 s.
+const RECONNECT_RETRY: &str =
+    "{ period_init_ms: 250, period_max_ms: 1000, period_increase_factor: 2 }";
 
 fn json_str(s: &str) -> String {
     format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))

@@ -73,14 +73,58 @@ pub trait Hardware: Send {
     }
 }
 
+/// Why the simulator backend could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum SimSetupError {
+    #[error("simulator: {0}")]
+    Sim(#[from] demine_sim::SimError),
+    #[error(transparent)]
+    Spool(#[from] crate::spool::SpoolError),
+}
+
 /// The simulator as a [`Hardware`] backend.
 pub struct SimBackend {
     sim: demine_sim::Simulator,
+    /// Added to the simulator's clock: a resumed run goes on from its saved time.
+    t_offset_s: f64,
 }
 
 impl SimBackend {
     pub fn new(sim: demine_sim::Simulator) -> Self {
-        Self { sim }
+        Self {
+            sim,
+            t_offset_s: 0.0,
+        }
+    }
+
+    /// A simulator that continues a run from hardware time `t_s` (a robot
+    /// restarted on its spool: its world's clock does not go back).
+    pub fn resumed(sim: demine_sim::Simulator, t_s: f64) -> Self {
+        Self {
+            sim,
+            t_offset_s: if t_s.is_finite() { t_s.max(0.0) } else { 0.0 },
+        }
+    }
+
+    /// The simulator of a config's `[sim]` scenario. When `spool_dir` holds an
+    /// unfinished mission of this robot, the simulated robot starts where that
+    /// mission left it, at its hardware time (the world does not reset with
+    /// the agent's process).
+    pub fn from_config(cfg: &crate::config::RobotConfig) -> Result<Self, SimSetupError> {
+        let mut scenario = demine_sim::load_scenario(&cfg.sim.scenario)?;
+        let saved = match &cfg.spool_dir {
+            Some(dir) => crate::spool::read_mission(dir)?
+                .filter(|m| m.robot_id == cfg.robot_id && m.agent.unfinished()),
+            None => None,
+        };
+        if let Some(m) = &saved {
+            scenario.robot_start = m.pose;
+        }
+        let sim = demine_sim::Simulator::new(&scenario, cfg.sim.seed)?;
+        Ok(match saved {
+            Some(m) => Self::resumed(sim, m.hw_t_s),
+            None => Self::new(sim),
+        })
     }
 
     pub fn sim(&self) -> &demine_sim::Simulator {
@@ -90,7 +134,7 @@ impl SimBackend {
 
 impl Hardware for SimBackend {
     fn now_s(&self) -> f64 {
-        self.sim.time_s()
+        self.sim.time_s() + self.t_offset_s
     }
 
     fn advance(&mut self, dt_s: f64) {
@@ -98,13 +142,14 @@ impl Hardware for SimBackend {
     }
 
     fn poll(&mut self) -> SensorFrame {
-        let t_s = self.sim.time_s();
+        let off = self.t_offset_s;
+        let t_s = self.sim.time_s() + off;
         let laser = self
             .sim
             .drain_laser()
             .into_iter()
             .map(|s| LaserScan {
-                t_s: s.t_s,
+                t_s: s.t_s + off,
                 tilt_rad: s.tilt_rad,
                 angle_min_rad: s.angle_min_rad,
                 angle_increment_rad: s.angle_increment_rad,
@@ -116,7 +161,7 @@ impl Hardware for SimBackend {
             .drain_detector()
             .into_iter()
             .map(|r| DetectorReading {
-                t_s: r.t_s,
+                t_s: r.t_s + off,
                 coil: r.coil,
                 counts: r.counts,
             })
@@ -128,7 +173,7 @@ impl Hardware for SimBackend {
             laser,
             detector,
             pose: PoseFix {
-                t_s: g.t_s,
+                t_s: g.t_s + off,
                 pose: Pose2 {
                     x_m: g.x_m,
                     y_m: g.y_m,

@@ -8,6 +8,7 @@
 //! - [`husky`]: the real backend, a Husky on ROS 2 over zenoh and a VMP3 on serial;
 //! - [`runtime`]: the async shell that moves data between hardware, core and zenoh;
 //! - [`config`]: the typed TOML configuration;
+//! - [`spool`]: the durable spool of unacknowledged samples and the mission;
 //! - [`shape_scan`]: the agent's shape scan over a simulated target (`demine simulate`).
 
 pub mod config;
@@ -16,3 +17,4 @@ pub mod hardware;
 pub mod husky;
 pub mod runtime;
 pub mod shape_scan;
+pub mod spool;

@@ -38,6 +38,19 @@ struct Cli {
     /// base station: for bench tests only.
     #[arg(long)]
     autostart_field: Option<PathBuf>,
+    /// Folder of the durable spool (unacknowledged samples, the mission);
+    /// overrides `spool_dir`. Started on a spool holding an unfinished
+    /// mission, the agent resumes it.
+    #[arg(long)]
+    spool_dir: Option<PathBuf>,
+    /// Pause the mission once no base station has been alive for this long
+    /// (s, wall time), resuming when one is back (simulator backend; the
+    /// Husky's comes from its watchdog config).
+    #[arg(long)]
+    base_station_lost_s: Option<f64>,
+    /// Exit once the mission is complete.
+    #[arg(long)]
+    exit_on_complete: bool,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -75,6 +88,9 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
     if let Some(id) = cli.robot_id {
         cfg.robot_id = id;
     }
+    if let Some(dir) = cli.spool_dir {
+        cfg.spool_dir = Some(dir);
+    }
     let autostart_field = match &cli.autostart_field {
         Some(p) => Some(read_polygon(p)?),
         None => None,
@@ -91,23 +107,23 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                     "--speedup ignored: the Husky runs in real time"
                 );
             }
-            rt.block_on(run_husky(cfg, husky, autostart_field))?
+            rt.block_on(run_husky(cfg, husky, autostart_field, cli.exit_on_complete))?
         }
         None => {
             anyhow::ensure!(
                 cli.vmp3_port.is_none(),
                 "--vmp3-port needs a husky-ros2 config (backend = \"husky-ros2\")"
             );
-            let scenario = demine_sim::load_scenario(&cfg.sim.scenario)
-                .with_context(|| format!("loading scenario {}", cfg.sim.scenario))?;
-            let sim = demine_sim::Simulator::new(&scenario, cfg.sim.seed)
-                .context("starting the simulator")?;
+            let backend = SimBackend::from_config(&cfg)
+                .with_context(|| format!("starting the simulator on {}", cfg.sim.scenario))?;
             let opts = RunOptions {
                 speedup: Some(cli.speedup),
                 autostart_field,
+                exit_on_complete: cli.exit_on_complete,
+                base_station_lost_s: cli.base_station_lost_s,
                 ..RunOptions::default()
             };
-            rt.block_on(run(cfg, SimBackend::new(sim), opts, shutdown_signal()))?
+            rt.block_on(run(cfg, backend, opts, shutdown_signal()))?
         }
     };
     println!("{}", serde_json::to_string_pretty(&outcome)?);
@@ -119,12 +135,14 @@ async fn run_husky(
     cfg: RobotConfig,
     husky: HuskyConfig,
     autostart_field: Option<Vec<[f64; 2]>>,
+    exit_on_complete: bool,
 ) -> anyhow::Result<RunOutcome> {
     let start = std::time::Instant::now();
     let clock: demine_hw::vmp3::Clock = std::sync::Arc::new(move || start.elapsed().as_secs_f64());
     let opts = RunOptions {
         speedup: None,
         autostart_field,
+        exit_on_complete,
         base_station_lost_s: husky.watchdog.base_station_lost().map(|d| d.as_secs_f64()),
         ..RunOptions::default()
     };

@@ -12,6 +12,15 @@
 //! [`RunOptions::base_station_lost_s`], the agent is paused, the base held
 //! still and the reason published in telemetry; once the reason clears, a
 //! mission paused that way resumes (an operator's pause stays).
+//!
+//! Faults: every detector batch goes through the [`Spool`] (in `spool_dir`, or
+//! in memory without one) before it is published, and stays there until the
+//! base station acknowledges it (`SamplesStored`); unacknowledged batches are
+//! re-sent while a base station is alive, so a link outage or a base-station
+//! restart loses no sample. The mission's progress is saved in the spool on
+//! every alarm, decision and mode change and every few seconds; started on a
+//! spool with an unfinished mission, the agent resumes it (same alarms, ids,
+//! coverage and plan; sample sequence numbers continue).
 
 use std::future::Future;
 use std::time::Duration;
@@ -29,6 +38,23 @@ use zenoh_ext::{AdvancedPublisherBuilderExt, CacheConfig, MissDetectionConfig};
 use crate::config::RobotConfig;
 use crate::core::{Agent, AgentEvent, Decision, MissionMetrics, Mode};
 use crate::hardware::Hardware;
+use crate::spool::{MISSION_FORMAT, SavedMission, Spool, SpoolError};
+
+/// Appended batches are synced and published in groups at most this far apart
+/// (wall time); a real-time backend syncs every batch.
+const SYNC_EVERY: Duration = Duration::from_millis(100);
+/// An unacknowledged batch is published again after this long (wall time).
+const RESEND_AFTER: Duration = Duration::from_secs(2);
+/// How long an exiting agent keeps re-sending unacknowledged batches.
+const FLUSH_FOR: Duration = Duration::from_secs(10);
+/// While flushing at exit, an unacknowledged batch is re-sent this often.
+const FLUSH_RESEND_AFTER: Duration = Duration::from_millis(500);
+/// At most this many batches are re-sent per control chunk.
+const MAX_RESEND: usize = 50;
+/// Detector batches the advanced publisher keeps for late joiners and misses.
+const PUBLISHER_CACHE_BATCHES: usize = 100;
+/// The mission is saved at least this often (hardware time, s).
+const SAVE_EVERY_S: f64 = 2.0;
 
 /// Errors that end the agent.
 #[derive(Debug, thiserror::Error)]
@@ -39,6 +65,8 @@ pub enum RuntimeError {
     Zenoh { what: &'static str, reason: String },
     #[error("mission: {0}")]
     Mission(String),
+    #[error("spool: {0}")]
+    Spool(#[from] SpoolError),
 }
 
 fn zerr(what: &'static str) -> impl FnOnce(zenoh::Error) -> RuntimeError {
@@ -75,7 +103,15 @@ pub struct RunOutcome {
     pub wheel_incursions: u64,
     /// Alarms raised: (id, x, y, decision).
     pub alarms: Vec<AlarmOutcome>,
+    /// Sequence numbers handed out so far (across restarts on one spool).
     pub samples_published: u64,
+    /// Detector batches published again because the base station had not
+    /// acknowledged them.
+    pub batches_resent: u64,
+    /// Batches still unacknowledged at exit (kept in the spool).
+    pub batches_unacked: u64,
+    /// Hardware time spent held by a stop reason (lost base station, watchdog) (s).
+    pub stopped_s: f64,
     /// Middle-coil true height statistics (simulator only).
     pub true_head_height_mean_m: Option<f64>,
     pub true_head_height_max_m: Option<f64>,
@@ -148,7 +184,9 @@ pub async fn run<H: Hardware>(
         .declare_publisher(keys::robot_key(&id, RobotTopic::Detector))
         .encoding(demine_link::cbor())
         .congestion_control(CongestionControl::Block)
-        .cache(CacheConfig::default().max_samples(20_000))
+        // The cache bridges short gaps (a few seconds of batches); the spool
+        // re-sends whatever the base station has not acknowledged.
+        .cache(CacheConfig::default().max_samples(PUBLISHER_CACHE_BATCHES))
         .sample_miss_detection(MissDetectionConfig::default().heartbeat(Duration::from_millis(500)))
         .publisher_detection()
         .await
@@ -163,9 +201,57 @@ pub async fn run<H: Hardware>(
         .map_err(zerr("declaring the command subscriber"))?;
 
     let bases = BaseWatch::declare(&session, opts.base_station_lost_s).await?;
+    let acked = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let acked_cb = acked.clone();
+    let ack_robot = id.clone();
+    let _stored_sub = session
+        .declare_subscriber(keys::robot_key(&id, RobotTopic::Stored))
+        .callback(move |s| {
+            if let Ok(Message::SamplesStored(a)) = demine_link::decode_sample(&s)
+                && a.robot_id == ack_robot
+            {
+                acked_cb.fetch_max(a.next_seq, std::sync::atomic::Ordering::Relaxed);
+            }
+        })
+        .await
+        .map_err(zerr("declaring the stored-samples subscriber"))?;
 
-    let mut agent = Agent::new(cfg.agent.clone(), cfg.geometry);
-    if let Some(field) = &opts.autostart_field {
+    let mut spool = match &cfg.spool_dir {
+        Some(dir) => Spool::open(dir)?,
+        None => Spool::memory(),
+    };
+    let saved = spool
+        .load_mission()?
+        .filter(|m| m.robot_id == id && m.agent.unfinished());
+    let mut telemetry_seq = 0u64;
+    let mut paused_by_stop = false;
+    let mut agent = match saved {
+        Some(m) => {
+            tracing::info!(
+                robot = %id,
+                mode = ?m.agent.mode,
+                leg = m.agent.leg,
+                alarms = m.agent.book.all().len(),
+                next_seq = spool.next_seq(),
+                unacked_batches = spool.unacked_batches(),
+                "resuming the mission saved in the spool"
+            );
+            telemetry_seq = m.telemetry_seq;
+            paused_by_stop = m.paused_by_stop;
+            Agent::restore(cfg.agent.clone(), cfg.geometry, m.agent)
+        }
+        None => Agent::new(cfg.agent.clone(), cfg.geometry),
+    };
+    if paused_by_stop && agent.mode() == Mode::Paused {
+        // Paused by a stop reason of the last life: it goes on unless one holds now.
+        agent.resume();
+        paused_by_stop = false;
+    }
+    if agent.mode() != Mode::Idle {
+        if opts.autostart_field.is_some() {
+            tracing::warn!(robot = %id, "--autostart-field ignored: resuming the saved mission");
+        }
+    } else if let Some(field) = &opts.autostart_field {
         tracing::warn!(robot = %id, "starting a mission from --autostart-field without a base station: bench use only");
         agent
             .start_mission(field.clone(), hw.now_s())
@@ -176,8 +262,9 @@ pub async fn run<H: Hardware>(
     let ticks_per_chunk = (cfg.batch_period_s / dt).round().max(1.0) as usize;
     let telemetry_every = (1.0 / cfg.telemetry_hz).max(dt);
     let mut next_telemetry = 0.0;
-    let mut telemetry_seq = 0u64;
-    let mut seq = 0u64;
+    let mut seq = spool.next_seq();
+    let mut last_sync = tokio::time::Instant::now();
+    let mut next_save = hw.now_s() + SAVE_EVERY_S;
     let mut pending: Vec<DetectorSample> = Vec::new();
     let mut scans: std::collections::HashMap<u64, ScanWindow> = std::collections::HashMap::new();
     let mut inside: std::collections::HashSet<u64> = std::collections::HashSet::new();
@@ -187,7 +274,7 @@ pub async fn run<H: Hardware>(
     let wall_start = tokio::time::Instant::now();
     let t0 = hw.now_s();
     let mut stop_reason: Option<String> = None;
-    let mut paused_by_stop = false;
+    let mut stopped_s = 0.0;
     let real_time = hw.real_time();
     let mut ticker = tokio::time::interval(Duration::from_secs_f64(dt));
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
@@ -244,6 +331,7 @@ pub async fn run<H: Hardware>(
                     _ => {}
                 }
                 stop_reason = Some(reason.clone());
+                stopped_s += dt;
                 let mut a = agent.tick(frame.t_s, &frame.pose, &frame.joints);
                 a.v_mps = 0.0;
                 a.omega_rad_s = 0.0;
@@ -285,7 +373,21 @@ pub async fn run<H: Hardware>(
         let now = hw.now_s();
 
         // Events before samples' batch closes, so scan windows bracket their samples.
-        for ev in agent.drain_events() {
+        let events = agent.drain_events();
+        // Write-ahead: the spool knows an alarm or a mode change before anyone else.
+        if now >= next_save || events.iter().any(mission_changed) {
+            next_save = now + SAVE_EVERY_S;
+            save_mission(
+                &spool,
+                &agent,
+                &hw,
+                &last_frame,
+                &id,
+                paused_by_stop,
+                telemetry_seq,
+            )?;
+        }
+        for ev in events {
             match ev {
                 AgentEvent::AlarmRaised {
                     id: alarm_id,
@@ -356,7 +458,9 @@ pub async fn run<H: Hardware>(
                 AgentEvent::ShapeScanDone { alarm_id } => {
                     if let Some(w) = scans.remove(&alarm_id) {
                         // Flush the scan's samples before announcing it done.
-                        flush(&detector_pub, &id, &mut pending).await?;
+                        spool_batch(&mut spool, &id, &mut pending)?;
+                        publish_due(&detector_pub, &mut spool, &bases, &mut last_sync, true)
+                            .await?;
                         publish_scan(
                             &session,
                             &id,
@@ -379,7 +483,9 @@ pub async fn run<H: Hardware>(
                 other => tracing::debug!(robot = %id, event = ?other, "agent event"),
             }
         }
-        flush(&detector_pub, &id, &mut pending).await?;
+        spool_batch(&mut spool, &id, &mut pending)?;
+        spool.ack(acked.load(std::sync::atomic::Ordering::Relaxed))?;
+        publish_due(&detector_pub, &mut spool, &bases, &mut last_sync, real_time).await?;
 
         if now >= next_telemetry {
             next_telemetry = now + telemetry_every;
@@ -432,6 +538,18 @@ pub async fn run<H: Hardware>(
                     paused_by_stop = false;
                     let (accepted, detail) = apply(&mut agent, &c.action, now);
                     tracing::info!(robot = %id, cmd = c.cmd_id, accepted, detail, "command");
+                    if accepted {
+                        // Saved before it is acknowledged: an accepted decision survives a restart.
+                        save_mission(
+                            &spool,
+                            &agent,
+                            &hw,
+                            &last_frame,
+                            &id,
+                            paused_by_stop,
+                            telemetry_seq,
+                        )?;
+                    }
                     let ack = Message::CommandAck(CommandAck {
                         robot_id: id.clone(),
                         cmd_id: c.cmd_id,
@@ -471,7 +589,18 @@ pub async fn run<H: Hardware>(
     }
 
     hw.halt().await;
-    flush(&detector_pub, &id, &mut pending).await?;
+    spool_batch(&mut spool, &id, &mut pending)?;
+    publish_due(&detector_pub, &mut spool, &bases, &mut last_sync, true).await?;
+    flush_spool(&detector_pub, &mut spool, &bases, &acked).await?;
+    save_mission(
+        &spool,
+        &agent,
+        &hw,
+        &last_frame,
+        &id,
+        paused_by_stop,
+        telemetry_seq,
+    )?;
     let metrics = agent.metrics();
     let outcome = RunOutcome {
         robot_id: id.clone(),
@@ -493,6 +622,9 @@ pub async fn run<H: Hardware>(
             })
             .collect(),
         samples_published: seq,
+        batches_resent: spool.resent(),
+        batches_unacked: spool.unacked_batches() as u64,
+        stopped_s,
         true_head_height_mean_m: (true_h_n > 0).then(|| true_h_sum / true_h_n as f64),
         true_head_height_max_m: (true_h_n > 0).then_some(true_h_max),
         hardware_counters: hw.counters(),
@@ -519,13 +651,6 @@ struct BaseSeen {
 impl BaseWatch {
     async fn declare(session: &zenoh::Session, limit_s: Option<f64>) -> Result<Self, RuntimeError> {
         let state = std::sync::Arc::new(std::sync::Mutex::new(BaseSeen::default()));
-        let Some(limit) = limit_s else {
-            return Ok(Self {
-                state,
-                limit_s,
-                _sub: None,
-            });
-        };
         let seen = state.clone();
         let sub = session
             .liveliness()
@@ -553,15 +678,26 @@ impl BaseWatch {
             })
             .await
             .map_err(zerr("declaring the base-station liveliness subscriber"))?;
-        tracing::info!(
-            limit_s = limit,
-            "base-station link watchdog armed once a base station is seen"
-        );
+        if let Some(limit) = limit_s {
+            tracing::info!(
+                limit_s = limit,
+                "base-station link watchdog armed once a base station is seen"
+            );
+        }
         Ok(Self {
             state,
             limit_s,
             _sub: Some(sub),
         })
+    }
+
+    /// True while some base station's token is alive.
+    fn present(&self) -> bool {
+        let st = self
+            .state
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        !st.alive.is_empty()
     }
 
     /// The stop reason when the base station is lost, else `None`.
@@ -610,22 +746,119 @@ fn apply(agent: &mut Agent, action: &CommandAction, now: f64) -> (bool, String) 
     }
 }
 
-async fn flush(
-    publisher: &zenoh_ext::AdvancedPublisher<'_>,
+/// Whether an event changes what a restarted agent must know.
+fn mission_changed(ev: &AgentEvent) -> bool {
+    matches!(
+        ev,
+        AgentEvent::AlarmRaised { .. }
+            | AgentEvent::ShapeScanStarted { .. }
+            | AgentEvent::ShapeScanDone { .. }
+            | AgentEvent::DecisionApplied { .. }
+            | AgentEvent::ModeChanged { .. }
+            | AgentEvent::MissionComplete
+    )
+}
+
+/// Saves the mission in the spool (nothing before a mission starts).
+fn save_mission<H: Hardware>(
+    spool: &Spool,
+    agent: &Agent,
+    hw: &H,
+    last_frame: &crate::hardware::SensorFrame,
+    id: &str,
+    paused_by_stop: bool,
+    telemetry_seq: u64,
+) -> Result<(), RuntimeError> {
+    if agent.mode() == Mode::Idle {
+        return Ok(());
+    }
+    let m = SavedMission {
+        format: MISSION_FORMAT,
+        robot_id: id.to_string(),
+        hw_t_s: hw.now_s(),
+        pose: hw.truth().map_or(last_frame.pose.pose, |t| t.pose),
+        paused_by_stop,
+        telemetry_seq,
+        agent: agent.snapshot(),
+    };
+    Ok(spool.save_mission(&m)?)
+}
+
+/// Closes the pending samples into a batch and appends it to the spool.
+fn spool_batch(
+    spool: &mut Spool,
     id: &str,
     pending: &mut Vec<DetectorSample>,
 ) -> Result<(), RuntimeError> {
-    if pending.is_empty() {
+    let (Some(first), Some(last)) = (pending.first(), pending.last()) else {
         return Ok(());
-    }
+    };
+    let (first_seq, last_seq) = (first.seq, last.seq);
     let batch = Message::DetectorBatch(DetectorBatch {
         robot_id: id.to_string(),
         samples: std::mem::take(pending),
     });
-    publisher
-        .put(protocol::encode(&batch))
-        .await
-        .map_err(zerr("publishing a detector batch"))
+    Ok(spool.append(first_seq, last_seq, protocol::encode(&batch))?)
+}
+
+/// Syncs the spool when due (or `force`d) and publishes what is due: new
+/// batches, and unacknowledged ones again while a base station is alive.
+async fn publish_due(
+    publisher: &zenoh_ext::AdvancedPublisher<'_>,
+    spool: &mut Spool,
+    bases: &BaseWatch,
+    last_sync: &mut tokio::time::Instant,
+    force: bool,
+) -> Result<(), RuntimeError> {
+    let now = tokio::time::Instant::now();
+    if spool.needs_sync() && (force || now.duration_since(*last_sync) >= SYNC_EVERY) {
+        spool.sync()?;
+        *last_sync = now;
+    }
+    let due = spool.take_due(now.into_std(), bases.present(), RESEND_AFTER, MAX_RESEND);
+    for payload in due {
+        publisher
+            .put(payload)
+            .await
+            .map_err(zerr("publishing a detector batch"))?;
+    }
+    Ok(())
+}
+
+/// At exit, while a base station is alive, re-sends what it has not
+/// acknowledged until it has everything or [`FLUSH_FOR`] has passed. What is
+/// still unacknowledged stays in the spool for the next start.
+async fn flush_spool(
+    publisher: &zenoh_ext::AdvancedPublisher<'_>,
+    spool: &mut Spool,
+    bases: &BaseWatch,
+    acked: &std::sync::atomic::AtomicU64,
+) -> Result<(), RuntimeError> {
+    let deadline = tokio::time::Instant::now() + FLUSH_FOR;
+    loop {
+        spool.ack(acked.load(std::sync::atomic::Ordering::Relaxed))?;
+        if spool.unacked_batches() == 0
+            || !bases.present()
+            || tokio::time::Instant::now() >= deadline
+        {
+            break;
+        }
+        let now = tokio::time::Instant::now().into_std();
+        for payload in spool.take_due(now, true, FLUSH_RESEND_AFTER, MAX_RESEND) {
+            publisher
+                .put(payload)
+                .await
+                .map_err(zerr("publishing a detector batch"))?;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    if spool.unacked_batches() > 0 {
+        tracing::warn!(
+            unacked_batches = spool.unacked_batches(),
+            "exiting with batches the base station has not acknowledged; they stay in the spool"
+        );
+    }
+    Ok(())
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -4,6 +4,7 @@
 #![allow(dead_code)]
 
 pub mod base;
+pub mod faults;
 
 use std::net::{SocketAddr, TcpListener};
 use std::path::PathBuf;

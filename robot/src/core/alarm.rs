@@ -290,7 +290,7 @@ impl Alarm {
 }
 
 /// All alarms of a mission, with merging of repeated detections.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct AlarmBook {
     alarms: Vec<Alarm>,
     next_id: u64,

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use super::planner::contains;
 
 /// Coverage of the field polygon on a square grid.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CoverageGrid {
     origin: [f64; 2],
     cell_m: f64,

@@ -32,6 +32,9 @@ use super::profile::{ProfileConfig, ProfileRequest, SweepProfile, fuse_scan, map
 use super::safety::check_motion;
 use super::sensors::{DetectorReading, JointReadings, LaserScan, PoseFix};
 
+mod snapshot;
+pub use snapshot::{MissionSnapshot, SavedActivity, SavedLeg};
+
 /// Agent parameters. Every field has a default; a TOML file may set any subset.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
