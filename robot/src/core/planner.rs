@@ -196,39 +196,100 @@ impl Leg {
         let half = cfg.keep_out_radius_m + cfg.keep_out_margin_m + geometry.wheelbase_m / 2.0 + 0.1;
         let len = self.length_m();
         let reach = half + cfg.detour_ramp_m;
-        let mut near: Vec<(f64, f64)> = keep_outs
+        // Every keep-out in leg coordinates; those the plain line passes too
+        // close to need a detour.
+        let all: Vec<(f64, f64)> = keep_outs
             .iter()
             .map(|k| self.to_leg(k.x_m, k.y_m))
-            .filter(|&(a, c)| a >= -reach && a <= len + reach && c.abs() < need)
             .collect();
-        near.sort_by(|p, q| p.0.total_cmp(&q.0));
+        let mut near: Vec<usize> = (0..all.len())
+            .filter(|&i| {
+                let (a, c) = all[i];
+                a >= -reach && a <= len + reach && c.abs() < need
+            })
+            .collect();
+        near.sort_by(|&p, &q| all[p].0.total_cmp(&all[q].0));
         // Keep-outs whose detours would overlap form one cluster: one side for all
         // of them, far enough from every one (two detours to opposite sides would
-        // cross between them).
+        // cross between them). A keep-out off the line that the shifted path (or
+        // its ramps) would pass too close to joins the cluster's side choice, so
+        // a detour never swerves onto an alarm found from a neighbouring lane.
+        let wheel_reach = geometry.wheelbase_m / 2.0 + 0.1;
+        let mut assigned = vec![false; all.len()];
         let mut i = 0;
         while i < near.len() {
+            if assigned[near[i]] {
+                i += 1;
+                continue;
+            }
+            let mut shifted: Vec<usize> = vec![near[i]];
             let mut j = i + 1;
-            while j < near.len() && near[j].0 - near[j - 1].0 < 2.0 * reach {
+            while j < near.len() && all[near[j]].0 - all[near[j - 1]].0 < 2.0 * reach {
+                if !assigned[near[j]] {
+                    shifted.push(near[j]);
+                }
                 j += 1;
             }
-            let cluster = &near[i..j];
-            let (cmin, cmax) = cluster
-                .iter()
-                .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(_, c)| {
-                    (lo.min(c), hi.max(c))
-                });
-            let left = cmax + need;
-            let right = cmin - need;
-            let offset_m = if (left.abs() - right.abs()).abs() < 1e-6 {
-                if self.next_side > 0.0 { right } else { left }
-            } else if left.abs() < right.abs() {
-                left
-            } else {
-                right
-            };
-            for &(a, _) in cluster {
+            let mut sides: Vec<usize> = shifted.clone();
+            let mut offset_m = 0.0;
+            for _round in 0..8 {
+                let (cmin, cmax) = sides
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &k| {
+                        (lo.min(all[k].1), hi.max(all[k].1))
+                    });
+                let left = cmax + need;
+                let right = cmin - need;
+                offset_m = if (left.abs() - right.abs()).abs() < 1e-6 {
+                    if self.next_side > 0.0 { right } else { left }
+                } else if left.abs() < right.abs() {
+                    left
+                } else {
+                    right
+                };
+                let trial: Vec<Detour> = shifted
+                    .iter()
+                    .map(|&k| Detour {
+                        along_m: all[k].0,
+                        offset_m,
+                        half_m: half,
+                        ramp_m: cfg.detour_ramp_m,
+                    })
+                    .collect();
+                let path_at = |a: f64| {
+                    trial
+                        .iter()
+                        .map(|d| d.envelope(a))
+                        .fold(0.0, |m: f64, e| if e.abs() > m.abs() { e } else { m })
+                };
+                let blocking: Vec<usize> = (0..all.len())
+                    .filter(|k| !sides.contains(k))
+                    .filter(|&k| {
+                        let (a, c) = all[k];
+                        // Only where the robot drives: not past the leg's ends.
+                        (-4..=4).any(|s| {
+                            let x = a + wheel_reach * f64::from(s) / 4.0;
+                            let o = path_at(x);
+                            (0.0..=len).contains(&x) && o.abs() > 0.02 && (c - o).abs() < need
+                        })
+                    })
+                    .collect();
+                if blocking.is_empty() {
+                    break;
+                }
+                for k in blocking {
+                    sides.push(k);
+                    // One on the line itself (a later, overlapping detour)
+                    // is shifted around too.
+                    if near.contains(&k) && !assigned[k] && !shifted.contains(&k) {
+                        shifted.push(k);
+                    }
+                }
+            }
+            for &k in &shifted {
+                assigned[k] = true;
                 self.detours.push(Detour {
-                    along_m: a,
+                    along_m: all[k].0,
                     offset_m,
                     half_m: half,
                     ramp_m: cfg.detour_ramp_m,
@@ -749,6 +810,50 @@ mod tests {
         }
         // The cheaper side: left of the higher one (0.07 + need) beats right of the lower.
         assert!((leg.offset_at(5.1) - (0.07 + need)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_detour_does_not_swerve_onto_an_alarm_beside_the_lane() {
+        // An alarm on the line, and one found from the neighbouring lane 0.9 m
+        // to the right, 1.5 m further on: the cheaper side (right) would bring
+        // the right wheels over the second one, so the path goes left.
+        let g = RobotGeometry::default();
+        let cfg = PlannerConfig::default();
+        let need = g.track_width_m / 2.0 + cfg.keep_out_radius_m + cfg.keep_out_margin_m;
+        let alarms = [(5.0, 0.02), (6.5, -0.9)];
+        let ko: Vec<KeepOut> = alarms
+            .iter()
+            .enumerate()
+            .map(|(i, &(x, y))| KeepOut {
+                alarm_id: i as u64,
+                x_m: x,
+                y_m: y,
+            })
+            .collect();
+        let mut leg = Leg::new(LegKind::Lane, [0.0, 0.0], [10.0, 0.0], 1.0);
+        leg.set_keep_outs(&ko, &g, &cfg);
+        assert!(
+            leg.offset_at(5.0) > 0.0,
+            "went right: {}",
+            leg.offset_at(5.0)
+        );
+        let mut a = 0.0;
+        while a <= 10.0 {
+            let o = leg.offset_at(a);
+            for &(x, y) in &alarms {
+                let d = (a - x).hypot(o - y);
+                let lateral = (o - y).abs();
+                assert!(
+                    (a - x).abs() > g.wheelbase_m / 2.0 || lateral >= need - 1e-9,
+                    "at along {a:.2} the path (offset {o:.3}) passes {d:.3} m from ({x}, {y})"
+                );
+            }
+            a += 0.05;
+        }
+        // Alone, the on-line alarm is passed on the cheaper side, to the right.
+        let mut alone = Leg::new(LegKind::Lane, [0.0, 0.0], [10.0, 0.0], 1.0);
+        alone.set_keep_outs(&ko[..1], &g, &cfg);
+        assert!(alone.offset_at(5.0) < 0.0);
     }
 
     #[test]
