@@ -13,6 +13,10 @@
 //! The goals: ingest of at least 100,000 samples/s with none lost, API p99
 //! under 50 ms.
 
+mod common;
+
+use common::{free_port, pct};
+
 use std::net::SocketAddr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -32,13 +36,6 @@ use zenoh_ext::{AdvancedPublisherBuilderExt, CacheConfig, MissDetectionConfig};
 /// Samples per batch: a robot flushes about this many at a time.
 const BATCH: usize = 100;
 const CLIENTS: usize = 20;
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free port")
-}
 
 fn batch(robot: &str, i: u64) -> Vec<u8> {
     let samples = (0..BATCH as u64)
@@ -367,14 +364,6 @@ async fn api_latency(duration: Duration) -> (Vec<f64>, usize) {
     let _ = std::fs::remove_dir_all(&dir);
     all.sort_by(f64::total_cmp);
     (all, sse_streams)
-}
-
-fn pct(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
 }
 
 fn main() {

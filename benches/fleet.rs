@@ -13,6 +13,10 @@
 //! (`demine/robot/{id}/stored`); a probe session in this process watches
 //! both. The goal: lag under 1 s at every instant.
 
+mod common;
+
+use common::{free_port, pct};
+
 use std::collections::{HashMap, VecDeque};
 use std::net::SocketAddr;
 use std::sync::{Arc, Mutex};
@@ -30,13 +34,6 @@ use tokio::io::{AsyncReadExt, AsyncWriteExt};
 const CHILD: &str = "DEMINE_FLEET_CHILD";
 /// Dashboard clients polling the API while the fleet runs.
 const CLIENTS: usize = 5;
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free port")
-}
 
 fn client_settings(port: u16) -> ZenohSettings {
     ZenohSettings {
@@ -87,14 +84,6 @@ async fn get(addr: SocketAddr, path: &str) -> u16 {
         .nth(1)
         .and_then(|c| c.parse().ok())
         .unwrap_or(0)
-}
-
-fn pct(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
 }
 
 /// The child: `robots` agents on their own simulators of the demo minefield,
