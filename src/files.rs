@@ -27,21 +27,19 @@ pub struct SimulateSummary {
 
 /// Runs the robot agent over a scenario's target (search lane, alarm, its own
 /// shape scan) and writes the coil samples as CSV (`x,y,h,value,coil`) and the
-/// truth footprint as GeoJSON.
+/// truth footprint as GeoJSON. `agent` holds the agent's settings (shape
+/// window, sweep speed, ...).
 pub fn simulate(
     scenario: &str,
     out: &Path,
     truth: &Path,
     seed: u64,
+    agent: demine_robot::core::AgentConfig,
 ) -> anyhow::Result<SimulateSummary> {
     let sc = demine_sim::load_scenario(scenario)
         .with_context(|| format!("loading scenario {scenario}"))?;
-    let scan = demine_robot::shape_scan::agent_shape_scan(
-        &sc,
-        seed,
-        demine_robot::core::AgentConfig::default(),
-    )
-    .with_context(|| format!("scanning scenario {scenario}"))?;
+    let scan = demine_robot::shape_scan::agent_shape_scan(&sc, seed, agent)
+        .with_context(|| format!("scanning scenario {scenario}"))?;
     let mut csv = String::with_capacity(scan.samples.len() * 40 + 16);
     // `coil` is an extra column: each coil has its own baseline.
     csv.push_str("x,y,h,value,coil\n");

@@ -75,6 +75,10 @@ enum Cmd {
         truth: PathBuf,
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Robot config (TOML) whose `[agent]` settings the shape scan uses
+        /// (default: the built-in defaults, as in `deploy/robot.toml`).
+        #[arg(long)]
+        robot_config: Option<PathBuf>,
     },
     /// Feed a base station's MCAP recording back through a fresh base station
     /// (a new store), e.g. to re-reconstruct a past day with another method.
@@ -161,8 +165,13 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             out,
             truth,
             seed,
+            robot_config,
         } => {
-            let r = demine::files::simulate(&scenario, &out, &truth, seed)?;
+            let agent = match &robot_config {
+                Some(path) => demine_robot::config::Deployment::load(path)?.robot.agent,
+                None => demine_robot::core::AgentConfig::default(),
+            };
+            let r = demine::files::simulate(&scenario, &out, &truth, seed, agent)?;
             eprintln!(
                 "demine: alarm over {} at ({:.3}, {:.3}); shape scan took {:.0} simulated s",
                 r.target_id, r.alarm_xy[0], r.alarm_xy[1], r.scan_duration_s

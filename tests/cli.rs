@@ -171,3 +171,57 @@ fn bad_input_gives_a_one_line_reason_and_a_failure_exit() {
     assert!(!unknown.status.success());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Samples written, from `demine simulate`'s report on stderr.
+fn samples_written(out: &std::process::Output) -> usize {
+    let err = String::from_utf8_lossy(&out.stderr);
+    err.split_whitespace()
+        .skip_while(|w| *w != "wrote")
+        .nth(1)
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no sample count in:\n{err}"))
+}
+
+#[test]
+fn simulate_takes_the_agent_settings_from_a_robot_config() {
+    let dir = common::temp_dir("cli-simulate-config");
+    let path = |f: &str| dir.join(f).to_string_lossy().to_string();
+    let run = |extra: &[&str]| {
+        let (csv, truth) = (path("s.csv"), path("t.json"));
+        let mut args = vec![
+            "simulate",
+            "--scenario",
+            "seed-I-0",
+            "--out",
+            &csv,
+            "--truth",
+            &truth,
+        ];
+        args.extend_from_slice(extra);
+        demine(&args)
+    };
+    let default = run(&[]);
+    assert!(default.status.success(), "{default:?}");
+    // A longer shape window: a longer scan, more samples.
+    std::fs::write(path("long.toml"), "[agent]\nshape_window_m = 0.8\n").expect("write config");
+    let long_cfg = path("long.toml");
+    let long = run(&["--robot-config", &long_cfg]);
+    assert!(long.status.success(), "{long:?}");
+    assert!(
+        samples_written(&long) > samples_written(&default),
+        "{} samples with a 0.8 m window, {} with the default",
+        samples_written(&long),
+        samples_written(&default)
+    );
+    // A setting that does not exist: refused with the file named.
+    std::fs::write(path("bad.toml"), "[agent]\nshape_windw_m = 0.3\n").expect("write config");
+    let bad_cfg = path("bad.toml");
+    let bad = run(&["--robot-config", &bad_cfg]);
+    assert!(!bad.status.success());
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("bad.toml"),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -253,7 +253,8 @@ fn print(name: &str, r: &Report) {
 
 /// The default agent settings, with the alarm levels overridable for trials:
 /// `DEMINE_ALARM_THRESHOLD`, `DEMINE_ALARM_RELEASE` (counts), `DEMINE_SHAPE_WINDOW`,
-/// `DEMINE_SHAPE_CROSS_MAX` (m), `DEMINE_FILL_GAPS` (0/1), `DEMINE_GAP_ROUNDS`.
+/// `DEMINE_SHAPE_BEHIND`, `DEMINE_SHAPE_CROSS_MAX` (m), `DEMINE_FILL_GAPS` (0/1),
+/// `DEMINE_GAP_ROUNDS`.
 fn config_from_env() -> AgentConfig {
     let num = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
     let mut cfg = AgentConfig::default();
@@ -265,6 +266,9 @@ fn config_from_env() -> AgentConfig {
     }
     if let Some(v) = num("DEMINE_SHAPE_WINDOW") {
         cfg.shape_window_m = v;
+    }
+    if let Some(v) = num("DEMINE_SHAPE_BEHIND") {
+        cfg.shape_window_behind_m = v;
     }
     if let Some(v) = num("DEMINE_SHAPE_CROSS_MAX") {
         cfg.shape_cross_max_m = v;

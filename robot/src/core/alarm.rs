@@ -29,7 +29,7 @@ pub enum ThresholdUnit {
 
 /// Detector parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct AlarmConfig {
     /// Channel of the statistic (2 = the VMP3's channel 3).
     pub channel: usize,

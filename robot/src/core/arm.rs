@@ -117,7 +117,7 @@ pub fn terrain_speed_limit(
 
 /// Lift PI parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct LiftPiConfig {
     pub kp: f64,
     /// Integral gain (1/s).

@@ -27,7 +27,7 @@ use serde::{Deserialize, Serialize};
 
 /// Height map parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct HeightMapConfig {
     /// Cell edge (m).
     pub cell_m: f64,

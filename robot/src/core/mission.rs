@@ -37,7 +37,7 @@ pub use snapshot::{MissionSnapshot, SavedActivity, SavedLeg};
 
 /// Agent parameters. Every field has a default; a TOML file may set any subset.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct AgentConfig {
     /// Coil height above the ground to keep (m).
     pub set_height_m: f64,

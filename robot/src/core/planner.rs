@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 
 /// Planner parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct PlannerConfig {
     /// Coil footprint radius used for the swept width (m).
     pub coil_footprint_radius_m: f64,

@@ -21,7 +21,7 @@ use super::sensors::LaserScan;
 
 /// Profile parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[serde(default, deny_unknown_fields)]
 pub struct ProfileConfig {
     /// Yaw bin width (rad); 0.012 rad is 1 cm of arc at the default arm length.
     pub bin_rad: f64,
