@@ -23,22 +23,26 @@ pub struct SimulateSummary {
     pub alarm_xy: [f64; 2],
     /// Simulated time from the alarm to the end of the shape scan (s).
     pub scan_duration_s: f64,
+    /// How far the agent's own placement of the samples is from the truth.
+    pub placement_error: demine_robot::shape_scan::PlacementError,
 }
 
 /// Runs the robot agent over a scenario's target (search lane, alarm, its own
 /// shape scan) and writes the coil samples as CSV (`x,y,h,value,coil`) and the
 /// truth footprint as GeoJSON. `agent` holds the agent's settings (shape
-/// window, sweep speed, ...).
+/// window, sweep speed, ...); `placement` says whether the samples sit where
+/// the coils truly were or where the agent located them.
 pub fn simulate(
     scenario: &str,
     out: &Path,
     truth: &Path,
     seed: u64,
     agent: demine_robot::core::AgentConfig,
+    placement: demine_robot::shape_scan::Placement,
 ) -> anyhow::Result<SimulateSummary> {
     let sc = demine_sim::load_scenario(scenario)
         .with_context(|| format!("loading scenario {scenario}"))?;
-    let scan = demine_robot::shape_scan::agent_shape_scan(&sc, seed, agent)
+    let scan = demine_robot::shape_scan::agent_shape_scan_placed(&sc, seed, agent, placement)
         .with_context(|| format!("scanning scenario {scenario}"))?;
     let mut csv = String::with_capacity(scan.samples.len() * 40 + 16);
     // `coil` is an extra column: each coil has its own baseline.
@@ -57,6 +61,7 @@ pub fn simulate(
         target_id: scan.target_id,
         alarm_xy: scan.alarm_xy,
         scan_duration_s: scan.scan_duration_s,
+        placement_error: scan.placement_error,
     })
 }
 

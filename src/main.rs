@@ -21,6 +21,13 @@ struct Cli {
     cmd: Cmd,
 }
 
+/// Where `demine simulate` places its samples.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Positions {
+    Truth,
+    Agent,
+}
+
 #[derive(Subcommand)]
 enum Cmd {
     /// Run a base station and simulated robots on the demo minefield.
@@ -79,6 +86,10 @@ enum Cmd {
         /// (default: the built-in defaults, as in `deploy/robot.toml`).
         #[arg(long)]
         robot_config: Option<PathBuf>,
+        /// Where the samples are placed: `truth` (where the coils were) or
+        /// `agent` (where the robot located them, as a live mission sends them).
+        #[arg(long, value_enum, default_value_t = Positions::Truth)]
+        positions: Positions,
     },
     /// Feed a base station's MCAP recording back through a fresh base station
     /// (a new store), e.g. to re-reconstruct a past day with another method.
@@ -166,15 +177,27 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             truth,
             seed,
             robot_config,
+            positions,
         } => {
             let agent = match &robot_config {
                 Some(path) => demine_robot::config::Deployment::load(path)?.robot.agent,
                 None => demine_robot::core::AgentConfig::default(),
             };
-            let r = demine::files::simulate(&scenario, &out, &truth, seed, agent)?;
+            let placement = match positions {
+                Positions::Truth => demine_robot::shape_scan::Placement::Truth,
+                Positions::Agent => demine_robot::shape_scan::Placement::Agent,
+            };
+            let r = demine::files::simulate(&scenario, &out, &truth, seed, agent, placement)?;
             eprintln!(
                 "demine: alarm over {} at ({:.3}, {:.3}); shape scan took {:.0} simulated s",
                 r.target_id, r.alarm_xy[0], r.alarm_xy[1], r.scan_duration_s
+            );
+            let e = r.placement_error;
+            eprintln!(
+                "demine: the agent placed the samples {:.1} cm (rms) from where the coils were, heights {:+.1} cm off on average ({:.1} cm rms)",
+                e.rms_xy_m * 100.0,
+                e.mean_dh_m * 100.0,
+                e.rms_dh_m * 100.0
             );
             eprintln!(
                 "demine: wrote {} samples to {} and the truth to {}",

@@ -7,7 +7,10 @@
 //! time and sweeps 80-degree arcs. Every detector reading taken while the scan
 //! sweeps with the head down is kept, placed where the simulator says the coil
 //! was at that instant (interpolated between control ticks), so the file holds
-//! the sensor's lag, noise and drift but not the pose estimate's jitter.
+//! the sensor's lag, noise and drift but not the pose estimate's jitter. With
+//! [`Placement::Agent`] each reading is placed where the agent itself put it
+//! (its pose estimate, arm encoders and height map), as the base station sees
+//! it in a live mission; the scan reports how far that is from the truth.
 
 use demine_sim::{ScanSample, Scenario, Simulator};
 use thiserror::Error;
@@ -32,6 +35,27 @@ pub enum ShapeScanError {
     Timeout(f64),
 }
 
+/// Where a scan's samples are placed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Placement {
+    /// Where the simulator says the coil was (no pose-estimate error).
+    #[default]
+    Truth,
+    /// Where the agent located the reading, as it publishes it.
+    Agent,
+}
+
+/// How far the agent's placement of the scan's readings is from the truth.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PlacementError {
+    /// Root mean square horizontal distance (m).
+    pub rms_xy_m: f64,
+    /// Mean of (agent's height above ground - true height) (m).
+    pub mean_dh_m: f64,
+    /// Root mean square height difference (m).
+    pub rms_dh_m: f64,
+}
+
 /// A finished scan.
 #[derive(Debug, Clone)]
 pub struct AgentScan {
@@ -44,6 +68,8 @@ pub struct AgentScan {
     pub alarm_xy: [f64; 2],
     /// Simulated time from the alarm to the scan's end (s).
     pub scan_duration_s: f64,
+    /// The agent's placement of the same readings against the truth.
+    pub placement_error: PlacementError,
 }
 
 /// Longest simulated time the lane and scan may take (s).
@@ -51,11 +77,22 @@ const MAX_S: f64 = 4000.0;
 /// Control tick (s): the agent's 100 Hz.
 const TICK_S: f64 = 0.01;
 
-/// Drives the agent over the scenario's first target and returns its shape scan.
+/// Drives the agent over the scenario's first target and returns its shape
+/// scan, placed where the simulator says the coils were.
 pub fn agent_shape_scan(
     scenario: &Scenario,
     seed: u64,
     cfg: AgentConfig,
+) -> Result<AgentScan, ShapeScanError> {
+    agent_shape_scan_placed(scenario, seed, cfg, Placement::Truth)
+}
+
+/// [`agent_shape_scan`] with the samples placed as `placement` says.
+pub fn agent_shape_scan_placed(
+    scenario: &Scenario,
+    seed: u64,
+    cfg: AgentConfig,
+    placement: Placement,
 ) -> Result<AgentScan, ShapeScanError> {
     let target = scenario
         .targets
@@ -78,6 +115,7 @@ pub fn agent_shape_scan(
     let mut prev = hw.sim().truth();
     let mut prev_t = hw.now_s();
     let mut alarm: Option<(u64, [f64; 2], f64)> = None;
+    let mut err = ErrorSums::default();
     while hw.now_s() < MAX_S {
         let frame = hw.poll();
         let now = hw.sim().truth();
@@ -86,7 +124,7 @@ pub fn agent_shape_scan(
             agent.on_laser(scan, &frame.joints, &frame.pose);
         }
         for r in &frame.detector {
-            agent.on_detector(r, &frame.joints, &frame.pose);
+            let located = agent.on_detector(r, &frame.joints, &frame.pose);
             let k = usize::from(r.coil.min(2));
             let span = frame.t_s - prev_t;
             let w = if span > 1e-9 {
@@ -102,6 +140,13 @@ pub fn agent_shape_scan(
             );
             // Only the dense sweeps with the head down: not the moves between them.
             if scanning && h <= cfg.set_height_m + 0.05 {
+                let (ax, ay) = (located.x_m, located.y_m);
+                let ah = located.h_m.unwrap_or(h);
+                err.add(ax - x, ay - y, ah - h);
+                let (x, y, h) = match placement {
+                    Placement::Truth => (x, y, h),
+                    Placement::Agent => (ax, ay, ah),
+                };
                 samples.push(ScanSample {
                     x,
                     y,
@@ -133,6 +178,7 @@ pub fn agent_shape_scan(
                             target_id: target.id.clone(),
                             alarm_xy: xy,
                             scan_duration_s: hw.now_s() - t0,
+                            placement_error: err.finish(),
                         });
                     }
                 }
@@ -148,6 +194,34 @@ pub fn agent_shape_scan(
         }
     }
     Err(ShapeScanError::Timeout(MAX_S))
+}
+
+#[derive(Default)]
+struct ErrorSums {
+    n: f64,
+    xy2: f64,
+    dh: f64,
+    dh2: f64,
+}
+
+impl ErrorSums {
+    fn add(&mut self, dx: f64, dy: f64, dh: f64) {
+        self.n += 1.0;
+        self.xy2 += dx * dx + dy * dy;
+        self.dh += dh;
+        self.dh2 += dh * dh;
+    }
+
+    fn finish(&self) -> PlacementError {
+        if self.n == 0.0 {
+            return PlacementError::default();
+        }
+        PlacementError {
+            rms_xy_m: (self.xy2 / self.n).sqrt(),
+            mean_dh_m: self.dh / self.n,
+            rms_dh_m: (self.dh2 / self.n).sqrt(),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -175,5 +249,29 @@ mod tests {
             assert!(near.iter().any(|s| s.coil == coil), "coil {coil} missing");
         }
         assert!(scan.samples.iter().all(|s| s.h > 0.0 && s.h < 0.2));
+    }
+
+    #[test]
+    fn agent_placement_moves_the_samples_by_the_reported_error() {
+        let sc = demine_sim::load_scenario("seed-I-0").expect("built-in scenario");
+        let truth = agent_shape_scan(&sc, 1, AgentConfig::default()).expect("scan");
+        let agent = agent_shape_scan_placed(&sc, 1, AgentConfig::default(), Placement::Agent)
+            .expect("scan");
+        // The same run, the same readings: only their places differ.
+        assert_eq!(truth.samples.len(), agent.samples.len());
+        assert_eq!(truth.placement_error, agent.placement_error);
+        let n = truth.samples.len() as f64;
+        let rms = (truth
+            .samples
+            .iter()
+            .zip(&agent.samples)
+            .map(|(a, b)| (a.x - b.x).powi(2) + (a.y - b.y).powi(2))
+            .sum::<f64>()
+            / n)
+            .sqrt();
+        let e = agent.placement_error;
+        assert!((rms - e.rms_xy_m).abs() < 1e-9, "{rms} vs {e:?}");
+        // GNSS at 1 cm and the arm's encoders: off, but by centimetres.
+        assert!(e.rms_xy_m > 0.0 && e.rms_xy_m < 0.05, "{e:?}");
     }
 }

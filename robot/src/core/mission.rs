@@ -112,6 +112,11 @@ pub struct AgentConfig {
     pub gap_max_patches: usize,
     /// Rounds of gap lanes: each round plans over what the last one left.
     pub gap_rounds: u32,
+    /// Detector samples taken while the base is commanded still are placed
+    /// with the GNSS fixes averaged, up to this many (then a running average
+    /// of that length): a 1 cm fix noise falls to a few millimetres over a
+    /// shape-scan sweep. 1 places each sample with the fix as it is.
+    pub pose_average_fixes: u32,
     pub alarm: AlarmConfig,
     pub map: HeightMapConfig,
     pub profile: ProfileConfig,
@@ -159,6 +164,7 @@ impl Default for AgentConfig {
             gap_min_cells: 6,
             gap_max_patches: 60,
             gap_rounds: 3,
+            pose_average_fixes: 50,
             alarm: AlarmConfig::default(),
             map: HeightMapConfig::default(),
             profile: ProfileConfig::default(),
@@ -449,6 +455,60 @@ pub struct Agent {
     gap_rounds: u32,
     /// The last base command the wheel check refused, for diagnostics.
     refused_cmd: Option<(f64, f64)>,
+    /// GNSS fixes averaged while the base stands still.
+    fix_average: FixAverage,
+}
+
+/// A running average of the GNSS fixes taken while the base is still.
+#[derive(Debug, Clone, Copy, Default)]
+struct FixAverage {
+    /// Time of the last fix folded in (s); none before the first.
+    t_s: Option<f64>,
+    /// Fixes in the average.
+    n: u32,
+    x_m: f64,
+    y_m: f64,
+    cos: f64,
+    sin: f64,
+    /// A motion was commanded since the last fix.
+    moved: bool,
+    /// Consecutive fix intervals with no motion commanded.
+    still_intervals: u32,
+}
+
+impl FixAverage {
+    /// Folds in `fix` if it is new; returns the fix to use.
+    fn update(&mut self, fix: &PoseFix, max_n: u32) -> PoseFix {
+        if self.t_s != Some(fix.t_s) {
+            let still = !self.moved && self.t_s.is_some() && fix.rtk_fixed;
+            self.still_intervals = if still { self.still_intervals + 1 } else { 0 };
+            self.moved = false;
+            self.t_s = Some(fix.t_s);
+            // The first still interval may hold the end of a deceleration.
+            if self.still_intervals < 2 || max_n <= 1 {
+                self.n = 1;
+                self.x_m = fix.pose.x_m;
+                self.y_m = fix.pose.y_m;
+                (self.sin, self.cos) = fix.pose.yaw_rad.sin_cos();
+            } else {
+                self.n = (self.n + 1).min(max_n);
+                let w = 1.0 / f64::from(self.n);
+                let (s, c) = fix.pose.yaw_rad.sin_cos();
+                self.x_m += w * (fix.pose.x_m - self.x_m);
+                self.y_m += w * (fix.pose.y_m - self.y_m);
+                self.sin += w * (s - self.sin);
+                self.cos += w * (c - self.cos);
+            }
+        }
+        PoseFix {
+            pose: Pose2 {
+                x_m: self.x_m,
+                y_m: self.y_m,
+                yaw_rad: self.sin.atan2(self.cos),
+            },
+            ..*fix
+        }
+    }
 }
 
 impl Agent {
@@ -496,6 +556,7 @@ impl Agent {
             gap_rounds: 0,
             trail: VecDeque::new(),
             backtrack: VecDeque::new(),
+            fix_average: FixAverage::default(),
         }
     }
 
@@ -680,6 +741,11 @@ impl Agent {
     }
 
     /// Places a detector reading, runs the alarm detector, and returns the sample.
+    ///
+    /// The alarm detector and the control loop use each GNSS fix as it comes;
+    /// the returned sample, what the base station reconstructs from, is placed
+    /// with the fixes averaged while the base stands still (a shape scan's
+    /// sweeps), which is several times closer to where the coil was.
     pub fn on_detector(
         &mut self,
         r: &DetectorReading,
@@ -687,10 +753,17 @@ impl Agent {
         pose: &PoseFix,
     ) -> LocatedSample {
         let p = self.predict(pose, r.t_s);
-        let (x, y, z) = self
+        let (x, y, _) = self
             .geometry
             .coil_in_field(&p, joints.sweep_rad, joints.lift_rad, r.coil);
-        let h_m = self.map.height_at(x, y).map(|g| z + self.base_z_m - g);
+        let fix = self.fix_average.update(pose, self.cfg.pose_average_fixes);
+        let (sx, sy, sz) = self.geometry.coil_in_field(
+            &self.predict(&fix, r.t_s),
+            joints.sweep_rad,
+            joints.lift_rad,
+            r.coil,
+        );
+        let h_m = self.map.height_at(sx, sy).map(|g| sz + self.base_z_m - g);
         let ch = self.cfg.alarm.channel;
         let base_before = self.detector.baseline(r.coil, ch);
         let update = self.detector.update(r, x, y);
@@ -739,8 +812,8 @@ impl Agent {
         LocatedSample {
             t_s: r.t_s,
             coil: r.coil,
-            x_m: x,
-            y_m: y,
+            x_m: sx,
+            y_m: sy,
             h_m,
             counts: r.counts,
         }
@@ -856,6 +929,9 @@ impl Agent {
         self.account(dt, &p, joints, &intent, v);
         self.last_pose = p;
         self.last_cmd = (v, w);
+        if v != 0.0 || w != 0.0 {
+            self.fix_average.moved = true;
+        }
         Actuation {
             v_mps: v,
             omega_rad_s: w,
@@ -1775,6 +1851,51 @@ impl Agent {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn still_fixes_are_averaged_and_motion_starts_afresh() {
+        let fix = |t_s: f64, x_m: f64, yaw_rad: f64| PoseFix {
+            t_s,
+            pose: Pose2 {
+                x_m,
+                y_m: 2.0,
+                yaw_rad,
+            },
+            rtk_fixed: true,
+        };
+        let mut a = FixAverage::default();
+        // Fixes alternating 1 cm either side of x = 1 while standing still.
+        let mut last = fix(0.0, 1.0, 0.0);
+        for k in 0..20 {
+            let off = if k % 2 == 0 { 0.01 } else { -0.01 };
+            last = a.update(&fix(0.2 * f64::from(k), 1.0 + off, off), 50);
+        }
+        // The first two intervals pass raw (a stop may still be braking);
+        // then the errors cancel.
+        assert!((last.pose.x_m - 1.0).abs() < 0.002, "{last:?}");
+        assert!(last.pose.yaw_rad.abs() < 0.002, "{last:?}");
+        assert_eq!(last.t_s, 0.2 * 19.0);
+        // The same fix again (several readings per fix): unchanged.
+        assert_eq!(a.update(&fix(0.2 * 19.0, 1.0 - 0.01, -0.01), 50), last);
+        // A motion is commanded: the next fix is used as it is.
+        a.moved = true;
+        let moving = a.update(&fix(4.0, 1.3, 0.1), 50);
+        assert_eq!(moving.pose.x_m, 1.3);
+        assert!((moving.pose.yaw_rad - 0.1).abs() < 1e-12, "{moving:?}");
+        // Averaging off: every fix as it is.
+        let mut off = FixAverage::default();
+        for k in 0..5 {
+            let f = fix(0.2 * f64::from(k), 1.0 + 0.01 * f64::from(k), 0.0);
+            assert_eq!(off.update(&f, 1).pose.x_m, f.pose.x_m);
+        }
+        // Without RTK the fix is not trusted to average.
+        let mut float = FixAverage::default();
+        for k in 0..5 {
+            let mut f = fix(0.2 * f64::from(k), 1.0 + 0.1 * f64::from(k), 0.0);
+            f.rtk_fixed = false;
+            assert_eq!(float.update(&f, 50).pose.x_m, f.pose.x_m);
+        }
+    }
 
     #[test]
     fn search_speed_from_the_detector_and_sweep_gap() {
