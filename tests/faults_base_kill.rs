@@ -22,8 +22,6 @@ use common::faults::{self, CHILD_ROLE};
 use demine_basestation::config::BaseConfig;
 use demine_common::protocol::Decision;
 use demine_link::ZenohSettings;
-use demine_robot::hardware::SimBackend;
-use demine_robot::runtime::{RunOptions, run};
 
 const ROBOT: &str = "kill-1";
 const SPEEDUP: f64 = 10.0;
@@ -113,19 +111,7 @@ async fn a_base_station_killed_mid_mission_loses_nothing_and_the_robot_resumes()
     wait_healthy(http).await;
 
     let spool = dir.join("spool");
-    let rcfg = faults::robot_config(ROBOT, zenoh_port, Some(spool.clone()));
-    let backend = SimBackend::from_config(&rcfg).expect("simulator");
-    let opts = RunOptions {
-        speedup: Some(SPEEDUP),
-        max_time_s: Some(600.0),
-        autostart_field: Some(faults::field()),
-        base_station_lost_s: Some(0.5),
-        ..RunOptions::default()
-    };
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let robot = tokio::spawn(run(rcfg, backend, opts, async {
-        let _ = stop_rx.await;
-    }));
+    let (stop_tx, robot) = faults::spawn_robot(ROBOT, zenoh_port, &spool, SPEEDUP);
 
     let sp = spool.clone();
     let killed_at = faults::wait_until(

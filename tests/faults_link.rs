@@ -20,8 +20,6 @@ use std::time::{Duration, Instant};
 use common::base::{Harness, test_config};
 use common::faults::{self, Link};
 use demine_common::protocol::Decision;
-use demine_robot::hardware::SimBackend;
-use demine_robot::runtime::{RunOptions, run};
 
 const ROBOT: &str = "link-1";
 const SPEEDUP: f64 = 10.0;
@@ -39,19 +37,7 @@ async fn a_30_s_link_outage_loses_no_sample_and_the_robot_holds() {
     let link = Link::start(h.zenoh_port).await;
     let spool = common::temp_dir("faults-link-spool");
 
-    let rcfg = faults::robot_config(ROBOT, link.port, Some(spool.clone()));
-    let backend = SimBackend::from_config(&rcfg).expect("simulator");
-    let opts = RunOptions {
-        speedup: Some(SPEEDUP),
-        max_time_s: Some(600.0),
-        autostart_field: Some(faults::field()),
-        base_station_lost_s: Some(0.5),
-        ..RunOptions::default()
-    };
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let robot = tokio::spawn(run(rcfg, backend, opts, async {
-        let _ = stop_rx.await;
-    }));
+    let (stop_tx, robot) = faults::spawn_robot(ROBOT, link.port, &spool, SPEEDUP);
 
     // Mid-mission: cut the link once the robot has swept for a while.
     let sp = spool.clone();

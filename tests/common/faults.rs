@@ -14,6 +14,8 @@ use std::time::Duration;
 use demine_basestation::store::Store;
 use demine_link::ZenohSettings;
 use demine_robot::config::RobotConfig;
+use demine_robot::hardware::SimBackend;
+use demine_robot::runtime::{RunOptions, RunOutcome, RuntimeError, run};
 use demine_robot::spool::{SavedMission, read_mission};
 
 /// The field the test robots sweep: a 4 m x 4 m corner of the demo minefield
@@ -34,6 +36,35 @@ pub fn robot_config(robot_id: &str, port: u16, spool: Option<PathBuf>) -> RobotC
         spool_dir: spool,
         ..RobotConfig::default()
     }
+}
+
+/// A simulated robot agent running in this process: a zenoh client of
+/// `port`, spooling in `spool`, sweeping [`field`] at `speedup`, pausing when
+/// its base station has been gone 0.5 s. Send on the returned channel to stop
+/// it; the task returns its outcome.
+pub fn spawn_robot(
+    robot_id: &str,
+    port: u16,
+    spool: &Path,
+    speedup: f64,
+) -> (
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<Result<RunOutcome, RuntimeError>>,
+) {
+    let rcfg = robot_config(robot_id, port, Some(spool.to_path_buf()));
+    let backend = SimBackend::from_config(&rcfg).expect("simulator");
+    let opts = RunOptions {
+        speedup: Some(speedup),
+        max_time_s: Some(600.0),
+        autostart_field: Some(field()),
+        base_station_lost_s: Some(0.5),
+        ..RunOptions::default()
+    };
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let task = tokio::spawn(run(rcfg, backend, opts, async {
+        let _ = stop_rx.await;
+    }));
+    (stop_tx, task)
 }
 
 /// The robot's hardware time as last saved in its spool (s), if any.

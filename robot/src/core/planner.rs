@@ -781,6 +781,19 @@ mod tests {
         check(need + 0.01, 1.0, 0.0);
     }
 
+    /// Keep-out zones at these points, numbered from 0.
+    fn keep_outs(points: &[(f64, f64)]) -> Vec<KeepOut> {
+        points
+            .iter()
+            .enumerate()
+            .map(|(i, &(x, y))| KeepOut {
+                alarm_id: i as u64,
+                x_m: x,
+                y_m: y,
+            })
+            .collect()
+    }
+
     #[test]
     fn close_keep_outs_get_one_detour_clear_of_all() {
         // Two alarms either side of the line, 27 cm apart along it: one shift
@@ -790,15 +803,7 @@ mod tests {
         let need = g.track_width_m / 2.0 + cfg.keep_out_radius_m + cfg.keep_out_margin_m;
         let mut leg = Leg::new(LegKind::Lane, [0.0, 0.0], [10.0, 0.0], 1.0);
         let alarms = [(5.0, 0.07), (5.27, -0.26)];
-        let ko: Vec<KeepOut> = alarms
-            .iter()
-            .enumerate()
-            .map(|(i, &(x, y))| KeepOut {
-                alarm_id: i as u64,
-                x_m: x,
-                y_m: y,
-            })
-            .collect();
+        let ko = keep_outs(&alarms);
         leg.set_keep_outs(&ko, &g, &cfg);
         for &(x, y) in &alarms {
             let o = leg.offset_at(x);
@@ -821,15 +826,7 @@ mod tests {
         let cfg = PlannerConfig::default();
         let need = g.track_width_m / 2.0 + cfg.keep_out_radius_m + cfg.keep_out_margin_m;
         let alarms = [(5.0, 0.02), (6.5, -0.9)];
-        let ko: Vec<KeepOut> = alarms
-            .iter()
-            .enumerate()
-            .map(|(i, &(x, y))| KeepOut {
-                alarm_id: i as u64,
-                x_m: x,
-                y_m: y,
-            })
-            .collect();
+        let ko = keep_outs(&alarms);
         let mut leg = Leg::new(LegKind::Lane, [0.0, 0.0], [10.0, 0.0], 1.0);
         leg.set_keep_outs(&ko, &g, &cfg);
         assert!(
