@@ -254,7 +254,8 @@ fn print(name: &str, r: &Report) {
 /// The default agent settings, with the alarm levels overridable for trials:
 /// `DEMINE_ALARM_THRESHOLD`, `DEMINE_ALARM_RELEASE` (counts), `DEMINE_SHAPE_WINDOW`,
 /// `DEMINE_SHAPE_BEHIND`, `DEMINE_SHAPE_CROSS_MAX` (m), `DEMINE_FILL_GAPS` (0/1),
-/// `DEMINE_GAP_ROUNDS`.
+/// `DEMINE_GAP_ROUNDS`, `DEMINE_MAP_AGE` (s a map cell stays known),
+/// `DEMINE_MAP_PROCESS_NOISE` (m^2/s).
 fn config_from_env() -> AgentConfig {
     let num = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
     let mut cfg = AgentConfig::default();
@@ -275,6 +276,12 @@ fn config_from_env() -> AgentConfig {
     }
     if let Some(v) = num("DEMINE_FILL_GAPS") {
         cfg.fill_gaps = v != 0.0;
+    }
+    if let Some(v) = num("DEMINE_MAP_AGE") {
+        cfg.profile.max_cell_age_s = v;
+    }
+    if let Some(v) = num("DEMINE_MAP_PROCESS_NOISE") {
+        cfg.map.process_noise_m2_s = v;
     }
     if let Some(v) = num("DEMINE_GAP_ROUNDS") {
         cfg.gap_rounds = v.clamp(0.0, 20.0) as u32;
