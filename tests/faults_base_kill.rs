@@ -113,40 +113,17 @@ async fn a_base_station_killed_mid_mission_loses_nothing_and_the_robot_resumes()
     let spool = dir.join("spool");
     let (stop_tx, robot) = faults::spawn_robot(ROBOT, zenoh_port, &spool, SPEEDUP);
 
-    let sp = spool.clone();
-    let killed_at = faults::wait_until(
-        "the robot's first 20 s",
-        Duration::from_secs(30),
-        move || faults::spooled_time_s(&sp).filter(|t| *t >= KILL_AT_S),
-    )
-    .await;
+    let killed_at = faults::wait_spooled(&spool, "the robot's first 20 s", KILL_AT_S).await;
     faults::kill9(&mut base);
     let committed = faults::stored_seqs(&db, ROBOT);
     assert!(!committed.is_empty(), "nothing committed before the kill");
 
-    let sp = spool.clone();
-    faults::wait_until(
-        "20 s without a base station",
-        Duration::from_secs(30),
-        move || faults::spooled_time_s(&sp).filter(|t| *t >= killed_at + DOWN_S),
-    )
-    .await;
+    faults::wait_spooled(&spool, "20 s without a base station", killed_at + DOWN_S).await;
     let mut base = spawn_base(&dir, http, zenoh_port);
     wait_healthy(http).await;
     let restarted_at = faults::spooled_time_s(&spool).unwrap_or(killed_at + DOWN_S);
-    let sp = spool.clone();
-    faults::wait_until(
-        "15 s after the restart",
-        Duration::from_secs(30),
-        move || faults::spooled_time_s(&sp).filter(|t| *t >= restarted_at + AFTER_S),
-    )
-    .await;
-    let _ = stop_tx.send(());
-    let outcome = tokio::time::timeout(Duration::from_secs(30), robot)
-        .await
-        .expect("the robot stops in time")
-        .expect("robot task")
-        .expect("robot run");
+    faults::wait_spooled(&spool, "15 s after the restart", restarted_at + AFTER_S).await;
+    let outcome = faults::stop_robot(stop_tx, robot).await;
     eprintln!(
         "killed at {killed_at:.1} s with {} committed, restarted at {restarted_at:.1} s; \
          {} published, {} batches re-sent, {} unacked at exit, stopped {:.1} s",

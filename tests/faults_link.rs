@@ -40,48 +40,27 @@ async fn a_30_s_link_outage_loses_no_sample_and_the_robot_holds() {
     let (stop_tx, robot) = faults::spawn_robot(ROBOT, link.port, &spool, SPEEDUP);
 
     // Mid-mission: cut the link once the robot has swept for a while.
-    let sp = spool.clone();
-    let cut_at = faults::wait_until(
-        "the robot's first 20 s",
-        Duration::from_secs(30),
-        move || faults::spooled_time_s(&sp).filter(|t| *t >= CUT_AT_S),
-    )
-    .await;
+    let cut_at = faults::wait_spooled(&spool, "the robot's first 20 s", CUT_AT_S).await;
     let before = h.metric("demine_samples_stored_total").await;
     assert!(before > 0, "nothing stored before the cut");
     // What the base station would store in the outage were the link up.
     let expected_in_outage = before as f64 / cut_at * OUTAGE_S;
     link.cut();
-    let sp = spool.clone();
-    faults::wait_until("30 s of outage", Duration::from_secs(30), move || {
-        faults::spooled_time_s(&sp).filter(|t| *t >= cut_at + OUTAGE_S)
-    })
-    .await;
+    faults::wait_spooled(&spool, "30 s of outage", cut_at + OUTAGE_S).await;
     let during = h.metric("demine_samples_stored_total").await;
     link.restore();
     let restored_at = faults::spooled_time_s(&spool).unwrap_or(cut_at + OUTAGE_S);
 
     // Let it run on for AFTER_S and until the store is taking samples again
     // (the robot's client reconnects on its own), then stop the robot.
-    let sp = spool.clone();
-    faults::wait_until(
-        "15 s after the restore",
-        Duration::from_secs(30),
-        move || faults::spooled_time_s(&sp).filter(|t| *t >= restored_at + AFTER_S),
-    )
-    .await;
+    faults::wait_spooled(&spool, "15 s after the restore", restored_at + AFTER_S).await;
     let resume_deadline = Instant::now() + Duration::from_secs(30);
     while h.metric("demine_samples_stored_total").await <= during
         && Instant::now() < resume_deadline
     {
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
-    let _ = stop_tx.send(());
-    let outcome = tokio::time::timeout(Duration::from_secs(30), robot)
-        .await
-        .expect("the robot stops in time")
-        .expect("robot task")
-        .expect("robot run");
+    let outcome = faults::stop_robot(stop_tx, robot).await;
     eprintln!(
         "cut at {cut_at:.1} s, restored at {restored_at:.1} s; stored {before} before, {during} at the end of the outage; \
          {} published, {} batches re-sent, {} unacked at exit, stopped {:.1} s, alarms {}",

@@ -67,6 +67,29 @@ pub fn spawn_robot(
     (stop_tx, task)
 }
 
+/// Stops a robot from [`spawn_robot`] and returns its outcome.
+pub async fn stop_robot(
+    stop: tokio::sync::oneshot::Sender<()>,
+    robot: tokio::task::JoinHandle<Result<RunOutcome, RuntimeError>>,
+) -> RunOutcome {
+    let _ = stop.send(());
+    tokio::time::timeout(Duration::from_secs(30), robot)
+        .await
+        .expect("the robot stops in time")
+        .expect("robot task")
+        .expect("robot run")
+}
+
+/// Waits (up to 30 s of wall time) until the robot's spool shows hardware
+/// time `at_least_s`; returns that time.
+pub async fn wait_spooled(spool: &Path, what: &str, at_least_s: f64) -> f64 {
+    let sp = spool.to_path_buf();
+    wait_until(what, Duration::from_secs(30), move || {
+        spooled_time_s(&sp).filter(|t| *t >= at_least_s)
+    })
+    .await
+}
+
 /// The robot's hardware time as last saved in its spool (s), if any.
 pub fn spooled_time_s(spool: &Path) -> Option<f64> {
     spooled_mission(spool).map(|m| m.hw_t_s)
