@@ -373,6 +373,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Some(v) = arg("--taper") {
         best_cfg.sparse_taper_cells = v.parse()?;
     }
+    if args.iter().any(|a| a == "--lag-shift") {
+        best_cfg.gridding.lag_inversion = false;
+    }
+    if let Some(v) = arg("--upper-search") {
+        best_cfg.upper_search = v.split(',').map(str::parse).collect::<Result<_, _>>()?;
+    }
+    if let Some(v) = arg("--upper-factor") {
+        best_cfg.upper_misfit_factor = v.parse()?;
+    }
+    if let Some(v) = arg("--upper") {
+        best_cfg.sparse.upper_rel = v.parse()?;
+    }
     if let Some(v) = arg("--threshold") {
         best_cfg.shape.threshold = demine_recon::Threshold::Fraction(v.parse()?);
     }

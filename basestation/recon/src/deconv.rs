@@ -82,6 +82,10 @@ pub struct SparseConfig {
     /// Fit a constant offset of the data with the metal (a baseline taken where the
     /// target's wide skirt still reaches is too high by that much).
     pub fit_offset: bool,
+    /// Upper bound of the estimate as a multiple of the largest back-projected data value
+    /// (0: none). A uniform sheet answers the same per unit area everywhere: bounded, the
+    /// metal spreads into a plateau at the bound instead of collapsing into spikes.
+    pub upper_rel: f64,
 }
 
 impl Default for SparseConfig {
@@ -95,6 +99,7 @@ impl Default for SparseConfig {
             trust_support: true,
             trust_window: false,
             fit_offset: false,
+            upper_rel: 0.0,
         }
     }
 }
@@ -425,6 +430,11 @@ impl Deconvolver {
         let mut x = vec![0.0f32; bw * bh];
         if bp_max > 0.0 {
             let lambda = cfg.lambda_rel as f32 * bp_max;
+            let upper = if cfg.upper_rel > 0.0 {
+                cfg.upper_rel as f32 * bp_max
+            } else {
+                f32::INFINITY
+            };
             let normal: Vec<f32> = hs.iter().map(|c| c.norm_sqr() * inv_n).collect();
             let forward: Vec<C32> = hs.iter().map(|c| c * inv_n).collect();
             let adjoint: Vec<C32> = hs.iter().map(|c| c.conj() * inv_n).collect();
@@ -479,7 +489,7 @@ impl Deconvolver {
                     for (i, ny) in normal_y.iter().enumerate() {
                         let k = k0 + i;
                         let grad = if masked { *ny } else { ny - back[k] - shift };
-                        let next = (y[k] - grad - lambda).max(0.0);
+                        let next = (y[k] - grad - lambda).clamp(0.0, upper);
                         y[k] = next + momentum * (next - x[k]);
                         x[k] = next;
                     }

@@ -48,6 +48,14 @@ impl Grid {
         self.y0_m + j as f64 * self.cell_m
     }
 
+    /// Index of the cell whose centre is nearest to (x, y); None outside the grid.
+    pub fn cell_of(&self, x: f64, y: f64) -> Option<usize> {
+        let i = ((x - self.x0_m) / self.cell_m).round();
+        let j = ((y - self.y0_m) / self.cell_m).round();
+        let inside = i >= 0.0 && j >= 0.0 && (i as usize) < self.nx && (j as usize) < self.ny;
+        inside.then(|| self.index(i as usize, j as usize))
+    }
+
     /// Same geometry, other values.
     pub fn with_values(&self, values: Vec<f64>) -> Self {
         Self {
@@ -151,6 +159,14 @@ pub struct GriddingConfig {
     /// Detector response lag in samples (VMP3: about 0.08 s at 30 Hz); each sample is
     /// moved back along its coil's track by this many sample steps. 0 disables.
     pub lag_samples: f64,
+    /// Undo the lag exactly, as the first-order response it is (time constant
+    /// `lag_samples` sample steps), instead of moving each sample back along its track.
+    pub lag_inversion: bool,
+    /// Baselines come from the samples farther than this from where a first grid shows
+    /// the response (m; 0: from the window border only).
+    pub quiet_distance_m: f64,
+    /// The response spans the cells above this share of the first grid's peak.
+    pub quiet_fraction: f64,
 }
 
 impl Default for GriddingConfig {
@@ -162,6 +178,9 @@ impl Default for GriddingConfig {
             detrend: true,
             taper_cells: 4,
             lag_samples: 2.4,
+            lag_inversion: true,
+            quiet_distance_m: 0.08,
+            quiet_fraction: 0.05,
         }
     }
 }
@@ -217,33 +236,48 @@ pub fn grid_coils(coils: &[&[Sample]], cfg: &GriddingConfig) -> Result<Gridded, 
             max_cells: MAX_GRID_CELLS,
         });
     }
-    let mut placed = Vec::with_capacity(all.len());
-    let mut cleaned = Vec::with_capacity(all.len());
-    let (mut baseline, mut drift, mut sigmas) = (0.0, 0.0, Vec::new());
-    for (c, coil) in coils.iter().enumerate() {
-        if coil.is_empty() {
-            continue;
-        }
-        let (b, d, sigma) = baseline_and_drift(coil, window, cfg.border_fraction, cfg.detrend);
-        if c == 0 {
-            (baseline, drift) = (b, d);
-        }
-        sigmas.push(sigma);
-        for (k, s) in coil.iter().enumerate() {
-            let mut p = *s;
-            if k > 0 && cfg.lag_samples > 0.0 {
-                let prev = coil[k - 1];
-                let (dx, dy) = (s.x - prev.x, s.y - prev.y);
-                // A jump (new sweep, gap in the record) is not motion to undo.
-                if dx * dx + dy * dy < (2.0 * cfg.support_radius_m).powi(2) {
-                    p.x -= cfg.lag_samples * dx;
-                    p.y -= cfg.lag_samples * dy;
-                }
+    // The detector's lag undone per coil, then a first baseline per coil from the
+    // window border.
+    let corrected: Vec<Vec<Sample>> = coils.iter().map(|c| undo_lag(c, cfg)).collect();
+    let mut fits: Vec<(f64, f64, f64)> = corrected
+        .iter()
+        .map(|c| {
+            if c.is_empty() {
+                (0.0, 0.0, 0.0)
+            } else {
+                baseline_and_drift(c, window, cfg.border_fraction, cfg.detrend)
             }
-            placed.push(p);
-            cleaned.push(s.value - b - d * k as f64);
+        })
+        .collect();
+    // A coil that reaches the border only near the metal (the middle coil of a scan
+    // centred on it) reads the response as its baseline there, too high, so its samples
+    // sink below zero and never look like metal. Samples far from where this first grid
+    // shows the response know better: every sweep reaches them.
+    if cfg.quiet_distance_m > 0.0 {
+        let mut rough = Grid::zeros(nx, ny, x0, y0, cell);
+        let (placed, cleaned) = cleaned_samples(&corrected, &fits);
+        interpolate(&placed, &cleaned, cfg.support_radius_m, &mut rough);
+        let quiet = quiet_cells(&rough, cfg.quiet_fraction, cfg.quiet_distance_m);
+        for (coil, fit) in corrected.iter().zip(fits.iter_mut()) {
+            let points: Vec<(f64, f64)> = coil
+                .iter()
+                .enumerate()
+                .filter(|(_, s)| rough.cell_of(s.x, s.y).is_some_and(|k| quiet[k]))
+                .map(|(k, s)| (k as f64, s.value))
+                .collect();
+            if points.len() >= MIN_QUIET_SAMPLES {
+                *fit = line_baseline(&points, coil.len(), cfg.detrend);
+            }
         }
     }
+    let (baseline, drift) = fits.first().map(|f| (f.0, f.1)).unwrap_or_default();
+    let mut sigmas: Vec<f64> = corrected
+        .iter()
+        .zip(&fits)
+        .filter(|(c, _)| !c.is_empty())
+        .map(|(_, f)| f.2)
+        .collect();
+    let (placed, cleaned) = cleaned_samples(&corrected, &fits);
     let mut grid = Grid::zeros(nx, ny, x0, y0, cell);
     interpolate(&placed, &cleaned, cfg.support_radius_m, &mut grid);
     taper(&mut grid, cfg.taper_cells);
@@ -256,6 +290,81 @@ pub fn grid_coils(coils: &[&[Sample]], cfg: &GriddingConfig) -> Result<Gridded, 
         median_h_m,
         noise_sigma: median(&mut sigmas),
     })
+}
+
+/// Fewest quiet samples that replace a coil's border baseline.
+const MIN_QUIET_SAMPLES: usize = 32;
+
+/// The samples of one coil with the detector's first-order lag undone: their values
+/// deconvolved in time (or, without `lag_inversion`, their positions moved back along
+/// the track). A jump (new sweep, gap in the record) is not motion to undo.
+fn undo_lag(coil: &[Sample], cfg: &GriddingConfig) -> Vec<Sample> {
+    let a = (-1.0 / cfg.lag_samples).exp();
+    let jump2 = (2.0 * cfg.support_radius_m).powi(2);
+    let mut out = coil.to_vec();
+    if cfg.lag_samples <= 0.0 {
+        return out;
+    }
+    for k in 1..coil.len() {
+        let (s, prev) = (coil[k], coil[k - 1]);
+        let (dx, dy) = (s.x - prev.x, s.y - prev.y);
+        if dx * dx + dy * dy >= jump2 {
+            continue;
+        }
+        if cfg.lag_inversion {
+            out[k].value = (s.value - a * prev.value) / (1.0 - a);
+        } else {
+            out[k].x -= cfg.lag_samples * dx;
+            out[k].y -= cfg.lag_samples * dy;
+        }
+    }
+    out
+}
+
+/// All coils' samples with each coil's (baseline at sample 0, drift per sample) removed.
+fn cleaned_samples(coils: &[Vec<Sample>], fits: &[(f64, f64, f64)]) -> (Vec<Sample>, Vec<f64>) {
+    let mut placed = Vec::new();
+    let mut cleaned = Vec::new();
+    for (coil, (b, d, _)) in coils.iter().zip(fits) {
+        for (k, s) in coil.iter().enumerate() {
+            placed.push(*s);
+            cleaned.push(s.value - b - d * k as f64);
+        }
+    }
+    (placed, cleaned)
+}
+
+/// Cells farther than `distance_m` from every cell above `fraction` of the grid's largest
+/// supported value: where the response does not reach. All false without a response.
+fn quiet_cells(grid: &Grid, fraction: f64, distance_m: f64) -> Vec<bool> {
+    let peak = grid.max_supported();
+    let n = grid.values.len();
+    if peak.is_nan() || peak <= 0.0 {
+        return vec![false; n];
+    }
+    let r = (distance_m / grid.cell_m).ceil() as isize;
+    let reach2 = (distance_m / grid.cell_m).powi(2);
+    let mut quiet = grid.support.clone();
+    for j in 0..grid.ny {
+        for i in 0..grid.nx {
+            let k = grid.index(i, j);
+            if !(grid.support[k] && grid.values[k] > fraction * peak) {
+                continue;
+            }
+            for dj in -r..=r {
+                for di in -r..=r {
+                    let (ii, jj) = (i as isize + di, j as isize + dj);
+                    if ii < 0 || jj < 0 || ii >= grid.nx as isize || jj >= grid.ny as isize {
+                        continue;
+                    }
+                    if (di * di + dj * dj) as f64 <= reach2 {
+                        quiet[grid.index(ii as usize, jj as usize)] = false;
+                    }
+                }
+            }
+        }
+    }
+    quiet
 }
 
 /// Robust baseline from the samples near the window border: a least-squares line over
@@ -290,19 +399,26 @@ fn baseline_and_drift(
     let mut vals: Vec<f64> = border.iter().map(|b| b.1).collect();
     let cut = percentile(&mut vals, 0.8);
     let low: Vec<(f64, f64)> = border.iter().copied().filter(|b| b.1 <= cut).collect();
-    // A drift line needs border samples from much of the record: a coil that reaches the
-    // border only in a short stretch (the middle coil of a wide window) would extrapolate
-    // its slope over the whole record.
-    let span = match (low.first(), low.last()) {
-        (Some(a), Some(b)) if samples.len() > 1 => (b.0 - a.0) / (samples.len() - 1) as f64,
+    line_baseline(&low, samples.len(), detrend)
+}
+
+/// Baseline at sample 0, drift per sample and robust sigma of (sample index, value)
+/// points of a record of `n` samples: a least-squares line over sample order (when
+/// `detrend`) and the median residual.
+fn line_baseline(points: &[(f64, f64)], n: usize, detrend: bool) -> (f64, f64, f64) {
+    // A drift line needs points from much of the record: a coil that reaches the border
+    // only in a short stretch (the middle coil of a wide window) would extrapolate its
+    // slope over the whole record.
+    let span = match (points.first(), points.last()) {
+        (Some(a), Some(b)) if n > 1 => (b.0 - a.0) / (n - 1) as f64,
         _ => 0.0,
     };
     let drift = if detrend && span >= MIN_DRIFT_SPAN {
-        slope(&low)
+        slope(points)
     } else {
         0.0
     };
-    let mut resid: Vec<f64> = low.iter().map(|(t, v)| v - drift * t).collect();
+    let mut resid: Vec<f64> = points.iter().map(|(t, v)| v - drift * t).collect();
     let base = median(&mut resid);
     let mut dev: Vec<f64> = resid.iter().map(|r| (r - base).abs()).collect();
     let sigma = 1.4826 * median(&mut dev);
@@ -423,6 +539,104 @@ mod tests {
             }
         }
         out
+    }
+
+    /// Samples every 1 cm over [x0, x1] x [y0, y1], rows along x (the sweep direction).
+    fn raster(x: (f64, f64), y: (f64, f64), f: impl Fn(f64, f64) -> f64) -> Vec<Sample> {
+        let mut out = Vec::new();
+        let (nx, ny) = (
+            ((x.1 - x.0) / 0.01).round() as usize,
+            ((y.1 - y.0) / 0.01).round() as usize,
+        );
+        for j in 0..=ny {
+            for i in 0..=nx {
+                let (px, py) = (x.0 + i as f64 * 0.01, y.0 + j as f64 * 0.01);
+                out.push(Sample {
+                    x: px,
+                    y: py,
+                    h: 0.1,
+                    value: f(px, py),
+                });
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn a_coil_that_meets_the_border_only_over_metal_keeps_its_own_baseline() {
+        // Coil 0 covers the window; coil 1 (another baseline) only a band that reaches the
+        // window's +x border right over the metal, as the middle coil of a shape scan does.
+        let metal = |x: f64, y: f64| {
+            if x > 0.31 && (y - 0.2).abs() < 0.04 {
+                500.0
+            } else {
+                0.0
+            }
+        };
+        let outer = raster((0.0, 0.4), (0.0, 0.4), |x, y| -98_000.0 + metal(x, y));
+        let middle = raster((0.12, 0.4), (0.15, 0.25), |x, y| -96_000.0 + metal(x, y));
+        let cfg = GriddingConfig {
+            lag_samples: 0.0,
+            ..GriddingConfig::default()
+        };
+        let g = grid_coils(&[&outer, &middle], &cfg).expect("grids");
+        let at = |x: f64, y: f64| g.grid.values[g.grid.cell_of(x, y).expect("inside")];
+        assert!(
+            at(0.18, 0.2).abs() < 20.0,
+            "off the metal: {}",
+            at(0.18, 0.2)
+        );
+        assert!(
+            (at(0.36, 0.2) - 500.0).abs() < 25.0,
+            "on it: {}",
+            at(0.36, 0.2)
+        );
+        // From the border alone the middle coil would take the metal for its baseline.
+        let border_only = GriddingConfig {
+            quiet_distance_m: 0.0,
+            ..cfg
+        };
+        let b = grid_coils(&[&outer, &middle], &border_only).expect("grids");
+        let v = b.grid.values[b.grid.cell_of(0.18, 0.2).expect("inside")];
+        assert!(v < -200.0, "border baseline off the metal: {v}");
+    }
+
+    #[test]
+    fn the_detectors_lag_is_undone_in_time() {
+        // A 1000-count step at x = 0.2 read through the first-order lag (2.4 samples)
+        // while sweeping along x: the gridded edge is sharp again.
+        let a = (-1.0f64 / 2.4).exp();
+        let mut s = raster((0.0, 0.4), (0.0, 0.1), |_, _| 0.0);
+        let mut state = 0.0;
+        for p in s.iter_mut() {
+            if p.x < 1e-9 {
+                state = 0.0;
+            }
+            let truth = if p.x >= 0.2 - 1e-9 { 1000.0 } else { 0.0 };
+            state = a * state + (1.0 - a) * truth;
+            p.value = -98_000.0 + state;
+        }
+        let cfg = GriddingConfig {
+            support_radius_m: 0.006,
+            detrend: false,
+            taper_cells: 0,
+            quiet_distance_m: 0.0,
+            ..GriddingConfig::default()
+        };
+        let g = grid_samples(&s, &cfg).expect("grids");
+        let at = |x: f64| g.grid.values[g.grid.cell_of(x, 0.05).expect("inside")];
+        assert!((at(0.2) - 1000.0).abs() < 1.0, "at the edge: {}", at(0.2));
+        assert!(at(0.19).abs() < 1.0, "before it: {}", at(0.19));
+        let shifted = grid_samples(
+            &s,
+            &GriddingConfig {
+                lag_inversion: false,
+                ..cfg
+            },
+        )
+        .expect("grids");
+        let v = shifted.grid.values[shifted.grid.cell_of(0.2, 0.05).expect("inside")];
+        assert!(v < 900.0, "moving samples back leaves the edge soft: {v}");
     }
 
     #[test]

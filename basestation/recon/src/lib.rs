@@ -104,8 +104,10 @@ pub struct ReconConfig {
     /// to show is thinner than any width the estimate resolves. None: as an open wire.
     pub loop_half_width_m: Option<f64>,
     /// Kernel depths tried below the median coil height by the sparse method (m), the
-    /// first being the surface calibration (default -2 cm: the simulated strips fit a
-    /// kernel 2 cm shallower than the coil height with 10-40 % less misfit); the deepest
+    /// first being the surface calibration (default 0: with the detector's lag undone in
+    /// time, the kernel at the measured coil height explains a simulated scan of the true
+    /// shape to within its noise; a 2 cm shallower kernel once made up for a lag undone
+    /// only by moving samples back along their track); the deepest
     /// one that still explains the data is kept (burial widens the response). One entry:
     /// no search (the default; a coarse search measured worse on the seed table).
     pub z_offsets_m: Vec<f64>,
@@ -115,6 +117,12 @@ pub struct ReconConfig {
     pub z_search_coarsening: usize,
     /// ...with this many iterations per candidate depth.
     pub z_search_iterations: usize,
+    /// Upper bounds tried for the sparse estimate, as multiples of the largest
+    /// back-projected value (empty: unbounded). The lowest bound whose misfit stays
+    /// within `upper_misfit_factor` of the best is kept: the most spread-out metal that
+    /// still explains the data.
+    pub upper_search: Vec<f64>,
+    pub upper_misfit_factor: f64,
 }
 
 impl Default for ReconConfig {
@@ -129,7 +137,10 @@ impl Default for ReconConfig {
             },
             sparse: SparseConfig::default(),
             sparse_taper_cells: 4,
-            shape: ShapeConfig::default(),
+            shape: ShapeConfig {
+                threshold: Threshold::Fraction(0.35),
+                ..ShapeConfig::default()
+            },
             wiener_shape: ShapeConfig {
                 threshold: Threshold::Fraction(0.3),
                 ridge: None,
@@ -137,10 +148,12 @@ impl Default for ReconConfig {
             },
             wire_half_width_m: Some(0.01),
             loop_half_width_m: Some(0.0),
-            z_offsets_m: vec![-0.02],
+            z_offsets_m: vec![0.0],
             z_misfit_factor: 1.45,
             z_search_coarsening: 2,
             z_search_iterations: 40,
+            upper_search: Vec::new(),
+            upper_misfit_factor: 1.2,
         }
     }
 }
@@ -318,7 +331,33 @@ impl Reconstructor {
                 .map(|f| f.0)
                 .fold(f64::MIN, f64::max)
         };
-        (z, self.deconvolver.sparse(raw, z, model, &cfg))
+        if self.cfg.upper_search.is_empty() {
+            return (z, self.deconvolver.sparse(raw, z, model, &cfg));
+        }
+        let fits: Vec<(f64, SparseFit)> = self
+            .cfg
+            .upper_search
+            .clone()
+            .into_iter()
+            .map(|u| {
+                let c = SparseConfig {
+                    upper_rel: u,
+                    ..cfg
+                };
+                (u, self.deconvolver.sparse(raw, z, model, &c))
+            })
+            .collect();
+        let best = fits
+            .iter()
+            .map(|f| f.1.misfit_rel)
+            .fold(f64::INFINITY, f64::min);
+        let factor = self.cfg.upper_misfit_factor;
+        let chosen = fits
+            .into_iter()
+            .find(|f| f.1.misfit_rel <= best * factor)
+            .map(|f| f.1)
+            .unwrap_or_else(|| unreachable!("the best fit is within its own factor"));
+        (z, chosen)
     }
 }
 

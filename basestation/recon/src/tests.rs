@@ -1,5 +1,6 @@
 //! End-to-end checks of the pipeline on synthetic scans from a forward model that differs
-//! from the reconstruction's kernel (finite coil ring, heavier skirt, noise, drift).
+//! from the reconstruction's kernel (finite coil ring, heavier skirt, noise, drift), read
+//! through the detector's lag.
 
 use super::*;
 
@@ -21,10 +22,13 @@ pub(crate) fn synth_scan(
     };
     let (x0, y0, x1, y1) = window;
     let mut out = Vec::new();
+    // The detector's first-order lag (time constant 2.4 samples), restarted each sweep.
+    let lag = (-1.0f64 / 2.4).exp();
     // Stop every 2 cm along y, sweep along x with samples every 4 mm.
     let mut y = y0;
     while y <= y1 + 1e-9 {
         let mut x = x0;
+        let mut lagged: Option<f64> = None;
         while x <= x1 + 1e-9 {
             let mut v = 0.0;
             for (mx, my) in metal {
@@ -35,6 +39,11 @@ pub(crate) fn synth_scan(
                     v += 1.0 / r2.powf(2.7);
                 }
             }
+            let v = match lagged {
+                Some(prev) => lag * prev + (1.0 - lag) * v,
+                None => v,
+            };
+            lagged = Some(v);
             let k = out.len() as f64;
             out.push(Sample {
                 x: x + 0.002 * noise(),
