@@ -11,7 +11,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     std::fs::create_dir_all(&out)?;
     let data =
         PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/vmp3-signatures");
-    let mut recon = Reconstructor::new(ReconConfig::default());
+    let mut recon = Reconstructor::new(ReconConfig::for_map());
     for object in ["Mine01", "Metal01", "Metal02"] {
         let text = std::fs::read_to_string(data.join(object).join("coilMch2.csv"))?;
         let samples = parse_grid_csv(&text, 0.01, 0.10)?;

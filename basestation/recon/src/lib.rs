@@ -159,6 +159,15 @@ impl Default for ReconConfig {
 }
 
 impl ReconConfig {
+    /// The default configuration for a map already on a grid (as the real VMP3
+    /// signatures are, read by [`parse_grid_csv`]): its samples have no time order, so
+    /// there is no detector lag to undo along it.
+    pub fn for_map() -> Self {
+        let mut cfg = Self::default();
+        cfg.gridding.lag_samples = 0.0;
+        cfg
+    }
+
     /// The default configuration with another method.
     pub fn with_method(method: Method) -> Self {
         Self {

@@ -24,7 +24,7 @@ fn recording(object: &str) -> String {
 
 fn check(object: &str, want: ShapeClass) {
     let samples = parse_grid_csv(&recording(object), PITCH_M, HEIGHT_M).expect("recording parses");
-    let r = Reconstructor::new(ReconConfig::default())
+    let r = Reconstructor::new(ReconConfig::for_map())
         .reconstruct(&samples)
         .expect("recording reconstructs");
     let f = r.features;
