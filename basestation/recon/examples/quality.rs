@@ -10,8 +10,10 @@
 //! `--misfit F`, `--lambda L`, `--threshold T`, `--dz D[,D..]` (kernel depth offsets),
 //! `--iterations N`, `--floor F` (kernel cut), `--wire W` (band half-width, 0: off),
 //! `--loop W` (closed loops' band, -1: as wires), `--lag N`, `--taper N`, `--ridge`,
-//! `--ridge-floor F`, `--ridge-arm M`, `--offset`, `--trust-window`, `--no-trust`
-//! override the best method's settings,
+//! `--ridge-floor F`, `--ridge-arm M`, `--offset`, `--trust-window`, `--no-trust`,
+//! `--lag-shift`, `--upper C`, `--no-sheet`, `--sheet-caps C,C..`, `--sheet-factor F`,
+//! `--sheet-lambda L`, `--sheet-iterations N`, `--sheet-steps N`, `--sheet-trust M`,
+//! `--sheet-threshold T` override the best method's settings,
 //! `--no-skimage` skips the Python comparison, `--only NAME` runs one scenario.
 
 use std::path::{Path, PathBuf};
@@ -376,11 +378,31 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if args.iter().any(|a| a == "--lag-shift") {
         best_cfg.gridding.lag_inversion = false;
     }
-    if let Some(v) = arg("--upper-search") {
-        best_cfg.upper_search = v.split(',').map(str::parse).collect::<Result<_, _>>()?;
+    if args.iter().any(|a| a == "--no-sheet") {
+        best_cfg.sheet = None;
     }
-    if let Some(v) = arg("--upper-factor") {
-        best_cfg.upper_misfit_factor = v.parse()?;
+    if let Some(sheet) = best_cfg.sheet.as_mut() {
+        if let Some(v) = arg("--sheet-caps") {
+            sheet.caps = v.split(',').map(str::parse).collect::<Result<_, _>>()?;
+        }
+        if let Some(v) = arg("--sheet-factor") {
+            sheet.misfit_factor = v.parse()?;
+        }
+        if let Some(v) = arg("--sheet-lambda") {
+            sheet.lambda_rel = v.parse()?;
+        }
+        if let Some(v) = arg("--sheet-iterations") {
+            sheet.iterations = v.parse()?;
+        }
+        if let Some(v) = arg("--sheet-steps") {
+            sheet.step_iterations = v.parse()?;
+        }
+        if let Some(v) = arg("--sheet-trust") {
+            sheet.trust_misfit = v.parse()?;
+        }
+        if let Some(v) = arg("--sheet-threshold") {
+            sheet.threshold = v.parse()?;
+        }
     }
     if let Some(v) = arg("--upper") {
         best_cfg.sparse.upper_rel = v.parse()?;

@@ -360,6 +360,20 @@ impl Deconvolver {
         model: KernelModel,
         cfg: &SparseConfig,
     ) -> SparseFit {
+        self.sparse_from(grid, z_m, model, cfg, None)
+    }
+
+    /// As [`Deconvolver::sparse`], starting from an earlier estimate of the same grid and
+    /// settings but another bound (`start`, the earlier fit's estimate values; clamped to
+    /// this bound), so a search over bounds needs few iterations per step.
+    pub fn sparse_from(
+        &mut self,
+        grid: &Grid,
+        z_m: f64,
+        model: KernelModel,
+        cfg: &SparseConfig,
+        start: Option<&[f64]>,
+    ) -> SparseFit {
         let cell = grid.cell_m;
         let margin = (cfg.active_margin_m / cell).round() as usize;
         let Some((i0, i1, j0, j1)) = active_box(grid, cfg.active_fraction, margin) else {
@@ -438,8 +452,13 @@ impl Deconvolver {
             let normal: Vec<f32> = hs.iter().map(|c| c.norm_sqr() * inv_n).collect();
             let forward: Vec<C32> = hs.iter().map(|c| c * inv_n).collect();
             let adjoint: Vec<C32> = hs.iter().map(|c| c.conj() * inv_n).collect();
+            if let Some(start) = start.filter(|v| v.len() == x.len()) {
+                for (xv, sv) in x.iter_mut().zip(start) {
+                    *xv = (*sv as f32).clamp(0.0, upper);
+                }
+            }
             // FISTA with step 1 (the unit-sum kernel's |H|^2 peaks at 1).
-            let mut y = vec![0.0f32; bw * bh];
+            let mut y = x.clone();
             let mut t = 1.0f32;
             for _ in 0..cfg.iterations {
                 image.fill(0.0);
@@ -723,6 +742,37 @@ mod tests {
         let e = &trusted.estimate;
         let (x, y) = (g.x_m(15), g.y_m(15));
         assert!(at(e, x, y) > 3.0 * at(e, x + 0.08, y).abs());
+    }
+
+    #[test]
+    fn a_bound_spreads_the_metal_into_a_plateau() {
+        // A blurred spot: unbounded, the solver rebuilds a spike; capped, the same mass
+        // spreads over more cells, none above the cap, and a warm start from the
+        // unbounded fit lands on the same capped estimate.
+        let mut d = Deconvolver::new();
+        let model = KernelModel::CoilLoop { radius_m: 0.085 };
+        let blurred = d.convolve(&spot_grid(), 0.1, model);
+        let free = SparseConfig {
+            iterations: 300,
+            ..SparseConfig::default()
+        };
+        let capped = SparseConfig {
+            upper_rel: 4.0,
+            ..free
+        };
+        let a = d.sparse(&blurred, 0.1, model, &free);
+        let b = d.sparse(&blurred, 0.1, model, &capped);
+        let max = |g: &Grid| g.values.iter().copied().fold(0.0, f64::max);
+        let above = |g: &Grid, t: f64| g.values.iter().filter(|v| **v > t).count();
+        let (ma, mb) = (max(&a.estimate), max(&b.estimate));
+        assert!(mb < 0.6 * ma, "capped peak {mb}, free {ma}");
+        let (na, nb) = (above(&a.estimate, 0.5 * ma), above(&b.estimate, 0.5 * mb));
+        assert!(
+            nb > 2 * na,
+            "cells above half the peak: capped {nb}, free {na}"
+        );
+        let c = d.sparse_from(&blurred, 0.1, model, &capped, Some(&a.estimate.values));
+        assert!((max(&c.estimate) - mb).abs() < 0.05 * mb);
     }
 
     #[test]

@@ -256,7 +256,7 @@ pub fn grid_coils(coils: &[&[Sample]], cfg: &GriddingConfig) -> Result<Gridded, 
     if cfg.quiet_distance_m > 0.0 {
         let mut rough = Grid::zeros(nx, ny, x0, y0, cell);
         let (placed, cleaned) = cleaned_samples(&corrected, &fits);
-        bin_means(&placed, &cleaned, &mut rough);
+        interpolate(&placed, &cleaned, cfg.support_radius_m, &mut rough);
         let quiet = quiet_cells(&rough, cfg.quiet_fraction, cfg.quiet_distance_m);
         for (coil, fit) in corrected.iter().zip(fits.iter_mut()) {
             let points: Vec<(f64, f64)> = coil
@@ -332,30 +332,6 @@ fn cleaned_samples(coils: &[Vec<Sample>], fits: &[(f64, f64, f64)]) -> (Vec<Samp
         }
     }
     (placed, cleaned)
-}
-
-/// Mean of the samples nearest to each cell (unsupported where none is): a rough grid,
-/// enough to see where the response is.
-fn bin_means(samples: &[Sample], values: &[f64], grid: &mut Grid) {
-    let mut count = vec![0u32; grid.values.len()];
-    for (s, v) in samples.iter().zip(values) {
-        if let Some(k) = grid.cell_of(s.x, s.y) {
-            grid.values[k] += v;
-            count[k] += 1;
-        }
-    }
-    for ((v, n), supported) in grid
-        .values
-        .iter_mut()
-        .zip(&count)
-        .zip(grid.support.iter_mut())
-    {
-        if *n > 0 {
-            *v /= f64::from(*n);
-        } else {
-            *supported = false;
-        }
-    }
 }
 
 /// Cells farther than `distance_m` from every cell above `fraction` of the grid's largest

@@ -117,12 +117,45 @@ pub struct ReconConfig {
     pub z_search_coarsening: usize,
     /// ...with this many iterations per candidate depth.
     pub z_search_iterations: usize,
-    /// Upper bounds tried for the sparse estimate, as multiples of the largest
-    /// back-projected value (empty: unbounded). The lowest bound whose misfit stays
-    /// within `upper_misfit_factor` of the best is kept: the most spread-out metal that
-    /// still explains the data.
-    pub upper_search: Vec<f64>,
-    pub upper_misfit_factor: f64,
+    /// The uniform-sheet prior of the sparse path (None: unbounded only).
+    pub sheet: Option<SheetPrior>,
+}
+
+/// A uniform metal sheet answers the same per unit area everywhere: with the estimate
+/// bounded, the metal spreads into a plateau at the bound instead of collapsing into
+/// spikes. The bound is searched per scan, from the loosest down, each tighter fit
+/// started from the last; the tightest whose misfit stays within `misfit_factor` of the
+/// loosest is kept (the most spread-out metal that still explains the data). The prior
+/// is trusted only where the kernel explains the scan: when the loosest fit leaves more
+/// than `trust_misfit` of the data's energy unexplained (a real detector whose kernel
+/// differs, a buried or odd target), the unbounded estimate is used instead.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SheetPrior {
+    /// Bounds tried, as multiples of the largest back-projected value.
+    pub caps: Vec<f64>,
+    pub misfit_factor: f64,
+    /// L1 weight and iterations of the loosest fit; later fits run `step_iterations`.
+    pub lambda_rel: f64,
+    pub iterations: usize,
+    pub step_iterations: usize,
+    /// Relative misfit of the loosest fit above which the prior is not trusted.
+    pub trust_misfit: f64,
+    /// Segmentation of a bounded estimate (its plateau is the bound: half of it).
+    pub threshold: f64,
+}
+
+impl Default for SheetPrior {
+    fn default() -> Self {
+        Self {
+            caps: vec![16.0, 8.0, 6.0, 4.0, 3.0],
+            misfit_factor: 1.1,
+            lambda_rel: 0.02,
+            iterations: 200,
+            step_iterations: 30,
+            trust_misfit: 0.01,
+            threshold: 0.5,
+        }
+    }
 }
 
 impl Default for ReconConfig {
@@ -152,8 +185,7 @@ impl Default for ReconConfig {
             z_misfit_factor: 1.45,
             z_search_coarsening: 2,
             z_search_iterations: 40,
-            upper_search: Vec::new(),
-            upper_misfit_factor: 1.2,
+            sheet: Some(SheetPrior::default()),
         }
     }
 }
@@ -258,7 +290,7 @@ impl Reconstructor {
                 None,
             ),
             _ => {
-                let (z, fit) = self.fit_kernel_depth(&raw, h);
+                let (z, fit, bounded) = self.fit_kernel_depth(&raw, h);
                 let factor = (raw.cell_m / self.cfg.shape_cell_m).round().max(1.0) as usize;
                 // The first offset is the surface calibration of the kernel; only deeper
                 // fits read as burial.
@@ -266,7 +298,13 @@ impl Reconstructor {
                 let depth = (z - surface).max(0.0);
                 (
                     fit.estimate.upsampled(factor),
-                    self.cfg.shape,
+                    match (&self.cfg.sheet, bounded) {
+                        (Some(sheet), true) => ShapeConfig {
+                            threshold: Threshold::Fraction(sheet.threshold),
+                            ..self.cfg.shape
+                        },
+                        _ => self.cfg.shape,
+                    },
                     z,
                     Some(depth),
                 )
@@ -309,7 +347,7 @@ impl Reconstructor {
     /// Sparse fit at the deepest kernel depth whose misfit stays within `z_misfit_factor`
     /// of the best: a kernel that is too shallow still fits (by spreading the metal), one
     /// that is too deep cannot reproduce the response's sharpness.
-    fn fit_kernel_depth(&mut self, raw: &Grid, h_m: f64) -> (f64, SparseFit) {
+    fn fit_kernel_depth(&mut self, raw: &Grid, h_m: f64) -> (f64, SparseFit, bool) {
         let (model, cfg) = (self.cfg.kernel, self.cfg.sparse);
         let offsets = self.cfg.z_offsets_m.clone();
         let z = if offsets.len() < 2 {
@@ -340,33 +378,38 @@ impl Reconstructor {
                 .map(|f| f.0)
                 .fold(f64::MIN, f64::max)
         };
-        if self.cfg.upper_search.is_empty() {
-            return (z, self.deconvolver.sparse(raw, z, model, &cfg));
+        let Some(sheet) = self.cfg.sheet.clone() else {
+            return (z, self.deconvolver.sparse(raw, z, model, &cfg), false);
+        };
+        let mut caps = sheet.caps.clone();
+        caps.sort_by(|a, b| b.total_cmp(a));
+        let bounded = |u: f64, iterations: usize| SparseConfig {
+            upper_rel: u,
+            lambda_rel: sheet.lambda_rel,
+            iterations,
+            ..cfg
+        };
+        let Some(&loosest) = caps.first() else {
+            return (z, self.deconvolver.sparse(raw, z, model, &cfg), false);
+        };
+        let mut chosen =
+            self.deconvolver
+                .sparse(raw, z, model, &bounded(loosest, sheet.iterations));
+        if chosen.misfit_rel > sheet.trust_misfit {
+            return (z, self.deconvolver.sparse(raw, z, model, &cfg), false);
         }
-        let fits: Vec<(f64, SparseFit)> = self
-            .cfg
-            .upper_search
-            .clone()
-            .into_iter()
-            .map(|u| {
-                let c = SparseConfig {
-                    upper_rel: u,
-                    ..cfg
-                };
-                (u, self.deconvolver.sparse(raw, z, model, &c))
-            })
-            .collect();
-        let best = fits
-            .iter()
-            .map(|f| f.1.misfit_rel)
-            .fold(f64::INFINITY, f64::min);
-        let factor = self.cfg.upper_misfit_factor;
-        let chosen = fits
-            .into_iter()
-            .find(|f| f.1.misfit_rel <= best * factor)
-            .map(|f| f.1)
-            .unwrap_or_else(|| unreachable!("the best fit is within its own factor"));
-        (z, chosen)
+        let limit = chosen.misfit_rel * sheet.misfit_factor;
+        for &u in &caps[1..] {
+            let c = bounded(u, sheet.step_iterations);
+            let fit =
+                self.deconvolver
+                    .sparse_from(raw, z, model, &c, Some(&chosen.estimate.values));
+            if fit.misfit_rel > limit {
+                break;
+            }
+            chosen = fit;
+        }
+        (z, chosen, true)
     }
 }
 

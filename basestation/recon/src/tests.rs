@@ -118,6 +118,29 @@ fn disc_comes_out_compact() {
 }
 
 #[test]
+fn the_sheet_prior_is_not_trusted_where_the_kernel_does_not_explain_the_scan() {
+    // The synthetic detector's ring and skirt differ from the reconstruction's kernel:
+    // the bounded fit leaves too much unexplained, so the unbounded estimate stands.
+    let samples = synth_scan(
+        &strip((0.2, 0.3), (0.4, 0.3), 0.03),
+        (0.0, 0.0, 0.6, 0.6),
+        0.1,
+        7,
+    );
+    let with = Reconstructor::new(ReconConfig::default())
+        .reconstruct(&samples)
+        .expect("reconstructs");
+    let without = Reconstructor::new(ReconConfig {
+        sheet: None,
+        ..ReconConfig::default()
+    })
+    .reconstruct(&samples)
+    .expect("reconstructs");
+    assert_eq!(with.mask, without.mask);
+    assert_eq!(with.threshold, without.threshold);
+}
+
+#[test]
 fn result_json_has_the_promised_keys() {
     let r = run(&strip((0.2, 0.3), (0.4, 0.3), 0.03), Method::Best);
     let j = result_json(&r);
