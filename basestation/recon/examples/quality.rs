@@ -11,7 +11,7 @@
 //! `--iterations N`, `--floor F` (kernel cut), `--wire W` (band half-width, 0: off),
 //! `--loop W` (closed loops' band, -1: as wires), `--lag N`, `--taper N`, `--ridge`,
 //! `--ridge-floor F`, `--ridge-arm M`, `--offset`, `--trust-window`, `--no-trust`,
-//! `--lag-shift`, `--upper C`, `--no-sheet`, `--sheet-caps C,C..`, `--sheet-factor F`,
+//! `--lag-shift`, `--work-cell M` (the sparse path's cell), `--upper C`, `--no-sheet`, `--sheet-caps C,C..`, `--sheet-factor F`,
 //! `--sheet-lambda L`, `--sheet-iterations N`, `--sheet-steps N`, `--sheet-trust M`,
 //! `--sheet-threshold T` override the best method's settings,
 //! `--no-skimage` skips the Python comparison, `--only NAME` runs one scenario.
@@ -377,6 +377,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if args.iter().any(|a| a == "--lag-shift") {
         best_cfg.gridding.lag_inversion = false;
+    }
+    if let Some(v) = arg("--work-cell") {
+        best_cfg.work_cell_m = v.parse()?;
     }
     if args.iter().any(|a| a == "--no-sheet") {
         best_cfg.sheet = None;
