@@ -116,4 +116,35 @@ async fn demo_publishes_every_kind_on_the_key_space() {
         .expect("demo task")
         .expect("demo ran");
     assert!(report.targets_found >= 1, "{}", report.table());
+
+    // The report's JSON keeps the contract automated checks read.
+    let json = serde_json::to_value(&report).expect("the report serialises");
+    for key in [
+        "sim_time_s",
+        "mission_complete",
+        "field_area_m2",
+        "coverage_fraction",
+        "targets_total",
+        "targets_found",
+        "false_alarms",
+        "wheel_incursions",
+        "head_contacts",
+        "head_height_mean_m",
+        "head_height_max_m",
+        "time_search_s",
+        "time_shape_scan_s",
+        "targets",
+    ] {
+        assert!(json.get(key).is_some(), "the report lacks {key}: {json}");
+    }
+    assert!(json["mission_complete"].is_boolean());
+    let fraction = json["coverage_fraction"].as_f64().expect("a number");
+    assert!((0.0..=1.0).contains(&fraction), "coverage {fraction}");
+    let first = &json["targets"][0];
+    for key in ["id", "truth_kind", "found", "class", "decision", "iou"] {
+        assert!(
+            first.get(key).is_some(),
+            "a target line lacks {key}: {first}"
+        );
+    }
 }
