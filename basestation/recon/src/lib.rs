@@ -346,7 +346,8 @@ impl Reconstructor {
 impl Reconstructor {
     /// Sparse fit at the deepest kernel depth whose misfit stays within `z_misfit_factor`
     /// of the best: a kernel that is too shallow still fits (by spreading the metal), one
-    /// that is too deep cannot reproduce the response's sharpness.
+    /// that is too deep cannot reproduce the response's sharpness. Then, with a sheet
+    /// prior, the bounded fit where the prior is trusted (the flag says which came back).
     fn fit_kernel_depth(&mut self, raw: &Grid, h_m: f64) -> (f64, SparseFit, bool) {
         let (model, cfg) = (self.cfg.kernel, self.cfg.sparse);
         let offsets = self.cfg.z_offsets_m.clone();
