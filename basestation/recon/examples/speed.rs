@@ -61,6 +61,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         println!("{method:?}: {ms:.2} ms per window (CSV text -> features, median of {runs})");
         totals.push(ms);
     }
+    // The sheet prior's share: Best without it.
+    let mut plain = Reconstructor::new(ReconConfig {
+        sheet: None,
+        ..ReconConfig::default()
+    });
+    let unbounded = time_ms(runs, || {
+        let _ = parse_samples_csv(&csv).and_then(|s| plain.reconstruct(&s));
+    });
+    println!("Best without the sheet prior: {unbounded:.2} ms per window");
     // Stages of the best method, as it runs them.
     let cfg = ReconConfig::default();
     let gridding = GriddingConfig {

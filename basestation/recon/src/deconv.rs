@@ -86,6 +86,10 @@ pub struct SparseConfig {
     /// (0: none). A uniform sheet answers the same per unit area everywhere: bounded, the
     /// metal spreads into a plateau at the bound instead of collapsing into spikes.
     pub upper_rel: f64,
+    /// Give up early: after this many iterations, stop if the relative misfit is still
+    /// above this (the fit is returned as it stands, its misfit measured then). A caller
+    /// that rejects any fit above a misfit learns it sooner; None runs every iteration.
+    pub give_up: Option<(usize, f64)>,
 }
 
 impl Default for SparseConfig {
@@ -100,6 +104,7 @@ impl Default for SparseConfig {
             trust_window: false,
             fit_offset: false,
             upper_rel: 0.0,
+            give_up: None,
         }
     }
 }
@@ -427,13 +432,16 @@ impl Deconvolver {
         let g_sum: f32 = g.iter().sum();
         let fft = self.real_fft(w, h);
         let mut spectrum = vec![C32::default(); fft.spectrum_len()];
+        // The data fill the domain's first `dh` rows, the estimate its rows `box_rows`:
+        // the transforms skip the rest.
+        let box_rows = reach..reach + bh;
         let mut image = g.clone();
-        fft.forward(&mut image, &mut spectrum);
+        fft.forward_rows(&mut image, &mut spectrum, 0..dh);
         // Back-projection k^T g on the box: the constant part of the gradient.
         for (a, k) in spectrum.iter_mut().zip(hs.iter()) {
             *a *= k.conj() * inv_n;
         }
-        fft.inverse(&mut spectrum, &mut image);
+        fft.inverse_rows(&mut spectrum, &mut image, box_rows.clone());
         let mut back = vec![0.0f32; bw * bh];
         for j in 0..bh {
             for i in 0..bw {
@@ -441,6 +449,32 @@ impl Deconvolver {
             }
         }
         let bp_max = back.iter().copied().fold(0.0, f32::max);
+        // Squared misfit of an estimate over the trusted data domain (the best constant
+        // offset removed when it is fitted).
+        let misfit_of = |x: &[f32], image: &mut [f32], spectrum: &mut [C32], fft: &mut RealFft2| {
+            image.fill(0.0);
+            for (j, row) in x.chunks_exact(bw).enumerate() {
+                image[at(0, j)..at(0, j) + bw].copy_from_slice(row);
+            }
+            fft.forward_rows(image, spectrum, box_rows.clone());
+            for (b, k) in spectrum.iter_mut().zip(hs.iter()) {
+                *b *= k * inv_n;
+            }
+            fft.inverse(spectrum, image);
+            let mut residual: Vec<f64> = image
+                .iter()
+                .zip(&g)
+                .zip(&trusted)
+                .map(|((m, gv), t)| f64::from((m - gv) * t))
+                .collect();
+            if cfg.fit_offset {
+                let mean = residual.iter().sum::<f64>() / f64::from(n_trusted.max(1.0));
+                for (r, t) in residual.iter_mut().zip(&trusted) {
+                    *r -= mean * f64::from(*t);
+                }
+            }
+            residual.iter().map(|r| r * r).sum::<f64>()
+        };
         let mut x = vec![0.0f32; bw * bh];
         if bp_max > 0.0 {
             let lambda = cfg.lambda_rel as f32 * bp_max;
@@ -460,7 +494,14 @@ impl Deconvolver {
             // FISTA with step 1 (the unit-sum kernel's |H|^2 peaks at 1).
             let mut y = x.clone();
             let mut t = 1.0f32;
-            for _ in 0..cfg.iterations {
+            for iteration in 0..cfg.iterations {
+                if let Some((at_iteration, limit)) = cfg.give_up
+                    && iteration == at_iteration
+                    && misfit_of(&x, &mut image, &mut spectrum, fft) / energy.max(f64::MIN_POSITIVE)
+                        > limit
+                {
+                    break;
+                }
                 image.fill(0.0);
                 for (j, row) in y.chunks_exact(bw).enumerate() {
                     image[at(0, j)..at(0, j) + bw].copy_from_slice(row);
@@ -468,11 +509,13 @@ impl Deconvolver {
                 // The gradient K^T M (I - P) (K y - g), P the mean over the trusted
                 // cells: the best constant offset is fitted away in closed form.
                 let shift = if masked {
-                    fft.forward(&mut image, &mut spectrum);
+                    fft.forward_rows(&mut image, &mut spectrum, box_rows.clone());
                     for (b, a) in spectrum.iter_mut().zip(&forward) {
                         *b *= *a;
                     }
-                    fft.inverse(&mut spectrum, &mut image);
+                    fft.inverse_rows(&mut spectrum, &mut image, 0..dh);
+                    // Rows past the data domain are untrusted: zero, not stale.
+                    image[dh * w..].fill(0.0);
                     let mut sum = 0.0f32;
                     for ((v, m), gv) in image.iter_mut().zip(&trusted).zip(&g) {
                         *v = (*v - gv) * m;
@@ -482,14 +525,14 @@ impl Deconvolver {
                     for (v, m) in image.iter_mut().zip(&trusted) {
                         *v -= mean * m;
                     }
-                    fft.forward(&mut image, &mut spectrum);
+                    fft.forward_rows(&mut image, &mut spectrum, 0..dh);
                     for (b, a) in spectrum.iter_mut().zip(&adjoint) {
                         *b *= *a;
                     }
                     0.0
                 } else {
                     let y_sum: f32 = y.iter().sum();
-                    fft.forward(&mut image, &mut spectrum);
+                    fft.forward_rows(&mut image, &mut spectrum, box_rows.clone());
                     for (b, a) in spectrum.iter_mut().zip(&normal) {
                         *b *= *a;
                     }
@@ -499,7 +542,7 @@ impl Deconvolver {
                         0.0
                     }
                 };
-                fft.inverse(&mut spectrum, &mut image);
+                fft.inverse_rows(&mut spectrum, &mut image, box_rows.clone());
                 let t_next = 0.5 * (1.0 + (1.0 + 4.0 * t * t).sqrt());
                 let momentum = (t - 1.0) / t_next;
                 for j in 0..bh {
@@ -516,29 +559,7 @@ impl Deconvolver {
                 t = t_next;
             }
         }
-        // Misfit of the final estimate over the data domain.
-        image.fill(0.0);
-        for (j, row) in x.chunks_exact(bw).enumerate() {
-            image[at(0, j)..at(0, j) + bw].copy_from_slice(row);
-        }
-        fft.forward(&mut image, &mut spectrum);
-        for (b, k) in spectrum.iter_mut().zip(hs.iter()) {
-            *b *= k * inv_n;
-        }
-        fft.inverse(&mut spectrum, &mut image);
-        let mut residual: Vec<f64> = image
-            .iter()
-            .zip(&g)
-            .zip(&trusted)
-            .map(|((m, gv), t)| f64::from((m - gv) * t))
-            .collect();
-        if cfg.fit_offset {
-            let mean = residual.iter().sum::<f64>() / f64::from(n_trusted.max(1.0));
-            for (r, t) in residual.iter_mut().zip(&trusted) {
-                *r -= mean * f64::from(*t);
-            }
-        }
-        let misfit: f64 = residual.iter().map(|r| r * r).sum();
+        let misfit = misfit_of(&x, &mut image, &mut spectrum, fft);
         let mut estimate = Grid::zeros(bw, bh, grid.x_m(i0), grid.y_m(j0), cell);
         estimate.values = x.iter().map(|v| f64::from(*v)).collect();
         for j in 0..bh {
@@ -773,6 +794,49 @@ mod tests {
         );
         let c = d.sparse_from(&blurred, 0.1, model, &capped, Some(&a.estimate.values));
         assert!((max(&c.estimate) - mb).abs() < 0.05 * mb);
+    }
+
+    #[test]
+    fn a_fit_that_gives_up_stops_where_it_checked() {
+        // A noisy spot the kernel explains only in part: with a misfit limit it cannot
+        // meet, the fit returns its estimate as it stood at the check; with a limit it
+        // meets, it runs to the end as if no check were made.
+        let mut d = Deconvolver::new();
+        let model = KernelModel::CoilLoop { radius_m: 0.085 };
+        let mut blurred = d.convolve(&spot_grid(), 0.1, model);
+        let peak = blurred.max_supported();
+        for (k, v) in blurred.values.iter_mut().enumerate() {
+            *v += 0.2 * peak * (((k * 7919) % 101) as f64 / 101.0 - 0.5);
+        }
+        let full = SparseConfig {
+            iterations: 120,
+            ..SparseConfig::default()
+        };
+        let short = SparseConfig {
+            iterations: 20,
+            ..full
+        };
+        let a = d.sparse(&blurred, 0.1, model, &full);
+        let b = d.sparse(&blurred, 0.1, model, &short);
+        assert!(
+            a.misfit_rel < b.misfit_rel,
+            "{} vs {}",
+            a.misfit_rel,
+            b.misfit_rel
+        );
+        let impossible = SparseConfig {
+            give_up: Some((20, 1e-9)),
+            ..full
+        };
+        let gave_up = d.sparse(&blurred, 0.1, model, &impossible);
+        assert_eq!(gave_up.estimate.values, b.estimate.values);
+        assert!((gave_up.misfit_rel - b.misfit_rel).abs() < 1e-12);
+        let easy = SparseConfig {
+            give_up: Some((20, 10.0)),
+            ..full
+        };
+        let ran = d.sparse(&blurred, 0.1, model, &easy);
+        assert_eq!(ran.estimate.values, a.estimate.values);
     }
 
     #[test]

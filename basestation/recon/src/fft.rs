@@ -138,8 +138,29 @@ impl RealFft2 {
 
     /// Image (row-major, used as scratch: its contents are lost) -> transposed half spectrum.
     pub(crate) fn forward(&mut self, image: &mut [f32], spectrum: &mut [C32]) {
+        self.forward_rows(image, spectrum, 0..self.h);
+    }
+
+    /// As [`RealFft2::forward`] for an image that is zero outside `rows`: the zero rows'
+    /// transforms are skipped (their spectra are zero), which halves the row work of the
+    /// sparse solver, whose estimate fills only the middle rows of its padded domain.
+    pub(crate) fn forward_rows(
+        &mut self,
+        image: &mut [f32],
+        spectrum: &mut [C32],
+        rows: std::ops::Range<usize>,
+    ) {
         let (w, h, hw) = (self.w, self.h, self.half_w());
-        for (j, row) in image.chunks_exact_mut(w).enumerate() {
+        let rows = rows.start.min(h)..rows.end.min(h);
+        if rows.len() < h {
+            spectrum[..hw * h].fill(C32::default());
+        }
+        for (j, row) in image
+            .chunks_exact_mut(w)
+            .enumerate()
+            .skip(rows.start)
+            .take(rows.len())
+        {
             let done = self
                 .row_f
                 .process_with_scratch(row, &mut self.row, &mut self.scratch);
@@ -155,10 +176,27 @@ impl RealFft2 {
     /// Transposed half spectrum (used as scratch) -> image, unnormalised (multiply by
     /// 1 / (w h)).
     pub(crate) fn inverse(&mut self, spectrum: &mut [C32], image: &mut [f32]) {
+        self.inverse_rows(spectrum, image, 0..self.h);
+    }
+
+    /// As [`RealFft2::inverse`], producing only the image's `rows` (the others are left
+    /// as they were): the caller reads no more of it.
+    pub(crate) fn inverse_rows(
+        &mut self,
+        spectrum: &mut [C32],
+        image: &mut [f32],
+        rows: std::ops::Range<usize>,
+    ) {
         let (w, h, hw) = (self.w, self.h, self.half_w());
+        let rows = rows.start.min(h)..rows.end.min(h);
         self.col_i
             .process_with_scratch(&mut spectrum[..hw * h], &mut self.scratch);
-        for (j, row) in image.chunks_exact_mut(w).enumerate() {
+        for (j, row) in image
+            .chunks_exact_mut(w)
+            .enumerate()
+            .skip(rows.start)
+            .take(rows.len())
+        {
             for (k, v) in self.row.iter_mut().enumerate() {
                 *v = spectrum[k * h + j];
             }
@@ -209,6 +247,45 @@ mod tests {
             let scale = 1.0 / (w * h) as f32;
             for (a, b) in back.iter().zip(&image) {
                 assert!((a * scale - b).abs() < 1e-5, "{w}x{h}: {a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn row_ranged_transforms_agree_with_the_full_ones() {
+        let (w, h) = (16, 12);
+        // Nonzero only in rows 3..8.
+        let image: Vec<f32> = (0..w * h)
+            .map(|k| {
+                if (3..8).contains(&(k / w)) {
+                    ((k * 31) % 17) as f32 / 17.0 - 0.4
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let mut real = RealFftPlanner::new();
+        let mut complex = FftPlanner::new();
+        let mut fft = RealFft2::new(&mut real, &mut complex, w, h);
+        let mut full = vec![C32::default(); fft.spectrum_len()];
+        let mut part = vec![C32::new(9.0, 9.0); fft.spectrum_len()];
+        fft.forward(&mut image.clone(), &mut full);
+        fft.forward_rows(&mut image.clone(), &mut part, 3..8);
+        for (a, b) in full.iter().zip(&part) {
+            assert!((a - b).norm() < 1e-4, "{a} vs {b}");
+        }
+        let mut back_full = vec![0.0f32; w * h];
+        let mut back_part = vec![f32::NAN; w * h];
+        fft.inverse(&mut full.clone(), &mut back_full);
+        fft.inverse_rows(&mut full, &mut back_part, 2..6);
+        for j in 0..h {
+            for i in 0..w {
+                let (a, b) = (back_full[j * w + i], back_part[j * w + i]);
+                if (2..6).contains(&j) {
+                    assert!((a - b).abs() < 1e-4, "row {j}: {a} vs {b}");
+                } else {
+                    assert!(b.is_nan(), "row {j} outside the range was written");
+                }
             }
         }
     }

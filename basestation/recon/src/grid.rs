@@ -208,6 +208,25 @@ pub fn grid_samples(samples: &[Sample], cfg: &GriddingConfig) -> Result<Gridded,
 /// Grids samples of several coils, each in time order: baseline, drift and response lag
 /// are removed per coil (their baselines differ), then all samples are interpolated together.
 pub fn grid_coils(coils: &[&[Sample]], cfg: &GriddingConfig) -> Result<Gridded, ReconError> {
+    grid_coils_with(coils, cfg, &mut GridScratch::default())
+}
+
+/// The working buffers of [`grid_coils_with`], kept between scans: a window's samples
+/// fill a few megabytes of them, and memory fresh from the system costs a page fault per
+/// 4 KiB, as much again as the arithmetic.
+#[derive(Debug, Default)]
+pub struct GridScratch {
+    corrected: Vec<Vec<Sample>>,
+    splat: Splat,
+    heights: Vec<f64>,
+}
+
+/// As [`grid_coils`], reusing `scratch`'s buffers.
+pub fn grid_coils_with(
+    coils: &[&[Sample]],
+    cfg: &GriddingConfig,
+    scratch: &mut GridScratch,
+) -> Result<Gridded, ReconError> {
     if !(cfg.cell_m.is_finite() && cfg.cell_m > 0.0) {
         return Err(ReconError::BadConfig(format!(
             "cell size {} m is not positive",
@@ -220,11 +239,10 @@ pub fn grid_coils(coils: &[&[Sample]], cfg: &GriddingConfig) -> Result<Gridded, 
             cfg.support_radius_m
         )));
     }
-    let all: Vec<Sample> = coils.iter().flat_map(|c| c.iter().copied()).collect();
-    if all.is_empty() {
+    if coils.iter().all(|c| c.is_empty()) {
         return Err(ReconError::Empty);
     }
-    let window = bounds(&all);
+    let window = coils_bounds(coils);
     let (x0, x1, y0, y1) = window;
     let cell = cfg.cell_m;
     let nx = ((x1 - x0) / cell).round() as usize + 1;
@@ -238,7 +256,17 @@ pub fn grid_coils(coils: &[&[Sample]], cfg: &GriddingConfig) -> Result<Gridded, 
     }
     // The detector's lag undone per coil, then a first baseline per coil from the
     // window border.
-    let corrected: Vec<Vec<Sample>> = coils.iter().map(|c| undo_lag(c, cfg)).collect();
+    let GridScratch {
+        corrected,
+        splat,
+        heights,
+    } = scratch;
+    corrected.resize_with(coils.len(), Vec::new);
+    corrected.truncate(coils.len());
+    for (out, coil) in corrected.iter_mut().zip(coils) {
+        undo_lag(coil, cfg, out);
+    }
+    let corrected = &corrected[..];
     let mut fits: Vec<(f64, f64, f64)> = corrected
         .iter()
         .map(|c| {
@@ -253,10 +281,11 @@ pub fn grid_coils(coils: &[&[Sample]], cfg: &GriddingConfig) -> Result<Gridded, 
     // centred on it) reads the response as its baseline there, too high, so its samples
     // sink below zero and never look like metal. Samples far from where this first grid
     // shows the response know better: every sweep reaches them.
+    let mut grid = Grid::zeros(nx, ny, x0, y0, cell);
+    splat.prepare(corrected.iter().flatten(), cfg.support_radius_m, &grid);
     if cfg.quiet_distance_m > 0.0 {
-        let mut rough = Grid::zeros(nx, ny, x0, y0, cell);
-        let (placed, cleaned) = cleaned_samples(&corrected, &fits);
-        interpolate(&placed, &cleaned, cfg.support_radius_m, &mut rough);
+        let mut rough = grid.clone();
+        splat.apply(cleaned_values(corrected, &fits), &mut rough);
         let quiet = quiet_cells(&rough, cfg.quiet_fraction, cfg.quiet_distance_m);
         for (coil, fit) in corrected.iter().zip(fits.iter_mut()) {
             let points: Vec<(f64, f64)> = coil
@@ -277,12 +306,11 @@ pub fn grid_coils(coils: &[&[Sample]], cfg: &GriddingConfig) -> Result<Gridded, 
         .filter(|(c, _)| !c.is_empty())
         .map(|(_, f)| f.2)
         .collect();
-    let (placed, cleaned) = cleaned_samples(&corrected, &fits);
-    let mut grid = Grid::zeros(nx, ny, x0, y0, cell);
-    interpolate(&placed, &cleaned, cfg.support_radius_m, &mut grid);
+    splat.apply(cleaned_values(corrected, &fits), &mut grid);
     taper(&mut grid, cfg.taper_cells);
-    let mut heights: Vec<f64> = all.iter().map(|s| s.h).collect();
-    let median_h_m = median(&mut heights);
+    heights.clear();
+    heights.extend(coils.iter().flat_map(|c| c.iter().map(|s| s.h)));
+    let median_h_m = median(heights);
     Ok(Gridded {
         grid,
         baseline,
@@ -292,18 +320,32 @@ pub fn grid_coils(coils: &[&[Sample]], cfg: &GriddingConfig) -> Result<Gridded, 
     })
 }
 
+/// Bounding box of all coils' sample positions: (min x, max x, min y, max y).
+fn coils_bounds(coils: &[&[Sample]]) -> (f64, f64, f64, f64) {
+    coils.iter().map(|c| bounds(c)).fold(
+        (
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ),
+        |(a, b, c, d), (e, f, g, h)| (a.min(e), b.max(f), c.min(g), d.max(h)),
+    )
+}
+
 /// Fewest quiet samples that replace a coil's border baseline.
 const MIN_QUIET_SAMPLES: usize = 32;
 
 /// The samples of one coil with the detector's first-order lag undone: their values
 /// deconvolved in time (or, without `lag_inversion`, their positions moved back along
 /// the track). A jump (new sweep, gap in the record) is not motion to undo.
-fn undo_lag(coil: &[Sample], cfg: &GriddingConfig) -> Vec<Sample> {
+fn undo_lag(coil: &[Sample], cfg: &GriddingConfig, out: &mut Vec<Sample>) {
     let a = (-1.0 / cfg.lag_samples).exp();
     let jump2 = (2.0 * cfg.support_radius_m).powi(2);
-    let mut out = coil.to_vec();
+    out.clear();
+    out.extend_from_slice(coil);
     if cfg.lag_samples <= 0.0 {
-        return out;
+        return;
     }
     for k in 1..coil.len() {
         let (s, prev) = (coil[k], coil[k - 1]);
@@ -318,20 +360,19 @@ fn undo_lag(coil: &[Sample], cfg: &GriddingConfig) -> Vec<Sample> {
             out[k].y -= cfg.lag_samples * dy;
         }
     }
-    out
 }
 
-/// All coils' samples with each coil's (baseline at sample 0, drift per sample) removed.
-fn cleaned_samples(coils: &[Vec<Sample>], fits: &[(f64, f64, f64)]) -> (Vec<Sample>, Vec<f64>) {
-    let mut placed = Vec::new();
-    let mut cleaned = Vec::new();
-    for (coil, (b, d, _)) in coils.iter().zip(fits) {
-        for (k, s) in coil.iter().enumerate() {
-            placed.push(*s);
-            cleaned.push(s.value - b - d * k as f64);
-        }
-    }
-    (placed, cleaned)
+/// All coils' sample values, coil after coil, with each coil's (baseline at sample 0,
+/// drift per sample) removed.
+fn cleaned_values<'a>(
+    coils: &'a [Vec<Sample>],
+    fits: &'a [(f64, f64, f64)],
+) -> impl Iterator<Item = f64> + 'a {
+    coils.iter().zip(fits).flat_map(|(coil, (b, d, _))| {
+        coil.iter()
+            .enumerate()
+            .map(move |(k, s)| s.value - b - d * k as f64)
+    })
 }
 
 /// Cells farther than `distance_m` from every cell above `fraction` of the grid's largest
@@ -453,49 +494,103 @@ pub fn percentile(v: &mut [f64], q: f64) -> f64 {
     *m
 }
 
-/// Modified Shepard interpolation: weight ((R - d) / (R d))^2 within radius R. Each sample
-/// is splatted onto the cells within R of it (a few per sample), so the cost follows the
-/// sample count. Cells with no sample within R are unsupported (0).
-fn interpolate(samples: &[Sample], values: &[f64], radius: f64, grid: &mut Grid) {
-    let (nx, ny, cell) = (grid.nx, grid.ny, grid.cell_m);
-    let mut wsum = vec![0.0f64; nx * ny];
-    let mut vsum = vec![0.0f64; nx * ny];
-    let r2 = radius * radius;
-    let eps = (0.1 * cell).powi(2);
-    let inv_r = 1.0 / radius;
-    // Cell index range [lo, hi] whose centres lie within `radius` of coordinate `u`.
-    let span = |u: f64, n: usize| -> Option<(usize, usize)> {
-        let lo = ((u - radius) / cell).ceil().max(0.0);
-        let hi = ((u + radius) / cell).floor().min(n as f64 - 1.0);
-        (lo <= hi).then_some((lo as usize, hi as usize))
-    };
-    for (s, v) in samples.iter().zip(values) {
-        let (u, w) = (s.x - grid.x0_m, s.y - grid.y0_m);
-        let (Some((i0, i1)), Some((j0, j1))) = (span(u, nx), span(w, ny)) else {
-            continue;
+/// Modified Shepard interpolation weights of scattered samples onto one grid: weight
+/// ((R - d) / (R d))^2 within radius R. Each sample is splatted onto the cells within R of
+/// it (a few per sample), so the cost follows the sample count. Worked out once per scan,
+/// they serve both the first grid (which finds where the response is) and the final one:
+/// only the values differ.
+#[derive(Debug, Default)]
+struct Splat {
+    /// Per sample, its run of (cell, weight) pairs: `starts[k]..starts[k + 1]`.
+    starts: Vec<usize>,
+    /// Weights in single precision: a weight needs no more, and the square root and
+    /// division that make it are most of the gridding's time.
+    pairs: Vec<(u32, f32)>,
+    /// Sum of the weights per cell (0: no sample within R, unsupported).
+    wsum: Vec<f64>,
+    vsum: Vec<f64>,
+}
+
+impl Splat {
+    /// The weights of `samples` on `grid`'s cells (its geometry; values untouched).
+    fn prepare<'a>(&mut self, samples: impl Iterator<Item = &'a Sample>, radius: f64, grid: &Grid) {
+        let (nx, ny, cell) = (grid.nx, grid.ny, grid.cell_m);
+        self.starts.clear();
+        self.pairs.clear();
+        self.wsum.clear();
+        self.wsum.resize(nx * ny, 0.0);
+        self.starts.push(0);
+        let r2 = radius * radius;
+        let eps = (0.1 * cell).powi(2) as f32;
+        let inv_r = (1.0 / radius) as f32;
+        let inv_cell = 1.0 / cell;
+        // Cell index range [lo, hi] whose centres lie within `radius` of coordinate `u`
+        // (with casts: the float rounding functions are library calls on this target).
+        let span = |u: f64, n: usize| -> Option<(usize, usize)> {
+            let a = (u - radius) * inv_cell;
+            let b = (u + radius) * inv_cell;
+            if !(b >= 0.0 && a <= (n - 1) as f64) {
+                return None;
+            }
+            let lo = if a <= 0.0 {
+                0
+            } else {
+                let t = a as usize;
+                if (t as f64) < a { t + 1 } else { t }
+            };
+            let hi = (b as usize).min(n - 1);
+            (lo <= hi).then_some((lo, hi))
         };
-        for j in j0..=j1 {
-            let dy = j as f64 * cell - w;
-            let row = j * nx;
-            for i in i0..=i1 {
-                let dx = i as f64 * cell - u;
-                let d2 = dx * dx + dy * dy;
-                if d2 < r2 {
-                    let q = 1.0 - d2.sqrt() * inv_r;
-                    let weight = q * q / (d2 + eps);
-                    wsum[row + i] += weight;
-                    vsum[row + i] += weight * v;
+        for s in samples {
+            let (u, w) = (s.x - grid.x0_m, s.y - grid.y0_m);
+            if let (Some((i0, i1)), Some((j0, j1))) = (span(u, nx), span(w, ny)) {
+                for j in j0..=j1 {
+                    let dy = j as f64 * cell - w;
+                    let row = j * nx;
+                    for i in i0..=i1 {
+                        let dx = i as f64 * cell - u;
+                        let d2 = dx * dx + dy * dy;
+                        if d2 < r2 {
+                            let d2 = d2 as f32;
+                            let q = 1.0 - d2.sqrt() * inv_r;
+                            let weight = q * q / (d2 + eps);
+                            self.wsum[row + i] += f64::from(weight);
+                            self.pairs.push(((row + i) as u32, weight));
+                        }
+                    }
                 }
+            }
+            self.starts.push(self.pairs.len());
+        }
+    }
+
+    /// The weighted mean of `values` (one per prepared sample, in order) in each cell of
+    /// `grid`; cells no sample reaches are marked unsupported.
+    fn apply(&mut self, values: impl Iterator<Item = f64>, grid: &mut Grid) {
+        self.vsum.clear();
+        self.vsum.resize(self.wsum.len(), 0.0);
+        for (k, v) in values.enumerate().take(self.starts.len().saturating_sub(1)) {
+            let run = self.starts[k]..self.starts[k + 1];
+            for (c, w) in &self.pairs[run] {
+                self.vsum[*c as usize] += f64::from(*w) * v;
+            }
+        }
+        for (k, (ws, vs)) in self.wsum.iter().zip(&self.vsum).enumerate() {
+            if *ws > 0.0 {
+                grid.values[k] = vs / ws;
+            } else {
+                grid.support[k] = false;
             }
         }
     }
-    for (k, (ws, vs)) in wsum.iter().zip(&vsum).enumerate() {
-        if *ws > 0.0 {
-            grid.values[k] = vs / ws;
-        } else {
-            grid.support[k] = false;
-        }
-    }
+}
+
+/// Interpolates samples onto `grid` by [`Splat`] (a single use of its weights).
+#[cfg(test)]
+fn interpolate(samples: &[Sample], values: &[f64], radius: f64, grid: &mut Grid) {
+    let mut splat = Splat::default();
+    splat.prepare(samples.iter(), radius, grid);
+    splat.apply(values.iter().copied(), grid);
 }
 
 /// Cosine (Tukey) taper over `cells` at each grid border, so the FFT sees no step at the edges.

@@ -62,7 +62,7 @@ fn parse_csv(text: &str) -> Result<Parsed, ReconError> {
     let mut lines = text
         .lines()
         .enumerate()
-        .map(|(i, l)| (i + 1, l.trim()))
+        .map(|(i, l)| (i + 1, l.trim_ascii()))
         .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
     let (_, header) = lines.next().ok_or(ReconError::Empty)?;
     let names: Vec<String> = header
@@ -83,25 +83,23 @@ fn parse_csv(text: &str) -> Result<Parsed, ReconError> {
         .chain(coil_col.iter())
         .max()
         .map_or(0, |m| m + 1);
-    let mut samples = Vec::new();
+    // A row's line count bounds the samples: one pass of a byte count sizes the vector.
+    let mut samples = Vec::with_capacity(text.bytes().filter(|b| *b == b'\n').count() + 1);
     let mut labels = Vec::new();
-    let mut cols = [0usize; 5];
-    cols[..4].copy_from_slice(&index);
-    cols[4] = coil_col.unwrap_or(usize::MAX);
+    // Which of the picked fields each of the first `needed` columns fills.
+    let mut slot_of = vec![usize::MAX; needed];
+    for (slot, col) in index.iter().chain(coil_col.iter()).enumerate() {
+        slot_of[*col] = slot;
+    }
     for (line, row) in lines {
         // Pick the wanted fields in one pass over the bytes, without collecting the row
         // (',' is ASCII, so every field is valid UTF-8 again).
         let mut picked: [&[u8]; 5] = [b""; 5];
         let mut found = 0usize;
-        for (c, field) in row.as_bytes().split(|b| *b == b',').enumerate() {
-            found = c + 1;
-            for (slot, want) in picked.iter_mut().zip(&cols) {
-                if *want == c {
-                    *slot = field;
-                }
-            }
-            if found >= needed {
-                break;
+        for (field, slot) in row.as_bytes().split(|b| *b == b',').zip(&slot_of) {
+            found += 1;
+            if let Some(p) = picked.get_mut(*slot) {
+                *p = field;
             }
         }
         if found < needed {
@@ -231,16 +229,29 @@ pub fn parse_grid_csv(text: &str, pitch_m: f64, h_m: f64) -> Result<Vec<Sample>,
 
 /// Checks what the reconstruction relies on: enough finite samples, plausible heights, a window of sane size.
 pub fn validate_samples(samples: &[Sample]) -> Result<(), ReconError> {
-    if samples.is_empty() {
+    validate_coils(&[samples])
+}
+
+/// As [`validate_samples`] for the samples of several coils taken together (indices in
+/// errors count through the coils in order).
+pub fn validate_coils(coils: &[&[Sample]]) -> Result<(), ReconError> {
+    let count: usize = coils.iter().map(|c| c.len()).sum();
+    if count == 0 {
         return Err(ReconError::Empty);
     }
-    if samples.len() < MIN_SAMPLES {
+    if count < MIN_SAMPLES {
         return Err(ReconError::TooFewSamples {
-            found: samples.len(),
+            found: count,
             needed: MIN_SAMPLES,
         });
     }
-    for (index, s) in samples.iter().enumerate() {
+    let mut window = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+    );
+    for (index, s) in coils.iter().flat_map(|c| c.iter()).enumerate() {
         for (what, v) in [("x", s.x), ("y", s.y), ("h", s.h), ("value", s.value)] {
             if !v.is_finite() {
                 return Err(ReconError::SampleNotFinite { index, what });
@@ -253,8 +264,14 @@ pub fn validate_samples(samples: &[Sample]) -> Result<(), ReconError> {
                 max_m: MAX_HEIGHT_M,
             });
         }
+        window = (
+            window.0.min(s.x),
+            window.1.max(s.x),
+            window.2.min(s.y),
+            window.3.max(s.y),
+        );
     }
-    let (x0, x1, y0, y1) = bounds(samples);
+    let (x0, x1, y0, y1) = window;
     let (width_m, height_m) = (x1 - x0, y1 - y0);
     if width_m > MAX_WINDOW_M || height_m > MAX_WINDOW_M {
         return Err(ReconError::WindowTooLarge {

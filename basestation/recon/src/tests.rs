@@ -141,6 +141,36 @@ fn the_sheet_prior_is_not_trusted_where_the_kernel_does_not_explain_the_scan() {
 }
 
 #[test]
+fn a_reconstructor_reused_across_scans_gives_what_a_fresh_one_gives() {
+    // Its buffers are kept between scans: nothing of one scan may leak into the next.
+    let a = synth_scan(
+        &strip((0.2, 0.3), (0.4, 0.3), 0.03),
+        (0.0, 0.0, 0.6, 0.6),
+        0.1,
+        7,
+    );
+    let b = synth_scan(
+        &strip((0.1, 0.1), (0.3, 0.4), 0.03),
+        (0.0, 0.0, 0.5, 0.7),
+        0.12,
+        3,
+    );
+    let fresh = |s: &[Sample]| {
+        Reconstructor::new(ReconConfig::default())
+            .reconstruct(s)
+            .expect("reconstructs")
+    };
+    let mut reused = Reconstructor::new(ReconConfig::default());
+    for s in [&a, &b, &a] {
+        let r = reused.reconstruct(s).expect("reconstructs");
+        let f = fresh(s);
+        assert_eq!(r.mask, f.mask);
+        assert_eq!(r.raw_grid, f.raw_grid);
+        assert_eq!(r.features, f.features);
+    }
+}
+
+#[test]
 fn result_json_has_the_promised_keys() {
     let r = run(&strip((0.2, 0.3), (0.4, 0.3), 0.03), Method::Best);
     let j = result_json(&r);
