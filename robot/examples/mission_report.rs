@@ -158,6 +158,22 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         .filter(|t| !detected_by(t))
         .map(|t| t.id.clone())
         .collect();
+    for a in agent.alarms() {
+        let nearest = scenario
+            .targets
+            .iter()
+            .map(|t| (t.id.as_str(), (a.x_m - t.x_m).hypot(a.y_m - t.y_m)))
+            .min_by(|p, q| p.1.total_cmp(&q.1));
+        if let Some((id, d)) = nearest {
+            eprintln!(
+                "  alarm {} at ({:.2}, {:.2}): nearest target {id} at {d:.2} m{}",
+                a.id,
+                a.x_m,
+                a.y_m,
+                if d > 0.5 { " (false)" } else { "" }
+            );
+        }
+    }
     let false_alarms = agent
         .alarms()
         .iter()
@@ -253,7 +269,8 @@ fn print(name: &str, r: &Report) {
 
 /// The default agent settings, with the alarm levels overridable for trials:
 /// `DEMINE_ALARM_THRESHOLD`, `DEMINE_ALARM_RELEASE` (counts), `DEMINE_SHAPE_WINDOW`,
-/// `DEMINE_SHAPE_BEHIND`, `DEMINE_SHAPE_CROSS_MAX` (m), `DEMINE_FILL_GAPS` (0/1),
+/// `DEMINE_SHAPE_BEHIND`, `DEMINE_SHAPE_CROSS_MAX`, `DEMINE_SHAPE_STEP` (m),
+/// `DEMINE_SHAPE_SWEEP_SPEED` (rad/s), `DEMINE_FILL_GAPS` (0/1),
 /// `DEMINE_GAP_ROUNDS`, `DEMINE_MAP_AGE` (s a map cell stays known),
 /// `DEMINE_MAP_PROCESS_NOISE` (m^2/s).
 fn config_from_env() -> AgentConfig {
@@ -273,6 +290,12 @@ fn config_from_env() -> AgentConfig {
     }
     if let Some(v) = num("DEMINE_SHAPE_CROSS_MAX") {
         cfg.shape_cross_max_m = v;
+    }
+    if let Some(v) = num("DEMINE_SHAPE_STEP") {
+        cfg.shape_step_m = v;
+    }
+    if let Some(v) = num("DEMINE_SHAPE_SWEEP_SPEED") {
+        cfg.shape_sweep_speed_rad_s = v;
     }
     if let Some(v) = num("DEMINE_FILL_GAPS") {
         cfg.fill_gaps = v != 0.0;
