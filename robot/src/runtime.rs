@@ -274,6 +274,8 @@ pub async fn run<H: Hardware>(
     let wall_start = tokio::time::Instant::now();
     let t0 = hw.now_s();
     let mut stop_reason: Option<String> = None;
+    // Whether the agent's own safe stop has been reported (once per stop).
+    let mut safe_stop_logged = false;
     let mut stopped_s = 0.0;
     let real_time = hw.real_time();
     let mut ticker = tokio::time::interval(Duration::from_secs_f64(dt));
@@ -347,6 +349,20 @@ pub async fn run<H: Hardware>(
                 agent.tick(frame.t_s, &frame.pose, &frame.joints)
             };
             hw.actuate(&act);
+            match agent.mode() {
+                Mode::SafeStop(reason) if !safe_stop_logged => {
+                    safe_stop_logged = true;
+                    tracing::warn!(
+                        robot = %id,
+                        t = frame.t_s,
+                        reason = ?reason,
+                        state = agent.describe(),
+                        "safe stop: the agent stopped itself and waits for the operator"
+                    );
+                }
+                Mode::SafeStop(_) => {}
+                _ => safe_stop_logged = false,
+            }
             agent.set_head_contacts(hw.head_contacts());
             if let Some(truth) = hw.truth() {
                 let wheels = wheel_points(&truth.pose, &cfg.geometry);
