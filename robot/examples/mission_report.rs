@@ -270,7 +270,7 @@ fn print(name: &str, r: &Report) {
 /// The default agent settings, with the alarm levels overridable for trials:
 /// `DEMINE_ALARM_THRESHOLD`, `DEMINE_ALARM_RELEASE` (counts), `DEMINE_SHAPE_WINDOW`,
 /// `DEMINE_SHAPE_BEHIND`, `DEMINE_SHAPE_CROSS_MAX`, `DEMINE_SHAPE_STEP` (m),
-/// `DEMINE_SHAPE_SWEEP_SPEED` (rad/s), `DEMINE_FILL_GAPS` (0/1),
+/// `DEMINE_SHAPE_SWEEP_SPEED` (rad/s), `DEMINE_SHAPE_EXTEND` (share of the peak), `DEMINE_FILL_GAPS` (0/1),
 /// `DEMINE_GAP_ROUNDS`, `DEMINE_MAP_AGE` (s a map cell stays known),
 /// `DEMINE_MAP_PROCESS_NOISE` (m^2/s).
 fn config_from_env() -> AgentConfig {
@@ -290,6 +290,9 @@ fn config_from_env() -> AgentConfig {
     }
     if let Some(v) = num("DEMINE_SHAPE_CROSS_MAX") {
         cfg.shape_cross_max_m = v;
+    }
+    if let Some(v) = num("DEMINE_SHAPE_EXTEND") {
+        cfg.shape_extend_share = v;
     }
     if let Some(v) = num("DEMINE_SHAPE_STEP") {
         cfg.shape_step_m = v;

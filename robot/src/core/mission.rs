@@ -61,6 +61,9 @@ pub struct AgentConfig {
     pub shape_window_behind_m: f64,
     /// Most steps a scan adds past its window while the object still responds.
     pub shape_max_extra_steps: u32,
+    /// A scan goes on past its window while a sweep sees this share of the scan's peak
+    /// (and at least the alarm's release level).
+    pub shape_extend_share: f64,
     /// Side of the square window around an alarm the middle coil must cover (m).
     pub shape_window_m: f64,
     /// Farthest to the side of the robot's line the window's centre goes (m):
@@ -138,6 +141,7 @@ impl Default for AgentConfig {
             shape_step_m: 0.02,
             shape_window_behind_m: 0.15,
             shape_max_extra_steps: 30,
+            shape_extend_share: 0.2,
             shape_window_m: 0.6,
             shape_cross_max_m: 1.0,
             detector_response_s: 0.1,
@@ -174,8 +178,6 @@ impl Default for AgentConfig {
     }
 }
 
-/// A scan goes on past its window while a sweep sees this share of its peak.
-const SCAN_EXTEND_SHARE: f64 = 0.2;
 /// Spacing of the trail of body positions kept for backtracking (m).
 const TRAIL_STEP_M: f64 = 0.05;
 /// Trail length kept (points): 10 m at `TRAIL_STEP_M`.
@@ -1726,7 +1728,8 @@ impl Agent {
                     // Past the planned window the object may go on: keep stepping
                     // while the last sweep still saw a good share of the peak.
                     let still = scan.sweep_peak
-                        >= (self.cfg.alarm.release).max(SCAN_EXTEND_SHARE * scan.scan_peak);
+                        >= (self.cfg.alarm.release)
+                            .max(self.cfg.shape_extend_share * scan.scan_peak);
                     if scan.steps_done >= scan.steps_total
                         && still
                         && scan.steps_extra < self.cfg.shape_max_extra_steps
