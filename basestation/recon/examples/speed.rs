@@ -9,7 +9,8 @@
 use std::time::Instant;
 
 use demine_recon::{
-    Deconvolver, GriddingConfig, Method, ReconConfig, Reconstructor, grid, parse_samples_csv, shape,
+    Deconvolver, GridScratch, GriddingConfig, Method, ReconConfig, Reconstructor, grid,
+    parse_samples_csv, shape,
 };
 
 #[path = "../benches/support/window.rs"]
@@ -84,8 +85,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let parse = time_ms(runs, || {
         let _ = parse_samples_csv(&csv);
     });
+    // With its buffers kept, as the reconstructor keeps them.
+    let mut scratch = GridScratch::default();
     let gridding_ms = time_ms(runs, || {
-        let _ = grid::grid_coils(&[&samples], &gridding);
+        let _ = grid::grid_coils_with(&[&samples], &gridding, &mut scratch);
     });
     let solve = time_ms(runs, || {
         let _ = deconvolver.sparse(&gridded.grid, z, cfg.kernel, &cfg.sparse);
