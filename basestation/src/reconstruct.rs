@@ -13,8 +13,14 @@ pub struct Output {
     pub summary: ShapeSummary,
 }
 
+/// Samples with the coil more than this above the scan's median height are
+/// left out (m): they were taken while the head was raised for a move, and
+/// answer a kernel other than the one the reconstruction fits. The offline
+/// scans of `demine simulate` keep the same dense sweeps.
+pub const RAISED_HEAD_MARGIN_M: f64 = 0.05;
+
 /// Reconstructs the samples that fall in the square window around (cx, cy)
-/// with the given method.
+/// with the given method, leaving out those taken with the head raised.
 pub fn reconstruct_samples(
     samples: &[DetectorSample],
     cx: f64,
@@ -22,12 +28,17 @@ pub fn reconstruct_samples(
     half_m: f64,
     method: demine_recon::Method,
 ) -> Result<Output, demine_recon::ReconError> {
+    let inside = |s: &&DetectorSample| (s.x_m - cx).abs() <= half_m && (s.y_m - cy).abs() <= half_m;
+    let mut heights: Vec<f64> = samples
+        .iter()
+        .filter(inside)
+        .map(|s| s.h_m)
+        .filter(|h| h.is_finite())
+        .collect();
+    let ceiling = demine_recon::grid::median(&mut heights) + RAISED_HEAD_MARGIN_M;
     // Each coil has its own baseline: keep them apart for the gridding.
     let mut coils: [Vec<Sample>; 3] = Default::default();
-    for s in samples
-        .iter()
-        .filter(|s| (s.x_m - cx).abs() <= half_m && (s.y_m - cy).abs() <= half_m)
-    {
+    for s in samples.iter().filter(inside).filter(|s| !(s.h_m > ceiling)) {
         coils[usize::from(s.coil.min(2))].push(Sample {
             x: s.x_m,
             y: s.y_m,
@@ -117,6 +128,47 @@ pub fn outline_of(shape: &Value) -> Vec<Vec<Vec<[f64; 2]>>> {
 mod tests {
     use super::*;
     use serde_json::json;
+
+    /// A 40 cm window of samples over a 6 cm disc of metal, every coil at `h`,
+    /// plus, when `raised`, the same passes again with the head lifted 0.25 m
+    /// and reading nonsense.
+    fn scan(raised: bool) -> Vec<DetectorSample> {
+        let mut out = Vec::new();
+        let mut seq = 0;
+        for j in 0..40 {
+            for i in 0..40 {
+                let (x, y) = (i as f64 * 0.01, j as f64 * 0.01);
+                let r2 = (x - 0.2f64).powi(2) + (y - 0.2f64).powi(2) + 0.01;
+                let v = -98000.0 + 2e-3 / (r2 * r2 * r2);
+                let mut push = |h: f64, v: f64| {
+                    out.push(DetectorSample {
+                        t_s: seq as f64 * 0.03,
+                        seq,
+                        coil: 1,
+                        x_m: x,
+                        y_m: y,
+                        h_m: h,
+                        ch: [0, 0, v as i32],
+                    });
+                    seq += 1;
+                };
+                push(0.1, v);
+                if raised && (i + j) % 3 == 0 {
+                    push(0.35, -98000.0 + 40_000.0 * ((i * 7 + j * 13) % 5) as f64);
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn samples_taken_with_the_head_raised_are_left_out() {
+        let method = demine_recon::Method::Best;
+        let clean = reconstruct_samples(&scan(false), 0.2, 0.2, 0.3, method).expect("clean");
+        let mixed = reconstruct_samples(&scan(true), 0.2, 0.2, 0.3, method).expect("mixed");
+        assert_eq!(clean.json, mixed.json);
+        assert_eq!(clean.summary.class, "compact");
+    }
 
     #[test]
     fn outlines_read_both_geometry_types() {

@@ -271,7 +271,7 @@ fn print(name: &str, r: &Report) {
 /// `DEMINE_ALARM_THRESHOLD`, `DEMINE_ALARM_RELEASE` (counts), `DEMINE_SHAPE_WINDOW`,
 /// `DEMINE_SHAPE_BEHIND`, `DEMINE_SHAPE_CROSS_MAX`, `DEMINE_SHAPE_STEP` (m),
 /// `DEMINE_SHAPE_SWEEP_SPEED` (rad/s), `DEMINE_SHAPE_EXTEND` (share of the peak), `DEMINE_FILL_GAPS` (0/1),
-/// `DEMINE_GAP_ROUNDS`, `DEMINE_MAP_AGE` (s a map cell stays known),
+/// `DEMINE_GAP_ROUNDS`, `DEMINE_GAP_MIN_CELLS`, `DEMINE_MAP_AGE` (s a map cell stays known),
 /// `DEMINE_MAP_PROCESS_NOISE` (m^2/s).
 fn config_from_env() -> AgentConfig {
     let num = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
@@ -308,6 +308,9 @@ fn config_from_env() -> AgentConfig {
     }
     if let Some(v) = num("DEMINE_MAP_PROCESS_NOISE") {
         cfg.map.process_noise_m2_s = v;
+    }
+    if let Some(v) = num("DEMINE_GAP_MIN_CELLS") {
+        cfg.gap_min_cells = v.clamp(1.0, 1e6) as usize;
     }
     if let Some(v) = num("DEMINE_GAP_ROUNDS") {
         cfg.gap_rounds = v.clamp(0.0, 20.0) as u32;
