@@ -38,7 +38,11 @@ pub fn reconstruct_samples(
     let ceiling = demine_recon::grid::median(&mut heights) + RAISED_HEAD_MARGIN_M;
     // Each coil has its own baseline: keep them apart for the gridding.
     let mut coils: [Vec<Sample>; 3] = Default::default();
-    for s in samples.iter().filter(inside).filter(|s| !(s.h_m > ceiling)) {
+    // A height that is not a number is not "raised": the reconstruction refuses it
+    // with its own error.
+    let lowered =
+        |s: &&DetectorSample| s.h_m.partial_cmp(&ceiling) != Some(std::cmp::Ordering::Greater);
+    for s in samples.iter().filter(inside).filter(lowered) {
         coils[usize::from(s.coil.min(2))].push(Sample {
             x: s.x_m,
             y: s.y_m,
