@@ -63,51 +63,6 @@ pub fn connect_endpoint(listen: &str) -> String {
         .replace("[::]", "[::1]")
 }
 
-/// Splits a field polygon into `n` strips across x, each clipped to the field.
-pub fn split_field(field: &[[f64; 2]], n: usize) -> Vec<Vec<[f64; 2]>> {
-    let n = n.max(1);
-    let (min_x, max_x) = field.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
-        (lo.min(p[0]), hi.max(p[0]))
-    });
-    let w = (max_x - min_x) / n as f64;
-    (0..n)
-        .map(|i| {
-            let (a, b) = (min_x + w * i as f64, min_x + w * (i + 1) as f64);
-            clip_x(&clip_x(field, a, true), b, false)
-        })
-        .collect()
-}
-
-/// Sutherland-Hodgman clip of a polygon against x >= c (keep_above) or x <= c.
-fn clip_x(poly: &[[f64; 2]], c: f64, keep_above: bool) -> Vec<[f64; 2]> {
-    let inside = |p: &[f64; 2]| {
-        if keep_above {
-            p[0] >= c - 1e-12
-        } else {
-            p[0] <= c + 1e-12
-        }
-    };
-    let mut out = Vec::new();
-    for i in 0..poly.len() {
-        let (p, q) = (poly[i], poly[(i + 1) % poly.len()]);
-        match (inside(&p), inside(&q)) {
-            (true, true) => out.push(q),
-            (true, false) => out.push(cross(p, q, c)),
-            (false, true) => {
-                out.push(cross(p, q, c));
-                out.push(q);
-            }
-            (false, false) => {}
-        }
-    }
-    out
-}
-
-fn cross(p: [f64; 2], q: [f64; 2], c: f64) -> [f64; 2] {
-    let t = (c - p[0]) / (q[0] - p[0]);
-    [c, p[1] + t * (q[1] - p[1])]
-}
-
 /// Runs the demo; returns the mission report.
 pub async fn run(
     opts: DemoOptions,
@@ -164,7 +119,7 @@ pub async fn run(
         println!("demine demo: recording to {}", path.display());
     }
 
-    let strips = split_field(&scenario.field, opts.robots);
+    let strips = demine_common::geometry::split_field(&scenario.field, opts.robots);
     let (stop_tx, stop_rx) = watch::channel(false);
     let mut robots = Vec::new();
     for (i, strip) in strips.iter().enumerate() {
@@ -328,7 +283,7 @@ mod tests {
     #[test]
     fn strips_cover_the_field() {
         let field = [[0.0, 0.0], [15.0, 0.0], [15.0, 10.0], [0.0, 10.0]];
-        let strips = split_field(&field, 3);
+        let strips = demine_common::geometry::split_field(&field, 3);
         assert_eq!(strips.len(), 3);
         let area = |p: &Vec<[f64; 2]>| {
             (0..p.len())

@@ -187,6 +187,53 @@ impl RobotGeometry {
     }
 }
 
+/// Splits a field polygon into `n` strips of equal width across x, each clipped to the
+/// field: how the demo shares a field between robots (and how a single robot's run on
+/// one strip is reproduced).
+pub fn split_field(field: &[[f64; 2]], n: usize) -> Vec<Vec<[f64; 2]>> {
+    let n = n.max(1);
+    let (min_x, max_x) = field.iter().fold((f64::MAX, f64::MIN), |(lo, hi), p| {
+        (lo.min(p[0]), hi.max(p[0]))
+    });
+    let w = (max_x - min_x) / n as f64;
+    (0..n)
+        .map(|i| {
+            let (a, b) = (min_x + w * i as f64, min_x + w * (i + 1) as f64);
+            clip_x(&clip_x(field, a, true), b, false)
+        })
+        .collect()
+}
+
+/// Sutherland-Hodgman clip of a polygon against x >= c (keep_above) or x <= c.
+fn clip_x(poly: &[[f64; 2]], c: f64, keep_above: bool) -> Vec<[f64; 2]> {
+    let inside = |p: &[f64; 2]| {
+        if keep_above {
+            p[0] >= c - 1e-12
+        } else {
+            p[0] <= c + 1e-12
+        }
+    };
+    let mut out = Vec::new();
+    for i in 0..poly.len() {
+        let (p, q) = (poly[i], poly[(i + 1) % poly.len()]);
+        match (inside(&p), inside(&q)) {
+            (true, true) => out.push(q),
+            (true, false) => out.push(cross(p, q, c)),
+            (false, true) => {
+                out.push(cross(p, q, c));
+                out.push(q);
+            }
+            (false, false) => {}
+        }
+    }
+    out
+}
+
+fn cross(p: [f64; 2], q: [f64; 2], c: f64) -> [f64; 2] {
+    let t = (c - p[0]) / (q[0] - p[0]);
+    [c, p[1] + t * (q[1] - p[1])]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

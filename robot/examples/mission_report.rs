@@ -32,7 +32,12 @@ struct Report {
 }
 
 fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
-    let mut hw = match Simulator::new(scenario, 7) {
+    // `DEMINE_SIM_SEED`: the simulator's seed (default 7; the demo's is 1).
+    let seed = std::env::var("DEMINE_SIM_SEED")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(7);
+    let mut hw = match Simulator::new(scenario, seed) {
         Ok(s) => SimBackend::new(s),
         Err(e) => panic!("simulator: {e}"),
     };
@@ -325,13 +330,40 @@ fn main() {
         .next()
         .and_then(|v| v.parse().ok())
         .unwrap_or(200_000.0);
-    let scenario = match load_scenario(&name) {
+    let mut scenario = match load_scenario(&name) {
         Ok(s) => s,
         Err(e) => {
             eprintln!("scenario {name}: {e}");
             std::process::exit(2);
         }
     };
+    // `DEMINE_STRIP=k/n`: the k-th of n strips the demo gives its robots, started where
+    // the demo starts that robot, with only the targets inside it.
+    if let Ok(spec) = std::env::var("DEMINE_STRIP") {
+        let parsed = spec.split_once('/').and_then(|(k, n)| {
+            Some((
+                k.trim().parse::<usize>().ok()?,
+                n.trim().parse::<usize>().ok()?,
+            ))
+        });
+        let Some((k, n)) = parsed.filter(|(k, n)| *k >= 1 && k <= n) else {
+            eprintln!("DEMINE_STRIP={spec}: expected k/n with 1 <= k <= n");
+            std::process::exit(2);
+        };
+        let strip = demine_common::geometry::split_field(&scenario.field, n)[k - 1].clone();
+        let (sx, sy) = strip
+            .iter()
+            .fold((f64::MAX, f64::MAX), |(x, y), p| (x.min(p[0]), y.min(p[1])));
+        scenario.robot_start = demine_common::geometry::Pose2 {
+            x_m: sx + 0.8,
+            y_m: sy - 1.5,
+            yaw_rad: 0.0,
+        };
+        scenario
+            .targets
+            .retain(|t| demine_robot::core::planner::contains(&strip, t.x_m, t.y_m));
+        scenario.field = strip;
+    }
     let base = config_from_env();
     let only = args.next();
     let run_slow = |base: AgentConfig| {
