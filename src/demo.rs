@@ -125,15 +125,7 @@ pub async fn run(
     for (i, strip) in strips.iter().enumerate() {
         let robot_id = format!("husky-{}", i + 1);
         let mut sc = scenario.clone();
-        // Start each robot at the south-west corner of its strip, facing east.
-        let (sx, sy) = strip
-            .iter()
-            .fold((f64::MAX, f64::MAX), |(x, y), p| (x.min(p[0]), y.min(p[1])));
-        sc.robot_start = demine_common::geometry::Pose2 {
-            x_m: sx + 0.8,
-            y_m: sy - 1.5,
-            yaw_rad: 0.0,
-        };
+        sc.robot_start = demine_common::geometry::strip_start(strip);
         if opts.robots == 1 {
             sc.robot_start = scenario.robot_start;
         }

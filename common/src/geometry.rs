@@ -204,6 +204,19 @@ pub fn split_field(field: &[[f64; 2]], n: usize) -> Vec<Vec<[f64; 2]>> {
         .collect()
 }
 
+/// Where the demo starts a robot on its strip: 0.8 m east of the strip's south-west
+/// corner, 1.5 m south of it, facing east.
+pub fn strip_start(strip: &[[f64; 2]]) -> Pose2 {
+    let (sx, sy) = strip
+        .iter()
+        .fold((f64::MAX, f64::MAX), |(x, y), p| (x.min(p[0]), y.min(p[1])));
+    Pose2 {
+        x_m: sx + 0.8,
+        y_m: sy - 1.5,
+        yaw_rad: 0.0,
+    }
+}
+
 /// Sutherland-Hodgman clip of a polygon against x >= c (keep_above) or x <= c.
 fn clip_x(poly: &[[f64; 2]], c: f64, keep_above: bool) -> Vec<[f64; 2]> {
     let inside = |p: &[f64; 2]| {

@@ -351,14 +351,7 @@ fn main() {
             std::process::exit(2);
         };
         let strip = demine_common::geometry::split_field(&scenario.field, n)[k - 1].clone();
-        let (sx, sy) = strip
-            .iter()
-            .fold((f64::MAX, f64::MAX), |(x, y), p| (x.min(p[0]), y.min(p[1])));
-        scenario.robot_start = demine_common::geometry::Pose2 {
-            x_m: sx + 0.8,
-            y_m: sy - 1.5,
-            yaw_rad: 0.0,
-        };
+        scenario.robot_start = demine_common::geometry::strip_start(&strip);
         scenario
             .targets
             .retain(|t| demine_robot::core::planner::contains(&strip, t.x_m, t.y_m));
