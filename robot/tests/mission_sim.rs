@@ -27,10 +27,15 @@ struct Outcome {
     height_mean_m: f64,
     height_max_m: f64,
     progress: f64,
+    safety_refusals: u64,
 }
 
 fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Outcome {
-    let mut hw = SimBackend::new(Simulator::new(scenario, 7).expect("simulator"));
+    run_seeded(scenario, cfg, max_s, 7)
+}
+
+fn run_seeded(scenario: &Scenario, cfg: AgentConfig, max_s: f64, seed: u64) -> Outcome {
+    let mut hw = SimBackend::new(Simulator::new(scenario, seed).expect("simulator"));
     let mut agent = Agent::new(cfg.clone(), *hw.sim().geometry());
     agent
         .start_mission(scenario.field.clone(), 0.0)
@@ -109,6 +114,7 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Outcome {
         height_mean_m: if hn > 0 { hsum / hn as f64 } else { f64::NAN },
         height_max_m: hmax,
         progress: agent.progress(),
+        safety_refusals: agent.metrics().safety_refusals,
     }
 }
 
@@ -191,4 +197,31 @@ fn rough_patch_mission_then_the_slow_baseline() {
         "slow-only {slow_total_s:.0} s vs {:.0} s",
         out.time_s
     );
+}
+
+#[test]
+fn a_turn_refused_beside_an_alarm_backs_out_instead_of_stopping() {
+    // The south end of the demo's middle strip, started where the demo starts
+    // that robot: the clutter C8 lies on the strip's first perimeter lane, and
+    // once it is avoided, the turn onto that lane at its start would swing a
+    // wheel within 0.3 m of it. The agent used to stop itself there; now it
+    // reverses along the way it came and turns from there.
+    let mut s = load_scenario("demo-minefield").expect("built-in scenario");
+    let strip = demine_common::geometry::split_field(&s.field, 3)[1].clone();
+    let (x0, x1, y0) = strip.iter().fold(
+        (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY),
+        |(a, b, c), p| (a.min(p[0]), b.max(p[0]), c.min(p[1])),
+    );
+    let field = vec![[x0, y0], [x1, y0], [x1, y0 + 2.5], [x0, y0 + 2.5]];
+    s.targets
+        .retain(|t| demine_robot::core::planner::contains(&field, t.x_m, t.y_m));
+    assert!(s.targets.iter().any(|t| t.id == "C8"), "{:?}", s.targets);
+    s.robot_start = demine_common::geometry::strip_start(&strip);
+    s.field = field;
+    let out = run_seeded(&s, AgentConfig::default(), 4000.0, 1);
+    eprintln!("{out:?}");
+    assert!(out.safety_refusals >= 1, "no move was refused: {out:?}");
+    assert!(out.complete, "mission did not finish: {out:?}");
+    assert!(out.targets_missed.is_empty(), "{out:?}");
+    assert_eq!(out.incursions, 0, "wheel incursions");
 }

@@ -184,6 +184,14 @@ const TRAIL_STEP_M: f64 = 0.05;
 const TRAIL_MAX_POINTS: usize = 200;
 /// Extra reverse run past the point where the trail rejoins a changed path (m).
 const BACKTRACK_RUN_UP_M: f64 = 0.3;
+/// Forward path kept across legs for backing out of a refused move: points at
+/// `TRAIL_STEP_M`, 1 m in all.
+const RETREAT_MAX_POINTS: usize = 20;
+/// How far the robot reverses along its own path when a move is refused (m).
+const RETREAT_RUN_M: f64 = 0.3;
+/// Refused moves on one leg that are answered by backing out before the robot
+/// stops itself.
+const RETREATS_PER_LEG: u32 = 3;
 
 /// Why the agent stopped itself.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -452,7 +460,12 @@ pub struct Agent {
     trail: VecDeque<[f64; 2]>,
     /// Trail points still to reverse through, nearest first.
     backtrack: VecDeque<[f64; 2]>,
-    /// Whether the holes left after the last leg have been planned for.
+    /// The last metre the body drove forward while following, across legs: the
+    /// way back when the wheel check refuses a move (a turn at a leg's start
+    /// beside an alarm).
+    retreat: VecDeque<[f64; 2]>,
+    /// Refused moves on the current leg answered by backing out.
+    retreats: u32,
     /// Rounds of gap lanes planned so far in this mission.
     gap_rounds: u32,
     /// The last base command the wheel check refused, for diagnostics.
@@ -557,6 +570,8 @@ impl Agent {
             refused_cmd: None,
             gap_rounds: 0,
             trail: VecDeque::new(),
+            retreat: VecDeque::new(),
+            retreats: 0,
             backtrack: VecDeque::new(),
             fix_average: FixAverage::default(),
         }
@@ -653,6 +668,8 @@ impl Agent {
         self.last_tick_s = Some(t_s);
         self.trail.clear();
         self.backtrack.clear();
+        self.retreat.clear();
+        self.retreats = 0;
         self.gap_rounds = 0;
         self.set_mode(Mode::Search);
     }
@@ -1343,6 +1360,7 @@ impl Agent {
 
     /// A new leg: backtracking never reverses past its start.
     fn restart_trail(&mut self) {
+        self.retreats = 0;
         let last = self.trail.back().copied();
         self.trail.clear();
         self.trail.extend(last);
@@ -1384,15 +1402,54 @@ impl Agent {
         self.start_next_pending(&pose, t);
     }
 
-    fn on_refused(&mut self, _pose: &Pose2, _t_s: f64) {
+    fn on_refused(&mut self, pose: &Pose2, _t_s: f64) {
         match self.activity {
             // A refused shape-scan step ends the scan where it is.
             Activity::Scan(scan) => self.finish_scan(scan.alarm_id),
-            Activity::Follow | Activity::Reposition { .. } | Activity::Backtrack => {
+            // A refused move on the plan: back out along the way the body came, then
+            // try again from there; stop only when that does not help.
+            Activity::Follow => {
+                if !self.start_retreat(pose) {
+                    self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm))
+                }
+            }
+            Activity::Reposition { .. } | Activity::Backtrack => {
                 self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm))
             }
             Activity::Hold { .. } => {}
         }
+    }
+
+    /// Reverses up to `RETREAT_RUN_M` along the recent forward path; false when
+    /// there is no such path or this leg has backed out too often.
+    fn start_retreat(&mut self, pose: &Pose2) -> bool {
+        if self.retreats >= RETREATS_PER_LEG {
+            return false;
+        }
+        let mut way: VecDeque<[f64; 2]> = VecDeque::new();
+        let mut run = 0.0;
+        let mut from = [pose.x_m, pose.y_m];
+        while let Some(q) = self.retreat.pop_back() {
+            let d = (q[0] - from[0]).hypot(q[1] - from[1]);
+            if d < 0.04 {
+                continue;
+            }
+            way.push_back(q);
+            run += d;
+            from = q;
+            if run >= RETREAT_RUN_M {
+                break;
+            }
+        }
+        if run < 0.5 * RETREAT_RUN_M {
+            return false;
+        }
+        self.retreats += 1;
+        self.backtrack = way;
+        // The leg's trail starts again where the robot backs out to.
+        self.trail.clear();
+        self.set_activity(Activity::Backtrack);
+        true
     }
 
     fn finish_scan(&mut self, alarm_id: u64) {
@@ -1828,6 +1885,16 @@ impl Agent {
                 self.trail.push_back([pose.x_m, pose.y_m]);
                 if self.trail.len() > TRAIL_MAX_POINTS {
                     self.trail.pop_front();
+                }
+            }
+            let far = self
+                .retreat
+                .back()
+                .is_none_or(|q| (q[0] - pose.x_m).hypot(q[1] - pose.y_m) >= TRAIL_STEP_M);
+            if far {
+                self.retreat.push_back([pose.x_m, pose.y_m]);
+                if self.retreat.len() > RETREAT_MAX_POINTS {
+                    self.retreat.pop_front();
                 }
             }
         }
