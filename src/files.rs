@@ -23,6 +23,8 @@ pub struct SimulateSummary {
     pub alarm_xy: [f64; 2],
     /// Simulated time from the alarm to the end of the shape scan (s).
     pub scan_duration_s: f64,
+    /// The square the agent reports as the scan's area.
+    pub area: demine_robot::core::ScanArea,
     /// How far the agent's own placement of the samples is from the truth.
     pub placement_error: demine_robot::shape_scan::PlacementError,
 }
@@ -60,6 +62,7 @@ pub fn simulate(
         samples: scan.samples.len(),
         target_id: scan.target_id,
         alarm_xy: scan.alarm_xy,
+        area: scan.area,
         scan_duration_s: scan.scan_duration_s,
         placement_error: scan.placement_error,
     })

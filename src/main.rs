@@ -189,8 +189,14 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             };
             let r = demine::files::simulate(&scenario, &out, &truth, seed, agent, placement)?;
             eprintln!(
-                "demine: alarm over {} at ({:.3}, {:.3}); shape scan took {:.0} simulated s",
-                r.target_id, r.alarm_xy[0], r.alarm_xy[1], r.scan_duration_s
+                "demine: alarm over {} at ({:.3}, {:.3}); shape scan took {:.0} simulated s over the square at ({:.3}, {:.3}), half size {:.3} m",
+                r.target_id,
+                r.alarm_xy[0],
+                r.alarm_xy[1],
+                r.scan_duration_s,
+                r.area.x_m,
+                r.area.y_m,
+                r.area.half_size_m
             );
             let e = r.placement_error;
             eprintln!(

@@ -36,7 +36,7 @@ use zenoh::qos::CongestionControl;
 use zenoh_ext::{AdvancedPublisherBuilderExt, CacheConfig, MissDetectionConfig};
 
 use crate::config::RobotConfig;
-use crate::core::{Agent, AgentEvent, Decision, MissionMetrics, Mode};
+use crate::core::{Agent, AgentEvent, Decision, MissionMetrics, Mode, ScanArea};
 use crate::hardware::Hardware;
 use crate::spool::{MISSION_FORMAT, SavedMission, Spool, SpoolError};
 
@@ -441,14 +441,12 @@ pub async fn run<H: Hardware>(
                     publish_scan(
                         &session,
                         &id,
-                        &cfg,
                         alarm_id,
                         ScanState::Started,
                         0.0,
                         seq,
                         seq,
-                        x_m,
-                        y_m,
+                        alarm_area(&cfg, x_m, y_m),
                         now,
                     )
                     .await?;
@@ -458,20 +456,18 @@ pub async fn run<H: Hardware>(
                         publish_scan(
                             &session,
                             &id,
-                            &cfg,
                             alarm_id,
                             ScanState::InProgress,
                             fraction,
                             w.first_seq,
                             seq.max(1) - 1,
-                            w.x_m,
-                            w.y_m,
+                            alarm_area(&cfg, w.x_m, w.y_m),
                             now,
                         )
                         .await?;
                     }
                 }
-                AgentEvent::ShapeScanDone { alarm_id } => {
+                AgentEvent::ShapeScanDone { alarm_id, area } => {
                     if let Some(w) = scans.remove(&alarm_id) {
                         // Flush the scan's samples before announcing it done.
                         spool_batch(&mut spool, &id, &mut pending)?;
@@ -480,14 +476,12 @@ pub async fn run<H: Hardware>(
                         publish_scan(
                             &session,
                             &id,
-                            &cfg,
                             alarm_id,
                             ScanState::Done,
                             1.0,
                             w.first_seq,
                             seq.max(1) - 1,
-                            w.x_m,
-                            w.y_m,
+                            area,
                             now,
                         )
                         .await?;
@@ -877,18 +871,26 @@ async fn flush_spool(
     Ok(())
 }
 
+/// The area around an alarm while its scan is under way; the scan's own area
+/// comes with its end.
+fn alarm_area(cfg: &RobotConfig, x_m: f64, y_m: f64) -> ScanArea {
+    ScanArea {
+        x_m,
+        y_m,
+        half_size_m: cfg.agent.shape_window_m / 2.0 + 0.1,
+    }
+}
+
 #[allow(clippy::too_many_arguments)]
 async fn publish_scan(
     session: &zenoh::Session,
     id: &str,
-    cfg: &RobotConfig,
     alarm_id: u64,
     state: ScanState,
     fraction: f64,
     first_seq: u64,
     last_seq: u64,
-    x_m: f64,
-    y_m: f64,
+    area: ScanArea,
     t_s: f64,
 ) -> Result<(), RuntimeError> {
     let msg = Message::ShapeScanStatus(ShapeScanStatus {
@@ -898,9 +900,9 @@ async fn publish_scan(
         fraction,
         first_seq,
         last_seq: last_seq.max(first_seq),
-        x_m,
-        y_m,
-        half_size_m: cfg.agent.shape_window_m / 2.0 + 0.1,
+        x_m: area.x_m,
+        y_m: area.y_m,
+        half_size_m: area.half_size_m,
         t_s,
     });
     Ok(demine_link::put(session, &keys::robot_key(id, RobotTopic::Scan), &msg).await?)

@@ -66,6 +66,9 @@ pub struct AgentScan {
     pub target_id: String,
     /// Where the agent placed the alarm.
     pub alarm_xy: [f64; 2],
+    /// The square the agent reports as the scan's area (what the base station
+    /// takes the scan's samples from).
+    pub area: crate::core::ScanArea,
     /// Simulated time from the alarm to the scan's end (s).
     pub scan_duration_s: f64,
     /// The agent's placement of the same readings against the truth.
@@ -168,7 +171,7 @@ pub fn agent_shape_scan_placed(
                 AgentEvent::AlarmRaised {
                     id, x_m, y_m, t_s, ..
                 } if alarm.is_none() => alarm = Some((id, [x_m, y_m], t_s)),
-                AgentEvent::ShapeScanDone { alarm_id } => {
+                AgentEvent::ShapeScanDone { alarm_id, area } => {
                     if let Some((id, xy, t0)) = alarm
                         && id == alarm_id
                     {
@@ -177,6 +180,7 @@ pub fn agent_shape_scan_placed(
                             truth: demine_sim::target_geojson(target),
                             target_id: target.id.clone(),
                             alarm_xy: xy,
+                            area,
                             scan_duration_s: hw.now_s() - t0,
                             placement_error: err.finish(),
                         });
@@ -249,6 +253,34 @@ mod tests {
             assert!(near.iter().any(|s| s.coil == coil), "coil {coil} missing");
         }
         assert!(scan.samples.iter().all(|s| s.h > 0.0 && s.h < 0.2));
+        // The area the agent reports holds the whole footprint with room for
+        // the signal around it (the base station takes the samples from there).
+        let a = scan.area;
+        let mut corners = Vec::new();
+        collect_points(&scan.truth["coordinates"], &mut corners);
+        assert!(!corners.is_empty(), "{}", scan.truth);
+        for p in corners {
+            let room = a.half_size_m - (p[0] - a.x_m).abs().max((p[1] - a.y_m).abs());
+            assert!(
+                room >= 0.1,
+                "footprint point {p:?} has {room:.3} m inside {a:?}"
+            );
+        }
+    }
+
+    /// Every [x, y] pair in a GeoJSON coordinate tree.
+    fn collect_points(v: &serde_json::Value, out: &mut Vec<[f64; 2]>) {
+        if let Some(arr) = v.as_array() {
+            if let (Some(x), Some(y), 2) = (
+                arr.first().and_then(serde_json::Value::as_f64),
+                arr.get(1).and_then(serde_json::Value::as_f64),
+                arr.len(),
+            ) {
+                out.push([x, y]);
+            } else {
+                arr.iter().for_each(|c| collect_points(c, out));
+            }
+        }
     }
 
     #[test]

@@ -31,10 +31,19 @@ struct Outcome {
 }
 
 fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Outcome {
-    run_seeded(scenario, cfg, max_s, 7)
+    run_seeded(scenario, cfg, max_s, 7, 0.0)
 }
 
-fn run_seeded(scenario: &Scenario, cfg: AgentConfig, max_s: f64, seed: u64) -> Outcome {
+/// `decision_delay_s`: how long after an alarm awaits its decision the policy
+/// gives it, as a base station over a real link does.
+fn run_seeded(
+    scenario: &Scenario,
+    cfg: AgentConfig,
+    max_s: f64,
+    seed: u64,
+    decision_delay_s: f64,
+) -> Outcome {
+    let mut due: Vec<(f64, u64)> = Vec::new();
     let mut hw = SimBackend::new(Simulator::new(scenario, seed).expect("simulator"));
     let mut agent = Agent::new(cfg.clone(), *hw.sim().geometry());
     agent
@@ -61,9 +70,13 @@ fn run_seeded(scenario: &Scenario, cfg: AgentConfig, max_s: f64, seed: u64) -> O
         agent.set_head_contacts(truth.head_contacts);
         for e in agent.drain_events() {
             if let AgentEvent::AwaitingDecision { alarm_id } = e {
-                agent.decide(alarm_id, Decision::Avoid).expect("decision");
+                due.push((t + decision_delay_s, alarm_id));
             }
         }
+        for (_, alarm_id) in due.iter().filter(|(at, _)| *at <= t) {
+            agent.decide(*alarm_id, Decision::Avoid).expect("decision");
+        }
+        due.retain(|(at, _)| *at > t);
         // Wheels against alarms without an ignore decision (entries counted once).
         let wheels = wheel_points(hw.sim().geometry(), &truth.pose);
         let close = agent.alarms().iter().filter(|a| a.is_hazard()).any(|a| {
@@ -86,7 +99,13 @@ fn run_seeded(scenario: &Scenario, cfg: AgentConfig, max_s: f64, seed: u64) -> O
         let mode = agent.mode();
         assert!(
             !matches!(mode, Mode::SafeStop(_) | Mode::Aborted),
-            "agent stopped: {mode:?} at t = {t:.1} s"
+            "agent stopped at t = {t:.1} s: {}; alarms {:?}",
+            agent.describe(),
+            agent
+                .alarms()
+                .iter()
+                .map(|a| (a.x_m, a.y_m, a.is_hazard()))
+                .collect::<Vec<_>>()
         );
         if mode == Mode::Complete || hw.sim().time_s() >= max_s {
             break;
@@ -218,10 +237,15 @@ fn a_turn_refused_beside_an_alarm_backs_out_instead_of_stopping() {
     assert!(s.targets.iter().any(|t| t.id == "C8"), "{:?}", s.targets);
     s.robot_start = demine_common::geometry::strip_start(&strip);
     s.field = field;
-    let out = run_seeded(&s, AgentConfig::default(), 4000.0, 1);
-    eprintln!("{out:?}");
-    assert!(out.safety_refusals >= 1, "no move was refused: {out:?}");
-    assert!(out.complete, "mission did not finish: {out:?}");
-    assert!(out.targets_missed.is_empty(), "{out:?}");
-    assert_eq!(out.incursions, 0, "wheel incursions");
+    // Decided at once, the refused move is the turn onto that lane; decided
+    // 1.5 s later (as over a link), it is a turn at a connector's start beside
+    // another alarm. Both missions finish.
+    for delay_s in [0.0, 1.5] {
+        let out = run_seeded(&s, AgentConfig::default(), 4000.0, 1, delay_s);
+        eprintln!("decisions after {delay_s} s: {out:?}");
+        assert!(out.safety_refusals >= 1, "no move was refused: {out:?}");
+        assert!(out.complete, "mission did not finish: {out:?}");
+        assert!(out.targets_missed.is_empty(), "{out:?}");
+        assert_eq!(out.incursions, 0, "wheel incursions");
+    }
 }

@@ -193,6 +193,23 @@ const RETREAT_RUN_M: f64 = 0.3;
 /// stops itself.
 const RETREATS_PER_LEG: u32 = 3;
 
+/// A square, axis-aligned in the field frame, that holds the window a shape scan
+/// swept and the reach of its signal beyond it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ScanArea {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub half_size_m: f64,
+}
+
+/// Ground kept around the scan window (m): the object's signal reaches about
+/// 15 cm past it, and the gridding's baseline wants clean ground beyond that.
+/// Measured on the 11 seed scans placed where the agent located them: the
+/// strips' mean IoU is 0.561 with every sample, 0.601 (lowest 0.307) with 0.15 m,
+/// 0.575 (lowest 0.386) with 0.3 m; a square of 0.4 m around the alarm, as
+/// before, gave 0.383.
+const SCAN_AREA_MARGIN_M: f64 = 0.3;
+
 /// Why the agent stopped itself.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -235,6 +252,8 @@ pub enum AgentEvent {
     },
     ShapeScanDone {
         alarm_id: u64,
+        /// The ground the scan swept, for picking its samples.
+        area: ScanArea,
     },
     AwaitingDecision {
         alarm_id: u64,
@@ -466,6 +485,8 @@ pub struct Agent {
     retreat: VecDeque<[f64; 2]>,
     /// Refused moves on the current leg answered by backing out.
     retreats: u32,
+    /// True while `backtrack` is such a way back (not a rejoin of a changed path).
+    retreating: bool,
     /// Rounds of gap lanes planned so far in this mission.
     gap_rounds: u32,
     /// The last base command the wheel check refused, for diagnostics.
@@ -572,6 +593,7 @@ impl Agent {
             trail: VecDeque::new(),
             retreat: VecDeque::new(),
             retreats: 0,
+            retreating: false,
             backtrack: VecDeque::new(),
             fix_average: FixAverage::default(),
         }
@@ -670,6 +692,7 @@ impl Agent {
         self.backtrack.clear();
         self.retreat.clear();
         self.retreats = 0;
+        self.retreating = false;
         self.gap_rounds = 0;
         self.set_mode(Mode::Search);
     }
@@ -1296,6 +1319,7 @@ impl Agent {
         // along the trail until back on the new path, plus a run-up: the wheels only
         // cross ground they have crossed before.
         self.backtrack.clear();
+        self.retreating = false;
         if let Some(leg) = self.plan.as_ref().and_then(|p| p.legs.get(rp.leg)) {
             let off_path = |q: &[f64; 2]| {
                 let (a, c) = leg.to_leg(q[0], q[1]);
@@ -1376,6 +1400,7 @@ impl Agent {
             }
         }
         let Some(&q) = self.backtrack.front() else {
+            self.retreating = false;
             self.set_activity(Activity::Follow);
             return Intent::still(true);
         };
@@ -1405,13 +1430,22 @@ impl Agent {
     fn on_refused(&mut self, pose: &Pose2, _t_s: f64) {
         match self.activity {
             // A refused shape-scan step ends the scan where it is.
-            Activity::Scan(scan) => self.finish_scan(scan.alarm_id),
+            Activity::Scan(scan) => self.finish_scan(&scan),
             // A refused move on the plan: back out along the way the body came, then
             // try again from there; stop only when that does not help.
             Activity::Follow => {
                 if !self.start_retreat(pose) {
                     self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm))
                 }
+            }
+            // The way back is refused too (the body had turned on past the
+            // closest point, and turning back brings the wheel nearer): go on
+            // with the plan instead, while this leg has tries left.
+            Activity::Backtrack if self.retreating && self.retreats < RETREATS_PER_LEG => {
+                self.retreats += 1;
+                self.retreating = false;
+                self.backtrack.clear();
+                self.set_activity(Activity::Follow);
             }
             Activity::Reposition { .. } | Activity::Backtrack => {
                 self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm))
@@ -1445,6 +1479,7 @@ impl Agent {
             return false;
         }
         self.retreats += 1;
+        self.retreating = true;
         self.backtrack = way;
         // The leg's trail starts again where the robot backs out to.
         self.trail.clear();
@@ -1452,8 +1487,33 @@ impl Agent {
         true
     }
 
-    fn finish_scan(&mut self, alarm_id: u64) {
-        self.events.push(AgentEvent::ShapeScanDone { alarm_id });
+    /// The field square that holds `scan`'s window: from `shape_window_behind_m`
+    /// behind the alarm to the window's far end plus the steps added past it,
+    /// `shape_window_m` across, turned to the scan's heading.
+    fn scan_area(&self, scan: &ShapeScan) -> ScanArea {
+        let half = self.cfg.shape_window_m / 2.0;
+        let behind = self.cfg.shape_window_behind_m.clamp(0.0, 2.0 * half);
+        let extra = f64::from(scan.steps_extra) * self.cfg.shape_step_m.max(0.005);
+        let half_along = half + extra / 2.0;
+        let along = scan.alarm_along_m - behind + half_along;
+        let (s, c) = scan.heading_rad.sin_cos();
+        let (u, v) = (along, scan.alarm_cross_m);
+        // A rectangle of half sides (half_along, half) turned by the heading fits
+        // in an axis-aligned square of this half size.
+        let reach =
+            (half_along * c.abs() + half * s.abs()).max(half_along * s.abs() + half * c.abs());
+        ScanArea {
+            x_m: scan.origin[0] + u * c - v * s,
+            y_m: scan.origin[1] + u * s + v * c,
+            half_size_m: reach + SCAN_AREA_MARGIN_M,
+        }
+    }
+
+    fn finish_scan(&mut self, scan: &ShapeScan) {
+        let alarm_id = scan.alarm_id;
+        let area = self.scan_area(scan);
+        self.events
+            .push(AgentEvent::ShapeScanDone { alarm_id, area });
         let decided = self.book.get(alarm_id).and_then(|a| a.decision).is_some();
         if decided {
             self.after_decision();
@@ -1801,7 +1861,7 @@ impl Agent {
                         fraction,
                     });
                     if scan.steps_done >= scan.steps_total {
-                        self.finish_scan(scan.alarm_id);
+                        self.finish_scan(&scan);
                         return Intent {
                             sweep: SweepIntent::Stop,
                             ..Intent::still(true)

@@ -39,5 +39,6 @@ pub use alarm::{Alarm, Decision};
 pub use metrics::MissionMetrics;
 pub use mission::{
     Actuation, Agent, AgentConfig, AgentEvent, LocatedSample, MissionError, Mode, SafeStopReason,
+    ScanArea,
 };
 pub use sensors::{DetectorReading, JointReadings, LaserScan, PoseFix};
