@@ -49,7 +49,13 @@ pub fn simulate(
     let mut csv = String::with_capacity(scan.samples.len() * 40 + 16);
     // `coil` is an extra column: each coil has its own baseline.
     csv.push_str("x,y,h,value,coil\n");
-    for s in &scan.samples {
+    // Only the samples in the scan's area, as the base station takes them.
+    let kept: Vec<_> = scan
+        .samples
+        .iter()
+        .filter(|s| scan.area.contains(s.x, s.y))
+        .collect();
+    for s in &kept {
         csv.push_str(&format!(
             "{:.5},{:.5},{:.5},{},{}\n",
             s.x, s.y, s.h, s.value, s.coil
@@ -59,7 +65,7 @@ pub fn simulate(
     std::fs::write(truth, serde_json::to_string_pretty(&scan.truth)?)
         .with_context(|| format!("writing {}", truth.display()))?;
     Ok(SimulateSummary {
-        samples: scan.samples.len(),
+        samples: kept.len(),
         target_id: scan.target_id,
         alarm_xy: scan.alarm_xy,
         area: scan.area,

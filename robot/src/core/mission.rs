@@ -202,12 +202,19 @@ pub struct ScanArea {
     pub half_size_m: f64,
 }
 
+impl ScanArea {
+    /// True when the field point lies in the square.
+    pub fn contains(&self, x_m: f64, y_m: f64) -> bool {
+        (x_m - self.x_m).abs() <= self.half_size_m && (y_m - self.y_m).abs() <= self.half_size_m
+    }
+}
+
 /// Ground kept around the scan window (m): the object's signal reaches about
 /// 15 cm past it, and the gridding's baseline wants clean ground beyond that.
 /// Measured on the 11 seed scans placed where the agent located them: the
 /// strips' mean IoU is 0.561 with every sample, 0.601 (lowest 0.307) with 0.15 m,
 /// 0.575 (lowest 0.386) with 0.3 m; a square of 0.4 m around the alarm, as
-/// before, gave 0.383.
+/// before, gave 0.383. `demine simulate` writes the same square's samples.
 const SCAN_AREA_MARGIN_M: f64 = 0.3;
 
 /// Why the agent stopped itself.
