@@ -2093,6 +2093,51 @@ mod tests {
     }
 
     #[test]
+    fn a_scans_area_lies_ahead_of_its_alarm_in_the_scans_heading() {
+        let a = agent();
+        let cfg = AgentConfig::default();
+        // Heading north from (1, 2); the alarm 1.0 m ahead and 0.5 m to the left (west).
+        let mut scan = ShapeScan {
+            alarm_id: 1,
+            origin: [1.0, 2.0],
+            heading_rad: std::f64::consts::FRAC_PI_2,
+            alarm_along_m: 1.0,
+            alarm_cross_m: 0.5,
+            pivot_start_m: 0.0,
+            pivot_end_m: 1.0,
+            steps_total: 10,
+            steps_done: 10,
+            steps_extra: 0,
+            sweep_peak: 0.0,
+            scan_peak: 0.0,
+            base0: [f64::NAN; 3],
+            phase: ScanPhase::Settle { until_s: 0.0 },
+        };
+        let half = cfg.shape_window_m / 2.0;
+        let ahead = half - cfg.shape_window_behind_m;
+        let area = a.scan_area(&scan);
+        // The alarm at (0.5, 3.0); the window's centre `ahead` past it, northward.
+        assert!((area.x_m - 0.5).abs() < 1e-9, "{area:?}");
+        assert!((area.y_m - (3.0 + ahead)).abs() < 1e-9, "{area:?}");
+        assert!((area.half_size_m - (half + SCAN_AREA_MARGIN_M)).abs() < 1e-9);
+        assert!(area.contains(0.5, 3.0) && !area.contains(0.5, 3.0 - half - 1.0));
+        // Ten steps past the window stretch the square along the heading.
+        scan.steps_extra = 10;
+        let longer = a.scan_area(&scan);
+        let extra = 10.0 * cfg.shape_step_m;
+        assert!(
+            (longer.y_m - area.y_m - extra / 2.0).abs() < 1e-9,
+            "{longer:?}"
+        );
+        assert!((longer.half_size_m - area.half_size_m - extra / 2.0).abs() < 1e-9);
+        // At 45 degrees the square holds the turned window's corners.
+        scan.steps_extra = 0;
+        scan.heading_rad = std::f64::consts::FRAC_PI_4;
+        let turned = a.scan_area(&scan);
+        assert!(turned.half_size_m > area.half_size_m + 0.1, "{turned:?}");
+    }
+
+    #[test]
     fn lost_profile_raises_the_head_and_never_sinks() {
         let mut a = agent();
         let field = vec![[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [0.0, 4.0]];
