@@ -217,6 +217,20 @@ impl ScanArea {
 /// before, gave 0.383. `demine simulate` writes the same square's samples.
 const SCAN_AREA_MARGIN_M: f64 = 0.3;
 
+/// Appends `p` to a path of body positions once it is `TRAIL_STEP_M` from the
+/// last, keeping at most `max` points.
+fn push_spaced(path: &mut VecDeque<[f64; 2]>, p: [f64; 2], max: usize) {
+    if path
+        .back()
+        .is_none_or(|q| (q[0] - p[0]).hypot(q[1] - p[1]) >= TRAIL_STEP_M)
+    {
+        path.push_back(p);
+        if path.len() > max {
+            path.pop_front();
+        }
+    }
+}
+
 /// Why the agent stopped itself.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -1944,26 +1958,9 @@ impl Agent {
         }
         m.distance_m += v.abs() * dt;
         if self.activity == Activity::Follow && v > 0.0 {
-            let far = self
-                .trail
-                .back()
-                .is_none_or(|q| (q[0] - pose.x_m).hypot(q[1] - pose.y_m) >= TRAIL_STEP_M);
-            if far {
-                self.trail.push_back([pose.x_m, pose.y_m]);
-                if self.trail.len() > TRAIL_MAX_POINTS {
-                    self.trail.pop_front();
-                }
-            }
-            let far = self
-                .retreat
-                .back()
-                .is_none_or(|q| (q[0] - pose.x_m).hypot(q[1] - pose.y_m) >= TRAIL_STEP_M);
-            if far {
-                self.retreat.push_back([pose.x_m, pose.y_m]);
-                if self.retreat.len() > RETREAT_MAX_POINTS {
-                    self.retreat.pop_front();
-                }
-            }
+            let here = [pose.x_m, pose.y_m];
+            push_spaced(&mut self.trail, here, TRAIL_MAX_POINTS);
+            push_spaced(&mut self.retreat, here, RETREAT_MAX_POINTS);
         }
         if !self.sensing {
             return;
