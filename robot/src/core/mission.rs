@@ -2054,6 +2054,45 @@ mod tests {
     }
 
     #[test]
+    fn a_refused_move_backs_out_then_goes_on_and_stops_only_when_out_of_tries() {
+        let mut a = agent();
+        let field = vec![[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [0.0, 4.0]];
+        a.start_mission(field, 0.0).expect("start");
+        let pose = Pose2 {
+            x_m: 1.0,
+            y_m: 1.0,
+            yaw_rad: 0.0,
+        };
+        // The body came 0.5 m along +x to where a move is refused.
+        for k in 0..=10 {
+            let p = [0.5 + 0.05 * f64::from(k), 1.0];
+            push_spaced(&mut a.retreat, p, RETREAT_MAX_POINTS);
+        }
+        a.on_refused(&pose, 0.0);
+        assert_eq!(a.activity, Activity::Backtrack);
+        assert_eq!(a.mode(), Mode::Search);
+        // It reverses at most `RETREAT_RUN_M` along the way it came, nearest first.
+        let way: Vec<[f64; 2]> = a.backtrack.iter().copied().collect();
+        assert!(
+            !way.is_empty() && way.windows(2).all(|w| w[1][0] < w[0][0]),
+            "{way:?}"
+        );
+        let last = way.last().copied().unwrap_or([f64::NAN; 2]);
+        assert!(
+            (pose.x_m - last[0] - RETREAT_RUN_M).abs() < 0.051,
+            "{way:?}"
+        );
+        // The way back refused too: back to the plan, not a stop.
+        a.on_refused(&pose, 0.0);
+        assert_eq!(a.activity, Activity::Follow);
+        assert_eq!(a.mode(), Mode::Search);
+        // Out of tries on this leg (or with no way back left): it stops itself.
+        a.retreats = RETREATS_PER_LEG;
+        a.on_refused(&pose, 0.0);
+        assert_eq!(a.mode(), Mode::SafeStop(SafeStopReason::WheelNearAlarm));
+    }
+
+    #[test]
     fn mission_commands_and_errors() {
         let mut a = agent();
         assert_eq!(a.mode(), Mode::Idle);
