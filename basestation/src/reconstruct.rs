@@ -28,7 +28,12 @@ pub fn reconstruct_samples(
     half_m: f64,
     method: demine_recon::Method,
 ) -> Result<Output, demine_recon::ReconError> {
-    let inside = |s: &&DetectorSample| (s.x_m - cx).abs() <= half_m && (s.y_m - cy).abs() <= half_m;
+    let area = demine_common::geometry::ScanArea {
+        x_m: cx,
+        y_m: cy,
+        half_size_m: half_m,
+    };
+    let inside = |s: &&DetectorSample| area.contains(s.x_m, s.y_m);
     let mut heights: Vec<f64> = samples
         .iter()
         .filter(inside)

@@ -129,6 +129,23 @@ impl Default for RobotGeometry {
     }
 }
 
+/// A square, axis-aligned in the field frame, that holds the window a shape scan
+/// swept and the reach of its signal beyond it: the robot reports it at a scan's
+/// end, and the base station (and `demine simulate`) take the scan's samples from it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ScanArea {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub half_size_m: f64,
+}
+
+impl ScanArea {
+    /// True when the field point lies in the square.
+    pub fn contains(&self, x_m: f64, y_m: f64) -> bool {
+        (x_m - self.x_m).abs() <= self.half_size_m && (y_m - self.y_m).abs() <= self.half_size_m
+    }
+}
+
 /// A planar pose in the field frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Pose2 {

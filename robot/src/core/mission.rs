@@ -193,21 +193,7 @@ const RETREAT_RUN_M: f64 = 0.3;
 /// stops itself.
 const RETREATS_PER_LEG: u32 = 3;
 
-/// A square, axis-aligned in the field frame, that holds the window a shape scan
-/// swept and the reach of its signal beyond it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct ScanArea {
-    pub x_m: f64,
-    pub y_m: f64,
-    pub half_size_m: f64,
-}
-
-impl ScanArea {
-    /// True when the field point lies in the square.
-    pub fn contains(&self, x_m: f64, y_m: f64) -> bool {
-        (x_m - self.x_m).abs() <= self.half_size_m && (y_m - self.y_m).abs() <= self.half_size_m
-    }
-}
+pub use demine_common::geometry::ScanArea;
 
 /// Ground kept around the scan window (m): the object's signal reaches about
 /// 15 cm past it, and the gridding's baseline wants clean ground beyond that.
