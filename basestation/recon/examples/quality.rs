@@ -13,7 +13,10 @@
 //! `--ridge-floor F`, `--ridge-arm M`, `--offset`, `--trust-window`, `--no-trust`,
 //! `--lag-shift`, `--work-cell M` (the sparse path's cell), `--upper C`, `--no-sheet`, `--sheet-caps C,C..`, `--sheet-factor F`,
 //! `--sheet-lambda L`, `--sheet-iterations N`, `--sheet-steps N`, `--sheet-trust M`,
-//! `--sheet-threshold T` override the best method's settings,
+//! `--sheet-threshold T`, `--quiet-distance M`, `--quiet-fraction F`, `--no-detrend`,
+//! `--strips` (the strip-primitive fit, off by default) with `--strip-gate G`,
+//! `--strip-gain G`, `--strip-width M`, `--strip-base N`, `--strip-starts N`,
+//! `--strip-max N` override the best method's settings,
 //! `--no-skimage` skips the Python comparison, `--only NAME` runs one scenario.
 
 use std::path::{Path, PathBuf};
@@ -407,6 +410,38 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             sheet.threshold = v.parse()?;
         }
     }
+    if let Some(v) = arg("--quiet-distance") {
+        best_cfg.gridding.quiet_distance_m = v.parse()?;
+    }
+    if let Some(v) = arg("--quiet-fraction") {
+        best_cfg.gridding.quiet_fraction = v.parse()?;
+    }
+    if args.iter().any(|a| a == "--no-detrend") {
+        best_cfg.gridding.detrend = false;
+    }
+    if args.iter().any(|a| a == "--strips") {
+        best_cfg.strips = Some(demine_recon::StripPrior::default());
+    }
+    if let Some(prior) = best_cfg.strips.as_mut() {
+        if let Some(v) = arg("--strip-gate") {
+            prior.gate = v.parse()?;
+        }
+        if let Some(v) = arg("--strip-gain") {
+            prior.fit.min_gain = v.parse()?;
+        }
+        if let Some(v) = arg("--strip-width") {
+            prior.fit.width_m = v.parse()?;
+        }
+        if let Some(v) = arg("--strip-base") {
+            prior.fit.baseline_terms = v.parse()?;
+        }
+        if let Some(v) = arg("--strip-starts") {
+            prior.fit.starts = v.parse()?;
+        }
+        if let Some(v) = arg("--strip-max") {
+            prior.fit.max_strips = v.parse()?;
+        }
+    }
     if let Some(v) = arg("--upper") {
         best_cfg.sparse.upper_rel = v.parse()?;
     }
@@ -450,6 +485,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let paper = paper_r.reconstruct_coils(&refs)?;
         let paper_ms = t.elapsed().as_secs_f64() * 1e3;
         eprintln!("{name}: best {best_ms:.1} ms, paper {paper_ms:.1} ms");
+        if let Some((sf, kept)) = &best.strip_fit {
+            eprintln!(
+                "{name}: strips misfit {:.5} vs sheet {:.5} ({}): {}",
+                sf.misfit_rel,
+                best.misfit_rel.unwrap_or(f64::NAN),
+                if *kept { "kept" } else { "not kept" },
+                sf.strips
+                    .iter()
+                    .map(|s| format!(
+                        "({:.3},{:.3})-({:.3},{:.3}) a{:.0}",
+                        s.a[0], s.a[1], s.b[0], s.b[1], s.amplitude
+                    ))
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            );
+        }
         if let Some(dir) = &png_dir {
             std::fs::create_dir_all(dir)?;
             std::fs::write(dir.join(format!("recon-{name}.png")), render_png(&best))?;

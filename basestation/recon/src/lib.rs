@@ -37,6 +37,7 @@ mod render;
 pub mod ridge;
 pub mod sample;
 pub mod shape;
+pub mod strips;
 
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
@@ -120,6 +121,28 @@ pub struct ReconConfig {
     pub z_search_iterations: usize,
     /// The uniform-sheet prior of the sparse path (None: unbounded only).
     pub sheet: Option<SheetPrior>,
+    /// Strip primitives tried where the sheet prior is trusted (None: not tried).
+    pub strips: Option<StripPrior>,
+}
+
+/// Strip primitives in place of the sheet estimate: tried where the sheet prior is
+/// trusted, kept when their misfit stays within `gate` times the sheet fit's.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct StripPrior {
+    pub fit: strips::StripConfig,
+    pub gate: f64,
+    /// Strips weaker than this share of the strongest are not drawn.
+    pub min_share: f64,
+}
+
+impl Default for StripPrior {
+    fn default() -> Self {
+        Self {
+            fit: strips::StripConfig::default(),
+            gate: 1.0,
+            min_share: 0.25,
+        }
+    }
 }
 
 /// A uniform metal sheet answers the same per unit area everywhere: with the estimate
@@ -195,6 +218,7 @@ impl Default for ReconConfig {
             z_search_coarsening: 2,
             z_search_iterations: 40,
             sheet: Some(SheetPrior::default()),
+            strips: None,
         }
     }
 }
@@ -245,6 +269,10 @@ pub struct Reconstruction {
     pub kernel_z_m: f64,
     /// Noise level of the baseline samples (counts).
     pub noise_sigma: f64,
+    /// Misfit of the sparse (or sheet) fit, relative to the data's energy.
+    pub misfit_rel: Option<f64>,
+    /// The strip fit, when tried, and whether it was kept.
+    pub strip_fit: Option<(strips::StripFit, bool)>,
 }
 
 /// Runs reconstructions; keeps FFT plans, kernel spectra and working buffers between calls.
@@ -291,6 +319,8 @@ impl Reconstructor {
         let gridded = grid::grid_coils_with(coils, &gridding, &mut self.scratch)?;
         let raw = gridded.grid;
         let h = gridded.median_h_m.max(0.02);
+        let mut misfit_rel = None;
+        let mut strip_fit = None;
         let (mut estimate, shape_cfg, z, depth_m) = match method {
             Method::PaperWiener => (
                 self.deconvolver.wiener(&raw, h).0,
@@ -305,9 +335,25 @@ impl Reconstructor {
                 // fits read as burial.
                 let surface = h + self.cfg.z_offsets_m.first().copied().unwrap_or(0.0);
                 let depth = (z - surface).max(0.0);
+                misfit_rel = Some(fit.misfit_rel);
+                let mut estimate = fit.estimate.upsampled(factor);
+                let mut kept = false;
+                if let (Some(prior), true) = (&self.cfg.strips, bounded)
+                    && let Some(sf) = strips::fit_strips(&raw, z, self.cfg.kernel, &prior.fit)
+                {
+                    if sf.misfit_rel <= prior.gate * fit.misfit_rel {
+                        estimate = strips::rasterise(&sf, &estimate, prior.min_share);
+                        kept = true;
+                    }
+                    strip_fit = Some((sf, kept));
+                }
                 (
-                    fit.estimate.upsampled(factor),
+                    estimate,
                     match (&self.cfg.sheet, bounded) {
+                        _ if kept => ShapeConfig {
+                            threshold: Threshold::Fraction(0.5),
+                            ..self.cfg.shape
+                        },
                         (Some(sheet), true) => ShapeConfig {
                             threshold: Threshold::Fraction(sheet.threshold),
                             ..self.cfg.shape
@@ -348,6 +394,8 @@ impl Reconstructor {
             method,
             kernel_z_m: z,
             noise_sigma: gridded.noise_sigma,
+            misfit_rel,
+            strip_fit,
         })
     }
 }
