@@ -91,8 +91,10 @@ pub struct ReconConfig {
     /// Point-spread function of the sparse path (the Wiener path keeps the paper's).
     pub kernel: KernelModel,
     pub sparse: SparseConfig,
-    /// Border taper of the sparse path's grid (cells; 0: none, the solver zero-pads and
-    /// fits only where samples are).
+    /// Border taper of the sparse path's grid (cells; 0, the default: none, the solver
+    /// fits only where samples are, and a taper would fade the skirt of an object near
+    /// the border: the agent's windows end 6-10 cm past the object on the side it
+    /// advances to).
     pub sparse_taper_cells: usize,
     /// Segmentation of the sparse estimate.
     pub shape: ShapeConfig,
@@ -201,7 +203,7 @@ impl Default for ReconConfig {
                 radius_m: kernel::VMP3_COIL_RADIUS_M,
             },
             sparse: SparseConfig::default(),
-            sparse_taper_cells: 4,
+            sparse_taper_cells: 0,
             shape: ShapeConfig {
                 threshold: Threshold::Fraction(0.35),
                 ..ShapeConfig::default()

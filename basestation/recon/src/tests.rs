@@ -212,3 +212,25 @@ fn bad_samples_are_refused() {
         "{err:?}"
     );
 }
+
+/// East-most and west-most x of the estimate's metal cells.
+fn mask_x_extent(r: &Reconstruction) -> (f64, f64) {
+    let e = &r.estimate;
+    (0..e.nx * e.ny)
+        .filter(|&k| r.mask[k])
+        .map(|k| e.x_m(k % e.nx))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
+            (lo.min(x), hi.max(x))
+        })
+}
+
+#[test]
+fn a_bar_ending_near_the_window_border_keeps_its_length() {
+    // The bar ends 8 cm inside the window's east border, where its response's skirt is
+    // still strong: the border must not be faded (a taper once cut 4 cm off that end).
+    let metal = strip((0.16, 0.3), (0.52, 0.3), 0.03);
+    let r = run(&metal, Method::Best);
+    let (west, east) = mask_x_extent(&r);
+    assert!(east > 0.50, "east end at {east:.3} m, truth 0.52 m");
+    assert!(west < 0.19, "west end at {west:.3} m, truth 0.16 m");
+}
