@@ -15,7 +15,8 @@
 //! `--sheet-lambda L`, `--sheet-iterations N`, `--sheet-steps N`, `--sheet-trust M`,
 //! `--sheet-threshold T`, `--quiet-distance M`, `--quiet-fraction F`, `--no-detrend`,
 //! `--strips` (the strip-primitive fit, off by default) with `--strip-gate G`,
-//! `--strip-gain G`, `--strip-width M`, `--strip-base N`, `--strip-starts N`,
+//! `--strip-gain G`, `--strip-width M`, `--strip-base N`, `--strip-starts N`, `--strip-no-union`,
+//! `--strip-no-seed`, `--strip-join M`,
 //! `--strip-max N` override the best method's settings,
 //! `--no-skimage` skips the Python comparison, `--only NAME` runs one scenario.
 
@@ -434,6 +435,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         if let Some(v) = arg("--strip-base") {
             prior.fit.baseline_terms = v.parse()?;
+        }
+        if args.iter().any(|a| a == "--strip-no-union") {
+            prior.fit.union = false;
+        }
+        if let Some(v) = arg("--strip-join") {
+            prior.join_gap_m = v.parse()?;
+        }
+        if args.iter().any(|a| a == "--strip-no-seed") {
+            prior.seed_from_sheet = false;
         }
         if let Some(v) = arg("--strip-starts") {
             prior.fit.starts = v.parse()?;

@@ -135,6 +135,10 @@ pub struct StripPrior {
     pub gate: f64,
     /// Strips weaker than this share of the strongest are not drawn.
     pub min_share: f64,
+    /// One fit starts from the straight pieces of the sheet estimate's skeleton.
+    pub seed_from_sheet: bool,
+    /// Drawn, a strip end at most this far short of another strip is carried on to it (m).
+    pub join_gap_m: f64,
 }
 
 impl Default for StripPrior {
@@ -143,6 +147,8 @@ impl Default for StripPrior {
             fit: strips::StripConfig::default(),
             gate: 1.0,
             min_share: 0.25,
+            seed_from_sheet: true,
+            join_gap_m: 0.06,
         }
     }
 }
@@ -340,11 +346,11 @@ impl Reconstructor {
                 misfit_rel = Some(fit.misfit_rel);
                 let mut estimate = fit.estimate.upsampled(factor);
                 let mut kept = false;
-                if let (Some(prior), true) = (&self.cfg.strips, bounded)
-                    && let Some(sf) = strips::fit_strips(&raw, z, self.cfg.kernel, &prior.fit)
+                if bounded
+                    && let Some((sf, drawn)) = self.try_strips(&raw, z, &estimate, fit.misfit_rel)
                 {
-                    if sf.misfit_rel <= prior.gate * fit.misfit_rel {
-                        estimate = strips::rasterise(&sf, &estimate, prior.min_share);
+                    if let Some(drawn) = drawn {
+                        estimate = drawn;
                         kept = true;
                     }
                     strip_fit = Some((sf, kept));
@@ -399,6 +405,43 @@ impl Reconstructor {
             misfit_rel,
             strip_fit,
         })
+    }
+}
+
+impl Reconstructor {
+    /// The strip fit, where the strip prior is on, and its drawing when it is kept (its
+    /// misfit within the gate of the sheet fit's). Not tried on a closed loop: a wire is
+    /// drawn by its centre line, and 3 cm strips would only approximate it.
+    fn try_strips(
+        &self,
+        raw: &Grid,
+        z: f64,
+        sheet_estimate: &Grid,
+        sheet_misfit: f64,
+    ) -> Option<(strips::StripFit, Option<Grid>)> {
+        let (prior, sheet) = (self.cfg.strips.as_ref()?, self.cfg.sheet.as_ref()?);
+        let sheet_cfg = ShapeConfig {
+            threshold: Threshold::Fraction(sheet.threshold),
+            ..self.cfg.shape
+        };
+        let seg = shape::segment(sheet_estimate, &sheet_cfg);
+        let (class, _, _) = classify::classify(&seg.features);
+        if class == ShapeClass::LoopOrWire
+            && seg.features.holes >= 1
+            && seg.features.skeleton_ends == 0
+        {
+            return None;
+        }
+        // The sheet estimate's skeleton seeds one of the fits.
+        let seeds = if prior.seed_from_sheet {
+            strips::skeleton_strips(&seg.mask, sheet_estimate, 0.012, 0.05)
+        } else {
+            Vec::new()
+        };
+        let fit = strips::fit_strips(raw, z, self.cfg.kernel, &prior.fit, &seeds)?;
+        let drawn = (fit.misfit_rel <= prior.gate * sheet_misfit)
+            .then(|| strips::rasterise(&fit, sheet_estimate, prior.min_share, prior.join_gap_m));
+        Some((fit, drawn))
     }
 }
 

@@ -38,6 +38,9 @@ pub struct StripConfig {
     pub baseline_terms: usize,
     /// Fits started from this many different first strips; the best is kept.
     pub starts: usize,
+    /// The strips answer as one sheet: their union, one amplitude (corners where strips
+    /// meet are not counted twice, so the fit lets them meet).
+    pub union: bool,
 }
 
 impl Default for StripConfig {
@@ -55,6 +58,7 @@ impl Default for StripConfig {
             region_margin_m: 0.06,
             baseline_terms: 0,
             starts: 1,
+            union: true,
         }
     }
 }
@@ -156,6 +160,8 @@ struct Domain {
     kernel: Vec<f64>,
     /// Baseline terms fitted with the strips (on trusted cells): a constant, then x and y.
     baseline: Vec<Vec<f64>>,
+    /// Half width of the strips when they answer as one sheet (their union).
+    union_half: Option<f64>,
 }
 
 impl Domain {
@@ -210,6 +216,7 @@ impl Domain {
             .collect();
         Self {
             baseline,
+            union_half: None,
             w,
             h,
             reach,
@@ -352,10 +359,15 @@ struct Model {
     /// Coefficients of the domain's baseline terms.
     offsets: Vec<f64>,
     misfit: f64,
+    /// The union's response when the strips answer as one sheet.
+    union_response: Option<Vec<f64>>,
 }
 
 impl Model {
     fn solve(domain: &Domain, strips: Vec<Strip>, responses: Vec<Vec<f64>>) -> Model {
+        if let Some(half) = domain.union_half {
+            return Model::solve_union(domain, strips, responses, half);
+        }
         let n_strips = strips.len();
         let columns: Vec<&Vec<f64>> = responses.iter().chain(&domain.baseline).collect();
         let n = columns.len();
@@ -379,6 +391,54 @@ impl Model {
             responses,
             offsets: amps[n_strips..].to_vec(),
             misfit,
+            union_response: None,
+        }
+    }
+
+    /// One sheet: the strips' union (a cell covered twice is still covered once) answers
+    /// with one amplitude, so strips meet at corners without counting the corner twice.
+    fn solve_union(
+        domain: &Domain,
+        strips: Vec<Strip>,
+        responses: Vec<Vec<f64>>,
+        half: f64,
+    ) -> Model {
+        let mut share = vec![0.0f64; domain.w * domain.h];
+        for s in &strips {
+            for (k, v) in domain.cover(s, half) {
+                share[k] = (share[k] + v).min(1.0);
+            }
+        }
+        let cover: Vec<(usize, f64)> = share
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| **v > 0.0)
+            .map(|(k, v)| (k, *v))
+            .collect();
+        let union = domain.response(&cover);
+        let columns: Vec<&Vec<f64>> = std::iter::once(&union).chain(&domain.baseline).collect();
+        let n = columns.len();
+        let gram: Vec<Vec<f64>> = (0..n)
+            .map(|i| (0..n).map(|k| dot(columns[i], columns[k])).collect())
+            .collect();
+        let rhs: Vec<f64> = columns.iter().map(|r| dot(r, &domain.data)).collect();
+        let amps = nnls(&gram, &rhs, 1);
+        let quad: f64 = (0..n)
+            .map(|i| (0..n).map(|k| amps[i] * gram[i][k] * amps[k]).sum::<f64>())
+            .sum();
+        let misfit = (domain.energy - 2.0 * dot(&amps, &rhs) + quad).max(0.0);
+        Model {
+            strips: strips
+                .into_iter()
+                .map(|s| Strip {
+                    amplitude: amps[0],
+                    ..s
+                })
+                .collect(),
+            responses,
+            offsets: amps[1..].to_vec(),
+            misfit,
+            union_response: Some(union),
         }
     }
 
@@ -389,8 +449,24 @@ impl Model {
             .zip(&domain.trusted)
             .map(|(g, t)| g * t)
             .collect();
-        let terms = self.strips.iter().map(|s| s.amplitude).zip(&self.responses);
-        for (amp, resp) in terms.chain(self.offsets.iter().copied().zip(&domain.baseline)) {
+        let union: Vec<(f64, &Vec<f64>)> = match &self.union_response {
+            Some(u) => self
+                .strips
+                .first()
+                .map(|s| (s.amplitude, u))
+                .into_iter()
+                .collect(),
+            None => self
+                .strips
+                .iter()
+                .map(|s| s.amplitude)
+                .zip(&self.responses)
+                .collect(),
+        };
+        for (amp, resp) in union
+            .into_iter()
+            .chain(self.offsets.iter().copied().zip(&domain.baseline))
+        {
             for (rv, a) in r.iter_mut().zip(resp) {
                 *rv -= amp * a;
             }
@@ -430,17 +506,20 @@ fn region(domain: &Domain, fraction: f64, margin: usize) -> Option<(usize, usize
 }
 
 /// Fits strips to the gridded scan `grid` (baseline removed) with the kernel at `z_m`.
-/// None when the grid holds no response.
+/// None when the grid holds no response. `seeds` (e.g. [`skeleton_strips`] of a free
+/// estimate) start one more fit beside the greedy ones.
 pub fn fit_strips(
     grid: &Grid,
     z_m: f64,
     model: KernelModel,
     cfg: &StripConfig,
+    seeds: &[Strip],
 ) -> Option<StripFit> {
-    let domain = Domain::new(grid, z_m, model, cfg.kernel_floor, cfg.baseline_terms);
+    let mut domain = Domain::new(grid, z_m, model, cfg.kernel_floor, cfg.baseline_terms);
     if domain.energy <= 0.0 {
         return None;
     }
+    domain.union_half = cfg.union.then_some(cfg.width_m / 2.0);
     let margin = (cfg.region_margin_m / domain.cell).round() as usize;
     let reg = region(&domain, cfg.region_fraction, margin)?;
     let half = cfg.width_m / 2.0;
@@ -562,6 +641,23 @@ pub fn fit_strips(
             model_now = Some(m);
         }
     }
+    if !seeds.is_empty() {
+        let responses = seeds
+            .iter()
+            .map(|s| domain.response(&domain.cover(s, half)))
+            .collect();
+        let start = refine(
+            &domain,
+            Model::solve(&domain, seeds.to_vec(), responses),
+            half,
+            cfg,
+        );
+        let m = grow(drop_empty(start));
+        let score = |m: &Model| m.misfit + penalty * m.strips.len() as f64;
+        if model_now.as_ref().is_none_or(|b| score(&m) < score(b)) {
+            model_now = Some(m);
+        }
+    }
     let model_now = model_now.unwrap_or(empty);
     Some(StripFit {
         strips: model_now.strips,
@@ -618,6 +714,48 @@ fn improve(domain: &Domain, mut m: Model, half: f64, cfg: &StripConfig) -> Model
     m
 }
 
+/// Straight pieces of a mask's skeleton, as strips: the segment between two skeleton
+/// cells (at least `min_len_m` apart) with the most skeleton cells within `tol_m` of it,
+/// provided they fill most of its length, then the next among the cells left, and so on.
+pub fn skeleton_strips(mask: &[bool], grid: &Grid, tol_m: f64, min_len_m: f64) -> Vec<Strip> {
+    let skel = crate::shape::skeleton(mask, grid.nx, grid.ny);
+    let mut left: Vec<[f64; 2]> = (0..grid.nx * grid.ny)
+        .filter(|&k| skel[k])
+        .map(|k| [grid.x_m(k % grid.nx), grid.y_m(k / grid.nx)])
+        .collect();
+    let mut out = Vec::new();
+    while left.len() >= 4 && out.len() < 12 {
+        let mut best: Option<(usize, f64, [f64; 2], [f64; 2])> = None;
+        for (i, &p) in left.iter().enumerate() {
+            for &q in &left[i + 1..] {
+                let len = (q[0] - p[0]).hypot(q[1] - p[1]);
+                if len < min_len_m {
+                    continue;
+                }
+                let n = left
+                    .iter()
+                    .filter(|&&c| segment_distance(c, p, q) <= tol_m)
+                    .count();
+                // Most of the segment's length must be skeleton: no bridging across gaps.
+                if (n as f64) < 0.7 * len / grid.cell_m {
+                    continue;
+                }
+                if best.is_none_or(|(bn, bl, _, _)| n > bn || (n == bn && len > bl)) {
+                    best = Some((n, len, p, q));
+                }
+            }
+        }
+        let Some((_, _, p, q)) = best else { break };
+        left.retain(|&c| segment_distance(c, p, q) > tol_m);
+        out.push(Strip {
+            a: p,
+            b: q,
+            amplitude: 0.0,
+        });
+    }
+    out
+}
+
 /// Keeps the `k` best candidates, none two alike (centres within 4 cm and directions
 /// within 20 degrees): the better of two alike stays.
 fn offer(found: &mut Vec<(f64, Strip)>, k: usize, gain: f64, strip: Strip) {
@@ -656,36 +794,27 @@ fn drop_empty(m: Model) -> Model {
         responses,
         offsets: m.offsets,
         misfit: m.misfit,
+        union_response: m.union_response,
     }
 }
 
 /// Moves each strip's ends by the configured steps while that lowers the misfit.
 fn refine(domain: &Domain, mut m: Model, half: f64, cfg: &StripConfig) -> Model {
     for &step in &cfg.refine_steps_m {
-        let moves = [[step, 0.0], [-step, 0.0], [0.0, step], [0.0, -step]];
         for _round in 0..20 {
             let mut improved = false;
             for i in 0..m.strips.len() {
-                for end in 0..3 {
-                    for mv in &moves {
-                        let mut s = m.strips[i];
-                        if end != 1 {
-                            s.a[0] += mv[0];
-                            s.a[1] += mv[1];
-                        }
-                        if end != 0 {
-                            s.b[0] += mv[0];
-                            s.b[1] += mv[1];
-                        }
-                        let mut strips = m.strips.clone();
-                        let mut responses = m.responses.clone();
-                        strips[i] = s;
+                for s in moved(&m.strips[i], step) {
+                    let mut strips = m.strips.clone();
+                    let mut responses = m.responses.clone();
+                    strips[i] = s;
+                    if domain.union_half.is_none() {
                         responses[i] = domain.response(&domain.cover(&s, half));
-                        let trial = Model::solve(domain, strips, responses);
-                        if trial.misfit < m.misfit * (1.0 - 1e-9) {
-                            m = trial;
-                            improved = true;
-                        }
+                    }
+                    let trial = Model::solve(domain, strips, responses);
+                    if trial.misfit < m.misfit * (1.0 - 1e-9) {
+                        m = trial;
+                        improved = true;
                     }
                 }
             }
@@ -697,12 +826,80 @@ fn refine(domain: &Domain, mut m: Model, half: f64, cfg: &StripConfig) -> Model 
     m
 }
 
+/// The strip with one end, or both, moved by `step` along x or y.
+fn moved(s: &Strip, step: f64) -> Vec<Strip> {
+    let mut out = Vec::with_capacity(12);
+    for mv in [[step, 0.0], [-step, 0.0], [0.0, step], [0.0, -step]] {
+        for end in 0..3 {
+            let mut t = *s;
+            if end != 1 {
+                t.a[0] += mv[0];
+                t.a[1] += mv[1];
+            }
+            if end != 0 {
+                t.b[0] += mv[0];
+                t.b[1] += mv[1];
+            }
+            out.push(t);
+        }
+    }
+    out
+}
+
+/// Where the ray from `p` along `u` first meets the segment `a`-`b` within `reach` (the
+/// distance along the ray), if it does.
+fn ray_hit(p: [f64; 2], u: [f64; 2], a: [f64; 2], b: [f64; 2], reach: f64) -> Option<f64> {
+    let e = [b[0] - a[0], b[1] - a[1]];
+    let den = u[0] * e[1] - u[1] * e[0];
+    if den.abs() < 1e-9 {
+        return None;
+    }
+    let w = [a[0] - p[0], a[1] - p[1]];
+    let t = (w[0] * e[1] - w[1] * e[0]) / den;
+    let v = (w[0] * u[1] - w[1] * u[0]) / den;
+    ((0.0..=reach).contains(&t) && (0.0..=1.0).contains(&v)).then_some(t)
+}
+
+/// Strip ends that stop short of another strip by at most `gap` (m, along the strip)
+/// are carried on to its centre line: at 10 cm above a corner the fit cannot tell a
+/// touching corner from a gap of a centimetre or two.
+fn joined(strips: &[Strip], gap: f64) -> Vec<Strip> {
+    let mut out = strips.to_vec();
+    if gap <= 0.0 {
+        return out;
+    }
+    for i in 0..out.len() {
+        let s = strips[i];
+        let len = s.length_m().max(1e-9);
+        let u = [(s.b[0] - s.a[0]) / len, (s.b[1] - s.a[1]) / len];
+        for (end, dir) in [(0, [-u[0], -u[1]]), (1, u)] {
+            let p = if end == 0 { s.a } else { s.b };
+            let hit = strips
+                .iter()
+                .enumerate()
+                .filter(|(k, _)| *k != i)
+                .filter_map(|(_, o)| ray_hit(p, dir, o.a, o.b, gap))
+                .fold(f64::INFINITY, f64::min);
+            if hit.is_finite() {
+                let q = [p[0] + dir[0] * hit, p[1] + dir[1] * hit];
+                if end == 0 {
+                    out[i].a = q;
+                } else {
+                    out[i].b = q;
+                }
+            }
+        }
+    }
+    out
+}
+
 /// The strips drawn on `like`'s cells (share of each cell covered by any strip whose
 /// amplitude reaches `min_share` of the largest), same geometry as `like`.
-pub fn rasterise(fit: &StripFit, like: &Grid, min_share: f64) -> Grid {
+/// Ends that stop at most `join_gap_m` short of another strip are first carried on to it.
+pub fn rasterise(fit: &StripFit, like: &Grid, min_share: f64, join_gap_m: f64) -> Grid {
     let mut out = like.with_values(vec![0.0; like.nx * like.ny]);
     let top = fit.strips.iter().map(|s| s.amplitude).fold(0.0, f64::max);
-    for s in &fit.strips {
+    for s in &joined(&fit.strips, join_gap_m) {
         if s.amplitude < min_share * top || top <= 0.0 {
             continue;
         }
@@ -738,53 +935,70 @@ mod tests {
         }
     }
 
-    /// A 2 cm grid of the response of `strips` (each answering 1000 counts per covered
-    /// cell) seen 10 cm above them, with a little deterministic noise.
+    /// A 2 cm grid of the response of the sheet `strips` draw (1000 counts per covered
+    /// cell) seen 10 cm above it, with a little deterministic noise.
     fn scan_of(strips: &[Strip]) -> Grid {
         let mut grid = Grid::zeros(32, 28, -0.32, -0.28, 0.02);
         let cfg = StripConfig::default();
         let domain = Domain::new(&grid, 0.1, MODEL, cfg.kernel_floor, 0);
-        let mut image = vec![0.0; domain.w * domain.h];
+        let mut share = vec![0.0f64; domain.w * domain.h];
         for s in strips {
-            for (v, r) in image
-                .iter_mut()
-                .zip(domain.response(&domain.cover(s, cfg.width_m / 2.0)))
-            {
-                *v += 1000.0 * r;
+            for (k, v) in domain.cover(s, cfg.width_m / 2.0) {
+                share[k] = (share[k] + v).min(1.0);
             }
         }
+        let cover: Vec<(usize, f64)> = share
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| **v > 0.0)
+            .map(|(k, v)| (k, *v))
+            .collect();
+        let image = domain.response(&cover);
         for j in 0..grid.ny {
             for i in 0..grid.nx {
                 let noise = 2.0 * (((i * 7 + j * 13) % 11) as f64 / 10.0 - 0.5);
                 let k = grid.index(i, j);
-                grid.values[k] = image[(j + domain.reach) * domain.w + i + domain.reach] + noise;
+                grid.values[k] =
+                    1000.0 * image[(j + domain.reach) * domain.w + i + domain.reach] + noise;
             }
         }
         grid
     }
 
-    /// The fitted strip nearest `truth`, by its ends (either way round), and that distance.
-    fn nearest(fit: &StripFit, truth: &Strip) -> f64 {
-        let d = |p: [f64; 2], q: [f64; 2]| (p[0] - q[0]).hypot(p[1] - q[1]);
-        fit.strips
-            .iter()
-            .map(|s| {
-                (d(s.a, truth.a).max(d(s.b, truth.b))).min(d(s.a, truth.b).max(d(s.b, truth.a)))
-            })
-            .fold(f64::INFINITY, f64::min)
+    /// IoU of the drawn fit with the drawn truth, on a 1 cm grid.
+    fn drawn_iou(fit: &StripFit, truth: &[Strip]) -> f64 {
+        let like = Grid::zeros(64, 56, -0.32, -0.28, 0.01);
+        let t = StripFit {
+            strips: truth
+                .iter()
+                .map(|s| Strip {
+                    amplitude: 1.0,
+                    ..*s
+                })
+                .collect(),
+            width_m: 0.03,
+            misfit_rel: 0.0,
+        };
+        let (a, b) = (
+            rasterise(fit, &like, 0.25, 0.0),
+            rasterise(&t, &like, 0.25, 0.0),
+        );
+        let (mut inter, mut union) = (0usize, 0usize);
+        for (x, y) in a.values.iter().zip(&b.values) {
+            let (x, y) = (*x >= 0.5, *y >= 0.5);
+            inter += usize::from(x && y);
+            union += usize::from(x || y);
+        }
+        inter as f64 / union.max(1) as f64
     }
 
+    /// The fit of a sheet's scan draws the sheet back (IoU above 0.75).
     fn assert_found(truth: &[Strip]) {
-        let fit = fit_strips(&scan_of(truth), 0.1, MODEL, &StripConfig::default())
+        let fit = fit_strips(&scan_of(truth), 0.1, MODEL, &StripConfig::default(), &[])
             .expect("the scan holds a response");
         assert!(fit.misfit_rel < 0.01, "misfit {}", fit.misfit_rel);
-        for bar in truth {
-            let d = nearest(&fit, bar);
-            assert!(
-                d < 0.03,
-                "bar {bar:?}: nearest fitted ends {d:.3} m off in {fit:?}"
-            );
-        }
+        let iou = drawn_iou(&fit, truth);
+        assert!(iou > 0.75, "IoU {iou:.3} of {fit:?}");
     }
 
     #[test]
@@ -801,9 +1015,91 @@ mod tests {
     }
 
     #[test]
+    fn an_arm_stopping_short_of_a_spine_is_drawn_to_it_and_no_farther() {
+        let spine = strip([0.0, 0.0], [0.0, 0.2]);
+        let short = strip([0.04, 0.1], [0.3, 0.1]);
+        let far = strip([0.12, 0.05], [0.3, 0.05]);
+        let out = joined(&[spine, short, far], 0.06);
+        assert!((out[1].a[0] - 0.0).abs() < 1e-9 && (out[1].a[1] - 0.1).abs() < 1e-9);
+        assert_eq!(out[1].b, short.b);
+        assert_eq!(out[2], far, "12 cm short: left as it is");
+        assert_eq!(out[0], spine, "its ends point past the others");
+    }
+
+    #[test]
+    fn strips_meeting_at_a_corner_answer_as_one_sheet() {
+        // An L drawn as two strips that overlap at the corner: as one sheet the corner
+        // counts once, and the fit of the L's own scan is exact with one amplitude.
+        let l = [
+            strip([-0.1, -0.1], [0.15, -0.1]),
+            strip([-0.1, -0.1], [-0.1, 0.12]),
+        ];
+        let grid = Grid::zeros(32, 28, -0.32, -0.28, 0.02);
+        let mut domain = Domain::new(&grid, 0.1, MODEL, 0.03, 0);
+        domain.union_half = Some(0.015);
+        let mut share = vec![0.0f64; domain.w * domain.h];
+        for s in &l {
+            for (k, v) in domain.cover(s, 0.015) {
+                share[k] = (share[k] + v).min(1.0);
+            }
+        }
+        let cover: Vec<(usize, f64)> = share
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| **v > 0.0)
+            .map(|(k, v)| (k, *v))
+            .collect();
+        let truth = domain.response(&cover);
+        domain.data = truth.iter().map(|v| 800.0 * v).collect();
+        domain.energy = domain.data.iter().map(|v| v * v).sum();
+        let one = Model::solve(&domain, l.to_vec(), vec![Vec::new(), Vec::new()]);
+        assert!(
+            one.misfit / domain.energy < 1e-9,
+            "{}",
+            one.misfit / domain.energy
+        );
+        assert!((one.strips[0].amplitude - 800.0).abs() < 1e-3);
+        assert_eq!(one.strips[0].amplitude, one.strips[1].amplitude);
+        // Summed strip by strip, the corner would count twice.
+        domain.union_half = None;
+        let responses = l
+            .iter()
+            .map(|s| domain.response(&domain.cover(s, 0.015)))
+            .collect();
+        let summed = Model::solve(&domain, l.to_vec(), responses);
+        assert!(summed.misfit > one.misfit);
+    }
+
+    #[test]
+    fn the_skeleton_of_an_l_gives_its_two_bars() {
+        let mut grid = Grid::zeros(40, 40, 0.0, 0.0, 0.01);
+        for j in 0..40 {
+            for i in 0..40 {
+                let (x, y) = (grid.x_m(i), grid.y_m(j));
+                let bar = (0.05..=0.35).contains(&x) && (0.04..=0.07).contains(&y);
+                let post = (0.04..=0.07).contains(&x) && (0.04..=0.35).contains(&y);
+                let k = grid.index(i, j);
+                grid.values[k] = f64::from(u8::from(bar || post));
+            }
+        }
+        let mask: Vec<bool> = grid.values.iter().map(|v| *v > 0.5).collect();
+        let found = skeleton_strips(&mask, &grid, 0.012, 0.05);
+        assert_eq!(found.len(), 2, "{found:?}");
+        let horizontal = found
+            .iter()
+            .filter(|s| (s.b[1] - s.a[1]).abs() < 0.02 && s.length_m() > 0.2)
+            .count();
+        let vertical = found
+            .iter()
+            .filter(|s| (s.b[0] - s.a[0]).abs() < 0.02 && s.length_m() > 0.2)
+            .count();
+        assert_eq!((horizontal, vertical), (1, 1), "{found:?}");
+    }
+
+    #[test]
     fn a_scan_with_no_response_fits_no_strips() {
         let grid = Grid::zeros(20, 20, 0.0, 0.0, 0.02);
-        assert!(fit_strips(&grid, 0.1, MODEL, &StripConfig::default()).is_none());
+        assert!(fit_strips(&grid, 0.1, MODEL, &StripConfig::default(), &[]).is_none());
     }
 
     #[test]
@@ -816,7 +1112,7 @@ mod tests {
             width_m: 0.03,
             misfit_rel: 0.0,
         };
-        let drawn = rasterise(&fit, &Grid::zeros(20, 20, 0.0, 0.0, 0.01), 0.25);
+        let drawn = rasterise(&fit, &Grid::zeros(20, 20, 0.0, 0.0, 0.01), 0.25, 0.0);
         let at = |x: f64, y: f64| drawn.values[drawn.cell_of(x, y).expect("inside")];
         assert!(at(0.10, 0.10) > 0.99 && at(0.06, 0.11) > 0.99);
         assert!(at(0.10, 0.13) < 0.01 && at(0.18, 0.10) < 0.01);
