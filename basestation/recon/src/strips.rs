@@ -1,8 +1,11 @@
-//! Strip primitives: a scan explained as a few straight metal strips of one width, found
-//! one at a time (the strip that explains most of what is left), their ends then moved
+//! Strip primitives: a scan explained as one metal sheet drawn as a few straight strips
+//! of one width (their union, one amplitude), found one at a time (the strip that explains
+//! most of what is left) or started from a free estimate's skeleton, their ends then moved
 //! until the fit stops improving. Where the free estimate blurs two close bars into one
-//! body, a sum of uniform strips cannot: each strip answers alike along its length, so
-//! the response between the outer bars of an E is only explained by a bar there.
+//! body, uniform strips cannot: each strip answers alike along its length, so the response
+//! between the outer bars of an E is only explained by a bar there. Opt-in
+//! (`ReconConfig::strips`): it costs seconds per scan; `docs/reconstruction.md` has its
+//! figures.
 
 use serde::Serialize;
 
