@@ -248,6 +248,23 @@ impl Domain {
         )
     }
 
+    /// The share of each cell the strips cover together (a cell covered twice is
+    /// covered once).
+    fn union_cover(&self, strips: &[Strip], half_width: f64) -> Vec<(usize, f64)> {
+        let mut share = vec![0.0f64; self.w * self.h];
+        for s in strips {
+            for (k, v) in self.cover(s, half_width) {
+                share[k] = (share[k] + v).min(1.0);
+            }
+        }
+        share
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| **v > 0.0)
+            .map(|(k, v)| (k, *v))
+            .collect()
+    }
+
     /// The response of a unit strip with this coverage, on trusted cells.
     fn response(&self, cover: &[(usize, f64)]) -> Vec<f64> {
         let side = 2 * self.reach + 1;
@@ -406,19 +423,7 @@ impl Model {
         responses: Vec<Vec<f64>>,
         half: f64,
     ) -> Model {
-        let mut share = vec![0.0f64; domain.w * domain.h];
-        for s in &strips {
-            for (k, v) in domain.cover(s, half) {
-                share[k] = (share[k] + v).min(1.0);
-            }
-        }
-        let cover: Vec<(usize, f64)> = share
-            .iter()
-            .enumerate()
-            .filter(|(_, v)| **v > 0.0)
-            .map(|(k, v)| (k, *v))
-            .collect();
-        let union = domain.response(&cover);
+        let union = domain.response(&domain.union_cover(&strips, half));
         let columns: Vec<&Vec<f64>> = std::iter::once(&union).chain(&domain.baseline).collect();
         let n = columns.len();
         let gram: Vec<Vec<f64>> = (0..n)
@@ -944,19 +949,7 @@ mod tests {
         let mut grid = Grid::zeros(32, 28, -0.32, -0.28, 0.02);
         let cfg = StripConfig::default();
         let domain = Domain::new(&grid, 0.1, MODEL, cfg.kernel_floor, 0);
-        let mut share = vec![0.0f64; domain.w * domain.h];
-        for s in strips {
-            for (k, v) in domain.cover(s, cfg.width_m / 2.0) {
-                share[k] = (share[k] + v).min(1.0);
-            }
-        }
-        let cover: Vec<(usize, f64)> = share
-            .iter()
-            .enumerate()
-            .filter(|(_, v)| **v > 0.0)
-            .map(|(k, v)| (k, *v))
-            .collect();
-        let image = domain.response(&cover);
+        let image = domain.response(&domain.union_cover(strips, cfg.width_m / 2.0));
         for j in 0..grid.ny {
             for i in 0..grid.nx {
                 let noise = 2.0 * (((i * 7 + j * 13) % 11) as f64 / 10.0 - 0.5);
@@ -1040,19 +1033,7 @@ mod tests {
         let grid = Grid::zeros(32, 28, -0.32, -0.28, 0.02);
         let mut domain = Domain::new(&grid, 0.1, MODEL, 0.03, 0);
         domain.union_half = Some(0.015);
-        let mut share = vec![0.0f64; domain.w * domain.h];
-        for s in &l {
-            for (k, v) in domain.cover(s, 0.015) {
-                share[k] = (share[k] + v).min(1.0);
-            }
-        }
-        let cover: Vec<(usize, f64)> = share
-            .iter()
-            .enumerate()
-            .filter(|(_, v)| **v > 0.0)
-            .map(|(k, v)| (k, *v))
-            .collect();
-        let truth = domain.response(&cover);
+        let truth = domain.response(&domain.union_cover(&l, 0.015));
         domain.data = truth.iter().map(|v| 800.0 * v).collect();
         domain.energy = domain.data.iter().map(|v| v * v).sum();
         let one = Model::solve(&domain, l.to_vec(), vec![Vec::new(), Vec::new()]);
