@@ -16,7 +16,7 @@
 //! `--sheet-threshold T`, `--quiet-distance M`, `--quiet-fraction F`, `--no-detrend`,
 //! `--strips` (the strip-primitive fit, off by default) with `--strip-gate G`,
 //! `--strip-gain G`, `--strip-width M`, `--strip-base N`, `--strip-starts N`, `--strip-no-union`,
-//! `--strip-no-seed`, `--strip-join M`,
+//! `--strip-no-square`, `--strip-no-seed`, `--strip-join M`,
 //! `--strip-max N` override the best method's settings,
 //! `--no-skimage` skips the Python comparison, `--only NAME` runs one scenario.
 
@@ -438,6 +438,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         if args.iter().any(|a| a == "--strip-no-union") {
             prior.fit.union = false;
+        }
+        if args.iter().any(|a| a == "--strip-no-square") {
+            prior.fit.square_up = false;
         }
         if let Some(v) = arg("--strip-join") {
             prior.join_gap_m = v.parse()?;

@@ -3,9 +3,10 @@
 //! most of what is left) or started from a free estimate's skeleton, their ends then moved
 //! until the fit stops improving. Where the free estimate blurs two close bars into one
 //! body, uniform strips cannot: each strip answers alike along its length, so the response
-//! between the outer bars of an E is only explained by a bar there. Opt-in
-//! (`ReconConfig::strips`): it costs seconds per scan; `docs/reconstruction.md` has its
-//! figures.
+//! between the outer bars of an E is only explained by a bar there. Fits are also started
+//! squared up (strips turned onto their main direction or across it), kept only where
+//! the data fit better. Opt-in (`ReconConfig::strips`): it costs 0.2-4 s per scan;
+//! `docs/reconstruction.md` has its figures.
 
 use serde::Serialize;
 
@@ -44,6 +45,9 @@ pub struct StripConfig {
     /// The strips answer as one sheet: their union, one amplitude (corners where strips
     /// meet are not counted twice, so the fit lets them meet).
     pub union: bool,
+    /// Also start from the fit and the seeds squared up (strips turned onto the main
+    /// direction or across it); the squared fit is kept only where it fits better.
+    pub square_up: bool,
 }
 
 impl Default for StripConfig {
@@ -62,6 +66,7 @@ impl Default for StripConfig {
             baseline_terms: 0,
             starts: 1,
             union: true,
+            square_up: true,
         }
     }
 }
@@ -92,6 +97,11 @@ pub struct StripFit {
 
 /// Distance from `p` to the segment `a`-`b`.
 fn segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    segment_distance2(p, a, b).sqrt()
+}
+
+/// Squared distance from `p` to the segment `a`-`b`.
+fn segment_distance2(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
     let len2 = dx * dx + dy * dy;
     let t = if len2 > 0.0 {
@@ -99,7 +109,64 @@ fn segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     } else {
         0.0
     };
-    (p[0] - a[0] - t * dx).hypot(p[1] - a[1] - t * dy)
+    let (ex, ey) = (p[0] - a[0] - t * dx, p[1] - a[1] - t * dy);
+    ex * ex + ey * ey
+}
+
+/// Inclusive cell ranges (i0, i1, j0, j1) of a grid (`nx` x `ny` cells of `cell` m from
+/// `origin`) that may hold part of the strip `a`-`b`: its bounding box and one cell more.
+fn cell_range(
+    (nx, ny): (usize, usize),
+    origin: [f64; 2],
+    cell: f64,
+    a: [f64; 2],
+    b: [f64; 2],
+    half_width: f64,
+) -> (usize, usize, usize, usize) {
+    let lo = |u: f64, o: f64| (((u - half_width - o) / cell).floor() - 1.0).max(0.0) as usize;
+    let hi = |u: f64, o: f64, n: usize| {
+        ((((u + half_width - o) / cell).ceil() + 1.0).max(0.0) as usize).min(n.saturating_sub(1))
+    };
+    (
+        lo(a[0].min(b[0]), origin[0]),
+        hi(a[0].max(b[0]), origin[0], nx),
+        lo(a[1].min(b[1]), origin[1]),
+        hi(a[1].max(b[1]), origin[1], ny),
+    )
+}
+
+/// Share of the cell centred on `c` (side `cell`) the strip `a`-`b` covers, counted on
+/// `sub` x `sub` points; a cell wholly inside or outside is known from its centre.
+fn cell_share(
+    c: [f64; 2],
+    cell: f64,
+    a: [f64; 2],
+    b: [f64; 2],
+    half_width: f64,
+    sub: usize,
+) -> f64 {
+    // The points lie within this distance of the centre.
+    let spread = std::f64::consts::FRAC_1_SQRT_2 * cell * (1.0 - 1.0 / sub as f64);
+    let d2 = segment_distance2(c, a, b);
+    let (near, far) = (half_width - spread, half_width + spread);
+    if d2 > far * far {
+        return 0.0;
+    }
+    if near > 0.0 && d2 < near * near {
+        return 1.0;
+    }
+    let h2 = half_width * half_width;
+    let mut n = 0usize;
+    for sj in 0..sub {
+        for si in 0..sub {
+            let p = [
+                c[0] + ((si as f64 + 0.5) / sub as f64 - 0.5) * cell,
+                c[1] + ((sj as f64 + 0.5) / sub as f64 - 0.5) * cell,
+            ];
+            n += usize::from(segment_distance2(p, a, b) <= h2);
+        }
+    }
+    n as f64 / (sub * sub) as f64
 }
 
 /// Share of each cell of a grid (`nx` x `ny` cells of `cell` m from `origin`) the strip
@@ -113,35 +180,14 @@ fn coverage(
     half_width: f64,
     sub: usize,
 ) -> Vec<(usize, f64)> {
-    let lo = |u: f64, o: f64| (((u - half_width - o) / cell).floor() - 1.0).max(0.0) as usize;
-    let hi = |u: f64, o: f64, n: usize| {
-        ((((u + half_width - o) / cell).ceil() + 1.0).max(0.0) as usize).min(n.saturating_sub(1))
-    };
-    let (i0, i1) = (
-        lo(a[0].min(b[0]), origin[0]),
-        hi(a[0].max(b[0]), origin[0], nx),
-    );
-    let (j0, j1) = (
-        lo(a[1].min(b[1]), origin[1]),
-        hi(a[1].max(b[1]), origin[1], ny),
-    );
+    let (i0, i1, j0, j1) = cell_range((nx, ny), origin, cell, a, b, half_width);
     let mut out = Vec::new();
-    let per = 1.0 / (sub * sub) as f64;
     for j in j0..=j1.min(ny.saturating_sub(1)) {
         for i in i0..=i1.min(nx.saturating_sub(1)) {
-            let (cx, cy) = (origin[0] + i as f64 * cell, origin[1] + j as f64 * cell);
-            let mut n = 0usize;
-            for sj in 0..sub {
-                for si in 0..sub {
-                    let p = [
-                        cx + ((si as f64 + 0.5) / sub as f64 - 0.5) * cell,
-                        cy + ((sj as f64 + 0.5) / sub as f64 - 0.5) * cell,
-                    ];
-                    n += usize::from(segment_distance(p, a, b) <= half_width);
-                }
-            }
-            if n > 0 {
-                out.push((j * nx + i, n as f64 * per));
+            let c = [origin[0] + i as f64 * cell, origin[1] + j as f64 * cell];
+            let share = cell_share(c, cell, a, b, half_width, sub);
+            if share > 0.0 {
+                out.push((j * nx + i, share));
             }
         }
     }
@@ -248,9 +294,19 @@ impl Domain {
         )
     }
 
-    /// The share of each cell the strips cover together (a cell covered twice is
+    /// A strip's own response, or nothing when the strips answer as one sheet (only
+    /// their union's response is used then).
+    fn own_response(&self, s: &Strip, half_width: f64) -> Vec<f64> {
+        if self.union_half.is_some() {
+            Vec::new()
+        } else {
+            self.response(&self.cover(s, half_width))
+        }
+    }
+
+    /// The share of each domain cell the strips cover together (a cell covered twice is
     /// covered once).
-    fn union_cover(&self, strips: &[Strip], half_width: f64) -> Vec<(usize, f64)> {
+    fn union_share(&self, strips: &[Strip], half_width: f64) -> Vec<f64> {
         let mut share = vec![0.0f64; self.w * self.h];
         for s in strips {
             for (k, v) in self.cover(s, half_width) {
@@ -258,6 +314,11 @@ impl Domain {
             }
         }
         share
+    }
+
+    /// [`Self::union_share`] as (cell, share) for the cells covered.
+    fn union_cover(&self, strips: &[Strip], half_width: f64) -> Vec<(usize, f64)> {
+        self.union_share(strips, half_width)
             .iter()
             .enumerate()
             .filter(|(_, v)| **v > 0.0)
@@ -265,33 +326,142 @@ impl Domain {
             .collect()
     }
 
+    /// Adds `share` times the kernel centred on cell (`ci`, `cj`) of an image `pw` x `ph`
+    /// cells, clipped at the image's border.
+    fn splat(
+        &self,
+        out: &mut [f64],
+        (pw, ph): (usize, usize),
+        (ci, cj): (isize, isize),
+        share: f64,
+    ) {
+        let r = self.reach as isize;
+        let side = 2 * self.reach + 1;
+        let (di0, di1) = ((-r).max(-ci), r.min(pw as isize - 1 - ci));
+        if di0 > di1 {
+            return;
+        }
+        for dj in (-r).max(-cj)..=r.min(ph as isize - 1 - cj) {
+            let row = (cj + dj) as usize * pw;
+            let taps =
+                &self.kernel[(dj + r) as usize * side..][(di0 + r) as usize..=(di1 + r) as usize];
+            let cells = &mut out[row + (ci + di0) as usize..=row + (ci + di1) as usize];
+            for (o, k) in cells.iter_mut().zip(taps) {
+                *o += share * k;
+            }
+        }
+    }
+
     /// The response of a unit strip with this coverage, on trusted cells.
     fn response(&self, cover: &[(usize, f64)]) -> Vec<f64> {
-        let side = 2 * self.reach + 1;
-        let r = self.reach as isize;
         let mut out = vec![0.0; self.w * self.h];
         for &(c, share) in cover {
-            let (ci, cj) = ((c % self.w) as isize, (c / self.w) as isize);
-            for dj in -r..=r {
-                let j = cj + dj;
-                if j < 0 || j >= self.h as isize {
-                    continue;
-                }
-                let row = (dj + r) as usize * side;
-                for di in -r..=r {
-                    let i = ci + di;
-                    if i < 0 || i >= self.w as isize {
-                        continue;
-                    }
-                    out[j as usize * self.w + i as usize] +=
-                        share * self.kernel[row + (di + r) as usize];
-                }
-            }
+            let at = ((c % self.w) as isize, (c / self.w) as isize);
+            self.splat(&mut out, (self.w, self.h), at, share);
         }
         for (v, t) in out.iter_mut().zip(&self.trusted) {
             *v *= t;
         }
         out
+    }
+
+    /// What replacing strip `i` of `sheet`'s strips by `s` does to the union: the cells
+    /// whose share changes and the response's change around them, with the new u.u and
+    /// u.data. Only the cells either strip may touch are looked at, so a small move costs
+    /// a small part of a whole response.
+    fn change(&self, sheet: &Sheet, strips: &[Strip], i: usize, s: Strip) -> Change {
+        let dims = (self.w, self.h);
+        let half = sheet.half;
+        let range = |t: &Strip| cell_range(dims, self.origin, self.cell, t.a, t.b, half);
+        let (r0, r1) = (range(&strips[i]), range(&s));
+        let (i0, i1, j0, j1) = (
+            r0.0.min(r1.0),
+            r0.1.max(r1.1),
+            r0.2.min(r1.2),
+            r0.3.max(r1.3),
+        );
+        let others: Vec<(Strip, (usize, usize, usize, usize))> = strips
+            .iter()
+            .enumerate()
+            .filter(|(k, _)| *k != i)
+            .map(|(_, t)| (*t, range(t)))
+            .collect();
+        let mut cells = Vec::new();
+        let (mut c0, mut c1, mut d0, mut d1) = (usize::MAX, 0, usize::MAX, 0);
+        for j in j0..=j1 {
+            for ii in i0..=i1 {
+                let c = [
+                    self.origin[0] + ii as f64 * self.cell,
+                    self.origin[1] + j as f64 * self.cell,
+                ];
+                let share_of = |t: &Strip| cell_share(c, self.cell, t.a, t.b, half, 4);
+                let new_share = share_of(&s);
+                // The union changes only where the moved strip's own share does.
+                if new_share == share_of(&strips[i]) {
+                    continue;
+                }
+                // The shares add in the strips' order, as in `union_share`.
+                let mut v = 0.0f64;
+                for (k, t) in strips.iter().enumerate() {
+                    let add = if k == i {
+                        new_share
+                    } else {
+                        let (_, (a0, a1, b0, b1)) = others[k - usize::from(k > i)];
+                        if (a0..=a1).contains(&ii) && (b0..=b1).contains(&j) {
+                            share_of(t)
+                        } else {
+                            0.0
+                        }
+                    };
+                    v = (v + add).min(1.0);
+                }
+                let k = j * self.w + ii;
+                if v != sheet.share[k] {
+                    cells.push((k, v));
+                    (c0, c1, d0, d1) = (c0.min(ii), c1.max(ii), d0.min(j), d1.max(j));
+                }
+            }
+        }
+        if cells.is_empty() {
+            return Change {
+                cells,
+                patch: (0, 0, 0, 0),
+                du: Vec::new(),
+                uu: sheet.uu,
+                ud: sheet.ud,
+            };
+        }
+        let r = self.reach;
+        let (pi0, pj0) = (c0.saturating_sub(r), d0.saturating_sub(r));
+        let (pw, ph) = (
+            (c1 + r).min(self.w - 1) - pi0 + 1,
+            (d1 + r).min(self.h - 1) - pj0 + 1,
+        );
+        let mut du = vec![0.0; pw * ph];
+        for &(k, v) in &cells {
+            let at = (
+                (k % self.w) as isize - pi0 as isize,
+                (k / self.w) as isize - pj0 as isize,
+            );
+            self.splat(&mut du, (pw, ph), at, v - sheet.share[k]);
+        }
+        let (mut uu, mut ud) = (sheet.uu, sheet.ud);
+        for pj in 0..ph {
+            for pi in 0..pw {
+                let k = (pj0 + pj) * self.w + pi0 + pi;
+                let d = &mut du[pj * pw + pi];
+                *d *= self.trusted[k];
+                uu += (2.0 * sheet.u[k] + *d) * *d;
+                ud += *d * self.data[k];
+            }
+        }
+        Change {
+            cells,
+            patch: (pi0, pj0, pw, ph),
+            du,
+            uu,
+            ud,
+        }
     }
 
     /// K^T of a domain image, on the domain.
@@ -302,21 +472,15 @@ impl Domain {
         let mut out = vec![0.0; self.w * self.h];
         for j in j0..j1 {
             for i in i0..i1 {
+                let (ci, cj) = (i as isize, j as isize);
+                let (di0, di1) = ((-r).max(-ci), r.min(self.w as isize - 1 - ci));
                 let mut acc = 0.0;
-                for dj in -r..=r {
-                    let jj = j as isize + dj;
-                    if jj < 0 || jj >= self.h as isize {
-                        continue;
-                    }
-                    let row = (dj + r) as usize * side;
-                    for di in -r..=r {
-                        let ii = i as isize + di;
-                        if ii < 0 || ii >= self.w as isize {
-                            continue;
-                        }
-                        acc += image[jj as usize * self.w + ii as usize]
-                            * self.kernel[row + (di + r) as usize];
-                    }
+                for dj in (-r).max(-cj)..=r.min(self.h as isize - 1 - cj) {
+                    let row = (cj + dj) as usize * self.w;
+                    let taps = &self.kernel[(dj + r) as usize * side..]
+                        [(di0 + r) as usize..=(di1 + r) as usize];
+                    let cells = &image[row + (ci + di0) as usize..=row + (ci + di1) as usize];
+                    acc += cells.iter().zip(taps).map(|(v, k)| v * k).sum::<f64>();
                 }
                 out[j * self.w + i] = acc;
             }
@@ -339,6 +503,78 @@ impl Domain {
         let at = |i: usize, j: usize| image[j * self.w + i];
         (1.0 - fv) * ((1.0 - fu) * at(i, j) + fu * at(i + 1, j))
             + fv * ((1.0 - fu) * at(i, j + 1) + fu * at(i + 1, j + 1))
+    }
+}
+
+/// The bilinear samples of an image at fixed offsets from a point, summed, as weights on
+/// whole cells: where the point moves by whole cells the weights stay, so the sum at each
+/// of many points costs one pass over a few cells instead of a bilinear look-up per offset.
+struct Stencil {
+    /// (column, row, weight) relative to the point's cell; none when the point the
+    /// weights were laid out from is not on a cell centre.
+    taps: Vec<(isize, isize, f64)>,
+    /// Reach of the taps around the point (cells): least and most column and row.
+    span: (isize, isize, isize, isize),
+}
+
+impl Stencil {
+    fn new(domain: &Domain, offsets: &[[f64; 2]], at: [f64; 2]) -> Self {
+        let (u0, v0) = (
+            (at[0] - domain.origin[0]) / domain.cell,
+            (at[1] - domain.origin[1]) / domain.cell,
+        );
+        let base = [u0.round(), v0.round()];
+        let on_centre = (u0 - base[0]).abs() < 1e-6 && (v0 - base[1]).abs() < 1e-6;
+        let mut weights: std::collections::BTreeMap<(isize, isize), f64> = Default::default();
+        for o in offsets.iter().filter(|_| on_centre) {
+            let u = (at[0] + o[0] - domain.origin[0]) / domain.cell - base[0];
+            let v = (at[1] + o[1] - domain.origin[1]) / domain.cell - base[1];
+            let (i, j) = (u.floor(), v.floor());
+            let (fu, fv) = (u - i, v - j);
+            let (i, j) = (i as isize, j as isize);
+            for (di, dj, w) in [
+                (0, 0, (1.0 - fu) * (1.0 - fv)),
+                (1, 0, fu * (1.0 - fv)),
+                (0, 1, (1.0 - fu) * fv),
+                (1, 1, fu * fv),
+            ] {
+                *weights.entry((i + di, j + dj)).or_default() += w;
+            }
+        }
+        let taps: Vec<(isize, isize, f64)> =
+            weights.into_iter().map(|((i, j), w)| (i, j, w)).collect();
+        let span = taps.iter().fold(
+            (isize::MAX, isize::MIN, isize::MAX, isize::MIN),
+            |(a, b, c, d), &(i, j, _)| (a.min(i), b.max(i), c.min(j), d.max(j)),
+        );
+        Self { taps, span }
+    }
+
+    /// The sum at `at`, or None where `at` is not on a cell centre or the taps reach past
+    /// the image's border (the bilinear look-ups answer there).
+    fn apply(&self, domain: &Domain, image: &[f64], at: [f64; 2]) -> Option<f64> {
+        let u = (at[0] - domain.origin[0]) / domain.cell;
+        let v = (at[1] - domain.origin[1]) / domain.cell;
+        let (ci, cj) = (u.round(), v.round());
+        if (u - ci).abs() > 1e-6 || (v - cj).abs() > 1e-6 {
+            return None;
+        }
+        let (ci, cj) = (ci as isize, cj as isize);
+        let (i0, i1, j0, j1) = self.span;
+        // The bilinear look-up gives 0 from its last row and column on: stay inside them.
+        let inside = ci + i0 >= 0
+            && cj + j0 >= 0
+            && ci + i1 < domain.w as isize - 1
+            && cj + j1 < domain.h as isize - 1;
+        if !inside || self.taps.is_empty() {
+            return None;
+        }
+        Some(
+            self.taps
+                .iter()
+                .map(|&(di, dj, w)| w * image[(cj + dj) as usize * domain.w + (ci + di) as usize])
+                .sum(),
+        )
     }
 }
 
@@ -539,19 +775,27 @@ pub fn fit_strips(
     let angles: Vec<f64> = (0..cfg.angles.max(1))
         .map(|k| std::f64::consts::PI * k as f64 / cfg.angles.max(1) as f64)
         .collect();
-    let mut norms = vec![vec![0.0; cfg.lengths_m.len()]; angles.len()];
-    for (ai, &th) in angles.iter().enumerate() {
-        for (li, &len) in cfg.lengths_m.iter().enumerate() {
-            let (ux, uy) = (th.cos() * len / 2.0, th.sin() * len / 2.0);
-            let s = Strip {
-                a: [mid[0] - ux, mid[1] - uy],
-                b: [mid[0] + ux, mid[1] + uy],
-                amplitude: 1.0,
-            };
-            let resp = domain.response(&domain.cover(&s, half));
-            norms[ai][li] = dot(&resp, &resp);
-        }
-    }
+    let norms_of = |angles: &[f64]| -> Vec<Vec<f64>> {
+        angles
+            .iter()
+            .map(|&th| {
+                cfg.lengths_m
+                    .iter()
+                    .map(|&len| {
+                        let (ux, uy) = (th.cos() * len / 2.0, th.sin() * len / 2.0);
+                        let s = Strip {
+                            a: [mid[0] - ux, mid[1] - uy],
+                            b: [mid[0] + ux, mid[1] + uy],
+                            amplitude: 1.0,
+                        };
+                        let resp = domain.response(&domain.cover(&s, half));
+                        dot(&resp, &resp)
+                    })
+                    .collect()
+            })
+            .collect()
+    };
+    let norms = norms_of(&angles);
     // Points sampling a strip's area (1 cm apart), as offsets along and across it.
     let sample_step = 0.01f64;
     let across: Vec<f64> = {
@@ -567,59 +811,62 @@ pub fn fit_strips(
     let x_hi = domain.origin[0] + (ri1 - 1) as f64 * domain.cell;
     let y_lo = domain.origin[1] + rj0 as f64 * domain.cell;
     let y_hi = domain.origin[1] + (rj1 - 1) as f64 * domain.cell;
-    let candidates = |model_now: &Model, k: usize| -> Vec<(f64, Strip)> {
-        let r = model_now.residual(&domain);
-        let q = domain.back_project(&r, reg);
-        let mut found: Vec<(f64, Strip)> = Vec::new();
-        for (ai, &th) in angles.iter().enumerate() {
-            let (c, s) = (th.cos(), th.sin());
-            for (li, &len) in cfg.lengths_m.iter().enumerate() {
-                let norm = norms[ai][li];
-                if norm <= 0.0 {
-                    continue;
-                }
-                let n_along = (len / sample_step).round().max(1.0) as usize;
-                let offsets: Vec<[f64; 2]> = (0..n_along)
-                    .flat_map(|k| {
-                        let t = (k as f64 + 0.5) * len / n_along as f64 - len / 2.0;
-                        across.iter().map(move |&u| [t * c - u * s, t * s + u * c])
-                    })
-                    .collect();
-                let mut y = y_lo;
-                while y <= y_hi {
-                    let mut x = x_lo;
-                    while x <= x_hi {
-                        let corr: f64 = offsets
-                            .iter()
-                            .map(|o| domain.sample(&q, x + o[0], y + o[1]))
-                            .sum::<f64>()
-                            * point_area
-                            / cell_area;
-                        if corr > 0.0 {
-                            let gain = corr * corr / norm;
-                            let strip = Strip {
-                                a: [x - c * len / 2.0, y - s * len / 2.0],
-                                b: [x + c * len / 2.0, y + s * len / 2.0],
-                                amplitude: 0.0,
-                            };
-                            offer(&mut found, k, gain, strip);
-                        }
-                        x += cfg.centre_step_m;
+    let candidates =
+        |model_now: &Model, k: usize, angles: &[f64], norms: &[Vec<f64>]| -> Vec<(f64, Strip)> {
+            let r = model_now.residual(&domain);
+            let q = domain.back_project(&r, reg);
+            let mut found: Vec<(f64, Strip)> = Vec::new();
+            for (ai, &th) in angles.iter().enumerate() {
+                let (c, s) = (th.cos(), th.sin());
+                for (li, &len) in cfg.lengths_m.iter().enumerate() {
+                    let norm = norms[ai][li];
+                    if norm <= 0.0 {
+                        continue;
                     }
-                    y += cfg.centre_step_m;
+                    let n_along = (len / sample_step).round().max(1.0) as usize;
+                    let offsets: Vec<[f64; 2]> = (0..n_along)
+                        .flat_map(|k| {
+                            let t = (k as f64 + 0.5) * len / n_along as f64 - len / 2.0;
+                            across.iter().map(move |&u| [t * c - u * s, t * s + u * c])
+                        })
+                        .collect();
+                    let stencil = Stencil::new(&domain, &offsets, [x_lo, y_lo]);
+                    let mut y = y_lo;
+                    while y <= y_hi {
+                        let mut x = x_lo;
+                        while x <= x_hi {
+                            let sum = stencil.apply(&domain, &q, [x, y]).unwrap_or_else(|| {
+                                offsets
+                                    .iter()
+                                    .map(|o| domain.sample(&q, x + o[0], y + o[1]))
+                                    .sum::<f64>()
+                            });
+                            let corr = sum * point_area / cell_area;
+                            if corr > 0.0 {
+                                let gain = corr * corr / norm;
+                                let strip = Strip {
+                                    a: [x - c * len / 2.0, y - s * len / 2.0],
+                                    b: [x + c * len / 2.0, y + s * len / 2.0],
+                                    amplitude: 0.0,
+                                };
+                                offer(&mut found, k, gain, strip);
+                            }
+                            x += cfg.centre_step_m;
+                        }
+                        y += cfg.centre_step_m;
+                    }
                 }
             }
-        }
-        found
-    };
-    let grow = |mut model_now: Model| -> Model {
+            found
+        };
+    let grow = |mut model_now: Model, angles: &[f64], norms: &[Vec<f64>]| -> Model {
         while model_now.strips.len() < cfg.max_strips {
-            let Some(&(_, strip)) = candidates(&model_now, 1).first() else {
+            let Some(&(_, strip)) = candidates(&model_now, 1, angles, norms).first() else {
                 break;
             };
             let mut strips = model_now.strips.clone();
             let mut responses = model_now.responses.clone();
-            responses.push(domain.response(&domain.cover(&strip, half)));
+            responses.push(domain.own_response(&strip, half));
             strips.push(strip);
             let next = refine(&domain, Model::solve(&domain, strips, responses), half, cfg);
             if (model_now.misfit - next.misfit) / domain.energy < cfg.min_gain {
@@ -631,39 +878,80 @@ pub fn fit_strips(
     };
     let empty = Model::solve(&domain, Vec::new(), Vec::new());
     let penalty = cfg.min_gain * domain.energy;
-    let mut model_now: Option<Model> = None;
-    for (_, first) in candidates(&empty, cfg.starts.max(1)) {
-        let resp = domain.response(&domain.cover(&first, half));
-        let start = refine(
-            &domain,
-            Model::solve(&domain, vec![first], vec![resp]),
-            half,
-            cfg,
-        );
-        if (empty.misfit - start.misfit) / domain.energy < cfg.min_gain {
-            continue;
+    let score = |m: &Model| m.misfit + penalty * m.strips.len() as f64;
+    // Greedy fits with these directions, one from each of the `starts` best first strips.
+    let from_scratch = |angles: &[f64], norms: &[Vec<f64>], starts: usize| -> Option<Model> {
+        let mut best: Option<Model> = None;
+        for (_, first) in candidates(&empty, starts, angles, norms) {
+            let resp = domain.own_response(&first, half);
+            let start = refine(
+                &domain,
+                Model::solve(&domain, vec![first], vec![resp]),
+                half,
+                cfg,
+            );
+            if (empty.misfit - start.misfit) / domain.energy < cfg.min_gain {
+                continue;
+            }
+            let m = grow(drop_empty(start), angles, norms);
+            if best.as_ref().is_none_or(|b| score(&m) < score(b)) {
+                best = Some(m);
+            }
         }
-        let m = grow(drop_empty(start));
-        let score = |m: &Model| m.misfit + penalty * m.strips.len() as f64;
+        best
+    };
+    let mut model_now = from_scratch(&angles, &norms, cfg.starts.max(1));
+    let mut starts: Vec<Vec<Strip>> = Vec::new();
+    if !seeds.is_empty() {
+        starts.push(seeds.to_vec());
+    }
+    for start in starts {
+        let responses = start.iter().map(|s| domain.own_response(s, half)).collect();
+        let start = refine(&domain, Model::solve(&domain, start, responses), half, cfg);
+        let m = grow(drop_empty(start), &angles, &norms);
         if model_now.as_ref().is_none_or(|b| score(&m) < score(b)) {
             model_now = Some(m);
         }
     }
-    if !seeds.is_empty() {
-        let responses = seeds
-            .iter()
-            .map(|s| domain.response(&domain.cover(s, half)))
-            .collect();
-        let start = refine(
-            &domain,
-            Model::solve(&domain, seeds.to_vec(), responses),
-            half,
-            cfg,
-        );
-        let m = grow(drop_empty(start));
-        let score = |m: &Model| m.misfit + penalty * m.strips.len() as f64;
-        if model_now.as_ref().is_none_or(|b| score(&m) < score(b)) {
-            model_now = Some(m);
+    // The fit found, and the seeds, squared up: each strip turned about its middle onto
+    // the strips' main direction or across it. Kept only where the data say so.
+    if cfg.square_up {
+        let mut found: Vec<Vec<Strip>> = Vec::new();
+        if let Some(m) = &model_now {
+            found.push(m.strips.clone());
+        }
+        if !seeds.is_empty() {
+            found.push(seeds.to_vec());
+        }
+        let mut directions: Vec<f64> = Vec::new();
+        for strips in &found {
+            if let Some(d) = main_direction(strips) {
+                let quarter = std::f64::consts::FRAC_PI_2;
+                let alike = |e: &f64| {
+                    let t = (d - e).rem_euclid(quarter);
+                    t.min(quarter - t) < 3f64.to_radians()
+                };
+                if !directions.iter().any(alike) {
+                    directions.push(d);
+                }
+            }
+        }
+        for start in found.iter().map(|f| squared(f)) {
+            let responses = start.iter().map(|s| domain.own_response(s, half)).collect();
+            let start = refine(&domain, Model::solve(&domain, start, responses), half, cfg);
+            let m = grow(drop_empty(start), &angles, &norms);
+            if model_now.as_ref().is_none_or(|b| score(&m) < score(b)) {
+                model_now = Some(m);
+            }
+        }
+        // A greedy fit that adds strips along the main direction and across it only.
+        for d in directions {
+            let square = [d, d + std::f64::consts::FRAC_PI_2];
+            if let Some(m) = from_scratch(&square, &norms_of(&square), 1) {
+                if model_now.as_ref().is_none_or(|b| score(&m) < score(b)) {
+                    model_now = Some(m);
+                }
+            }
         }
     }
     let model_now = model_now.unwrap_or(empty);
@@ -700,9 +988,9 @@ fn improve(domain: &Domain, mut m: Model, half: f64, cfg: &StripConfig) -> Model
                     amplitude: 0.0,
                 };
                 strips[i] = shifted(1.0);
-                responses[i] = domain.response(&domain.cover(&strips[i], half));
+                responses[i] = domain.own_response(&strips[i], half);
                 let other = shifted(-1.0);
-                responses.push(domain.response(&domain.cover(&other, half)));
+                responses.push(domain.own_response(&other, half));
                 strips.push(other);
                 consider(Model::solve(domain, strips, responses), &mut best);
             }
@@ -764,6 +1052,43 @@ pub fn skeleton_strips(mask: &[bool], grid: &Grid, tol_m: f64, min_len_m: f64) -
     out
 }
 
+/// The strips' length-weighted main direction, modulo 90 degrees (rad); None without
+/// strips.
+fn main_direction(strips: &[Strip]) -> Option<f64> {
+    let (sx, sy) = strips.iter().fold((0.0, 0.0), |(x, y), s| {
+        let (l, t) = (s.length_m(), 4.0 * (s.b[1] - s.a[1]).atan2(s.b[0] - s.a[0]));
+        (x + l * t.cos(), y + l * t.sin())
+    });
+    (sx != 0.0 || sy != 0.0).then(|| sy.atan2(sx) / 4.0)
+}
+
+/// The strips turned about their middles onto the length-weighted main direction of
+/// them all (taken modulo 90 degrees) or onto the direction across it.
+fn squared(strips: &[Strip]) -> Vec<Strip> {
+    let dir = |s: &Strip| (s.b[1] - s.a[1]).atan2(s.b[0] - s.a[0]);
+    let Some(main) = main_direction(strips) else {
+        return strips.to_vec();
+    };
+    let quarter = std::f64::consts::FRAC_PI_2;
+    strips
+        .iter()
+        .map(|s| {
+            let k = ((dir(s) - main) / quarter).round();
+            let th = main + k * quarter;
+            let (half_len, m) = (
+                s.length_m() / 2.0,
+                [(s.a[0] + s.b[0]) / 2.0, (s.a[1] + s.b[1]) / 2.0],
+            );
+            let u = [th.cos() * half_len, th.sin() * half_len];
+            Strip {
+                a: [m[0] - u[0], m[1] - u[1]],
+                b: [m[0] + u[0], m[1] + u[1]],
+                amplitude: s.amplitude,
+            }
+        })
+        .collect()
+}
+
 /// Keeps the `k` best candidates, none two alike (centres within 4 cm and directions
 /// within 20 degrees): the better of two alike stays.
 fn offer(found: &mut Vec<(f64, Strip)>, k: usize, gain: f64, strip: Strip) {
@@ -806,8 +1131,123 @@ fn drop_empty(m: Model) -> Model {
     }
 }
 
+/// The union's state while its strips are moved: each domain cell's share, the union's
+/// response and its products with itself and with the data.
+struct Sheet {
+    half: f64,
+    share: Vec<f64>,
+    u: Vec<f64>,
+    uu: f64,
+    ud: f64,
+}
+
+/// A trial move's effect on a [`Sheet`] ([`Domain::change`]): the cells whose share
+/// changes (with the new share), the response's change on a patch (first column, first
+/// row, width, height) and the new products.
+struct Change {
+    cells: Vec<(usize, f64)>,
+    patch: (usize, usize, usize, usize),
+    du: Vec<f64>,
+    uu: f64,
+    ud: f64,
+}
+
+impl Sheet {
+    fn new(domain: &Domain, strips: &[Strip], half: f64) -> Self {
+        let share = domain.union_share(strips, half);
+        let cover: Vec<(usize, f64)> = share
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| **v > 0.0)
+            .map(|(k, v)| (k, *v))
+            .collect();
+        let u = domain.response(&cover);
+        let (uu, ud) = (dot(&u, &u), dot(&u, &domain.data));
+        Self {
+            half,
+            share,
+            u,
+            uu,
+            ud,
+        }
+    }
+
+    /// The non-negative amplitude that fits best with these products, and the misfit it
+    /// leaves (as [`Model::solve_union`] without baseline terms).
+    fn fit(energy: f64, uu: f64, ud: f64) -> (f64, f64) {
+        if uu <= 0.0 {
+            return (0.0, energy);
+        }
+        let a = (ud / uu).max(0.0);
+        (a, (energy - 2.0 * a * ud + a * a * uu).max(0.0))
+    }
+
+    fn apply(&mut self, domain: &Domain, change: Change) {
+        for (k, v) in change.cells {
+            self.share[k] = v;
+        }
+        let (pi0, pj0, pw, ph) = change.patch;
+        for pj in 0..ph {
+            let row = (pj0 + pj) * domain.w + pi0;
+            for (o, d) in self.u[row..row + pw]
+                .iter_mut()
+                .zip(&change.du[pj * pw..(pj + 1) * pw])
+            {
+                *o += d;
+            }
+        }
+        // Exact products, so rounding does not build up over many moves.
+        self.uu = dot(&self.u, &self.u);
+        self.ud = dot(&self.u, &domain.data);
+    }
+}
+
+/// [`refine`] for one sheet without baseline terms: each trial move is scored from the
+/// change it makes to the union's response instead of a whole new response.
+fn refine_sheet(domain: &Domain, m: Model, half: f64, cfg: &StripConfig) -> Model {
+    let mut strips = m.strips;
+    let mut sheet = Sheet::new(domain, &strips, half);
+    let mut misfit = Sheet::fit(domain.energy, sheet.uu, sheet.ud).1;
+    for &step in &cfg.refine_steps_m {
+        for _round in 0..20 {
+            let mut improved = false;
+            for i in 0..strips.len() {
+                for s in moved(&strips[i], step) {
+                    let change = domain.change(&sheet, &strips, i, s);
+                    if change.cells.is_empty() {
+                        continue;
+                    }
+                    if Sheet::fit(domain.energy, change.uu, change.ud).1 < misfit * (1.0 - 1e-9) {
+                        sheet.apply(domain, change);
+                        strips[i] = s;
+                        misfit = Sheet::fit(domain.energy, sheet.uu, sheet.ud).1;
+                        improved = true;
+                    }
+                }
+            }
+            if !improved {
+                break;
+            }
+        }
+    }
+    let (amplitude, misfit) = Sheet::fit(domain.energy, sheet.uu, sheet.ud);
+    Model {
+        strips: strips
+            .into_iter()
+            .map(|s| Strip { amplitude, ..s })
+            .collect(),
+        responses: m.responses,
+        offsets: Vec::new(),
+        misfit,
+        union_response: Some(sheet.u),
+    }
+}
+
 /// Moves each strip's ends by the configured steps while that lowers the misfit.
 fn refine(domain: &Domain, mut m: Model, half: f64, cfg: &StripConfig) -> Model {
+    if domain.union_half.is_some() && domain.baseline.is_empty() {
+        return refine_sheet(domain, m, half, cfg);
+    }
     for &step in &cfg.refine_steps_m {
         for _round in 0..20 {
             let mut improved = false;
@@ -995,6 +1435,99 @@ mod tests {
         assert!(fit.misfit_rel < 0.01, "misfit {}", fit.misfit_rel);
         let iou = drawn_iou(&fit, truth);
         assert!(iou > 0.75, "IoU {iou:.3} of {fit:?}");
+    }
+
+    #[test]
+    fn a_moved_strip_scores_as_a_whole_new_response_would() {
+        let l = [
+            strip([-0.1, -0.1], [0.12, -0.1]),
+            strip([-0.1, -0.1], [-0.1, 0.1]),
+        ];
+        let grid = scan_of(&l);
+        let mut domain = Domain::new(&grid, 0.1, MODEL, 0.03, 0);
+        domain.union_half = Some(0.015);
+        // Drawn a little off, so every move changes the misfit.
+        let start = vec![
+            strip([-0.09, -0.11], [0.1, -0.1]),
+            strip([-0.1, -0.08], [-0.11, 0.08]),
+        ];
+        let sheet = Sheet::new(&domain, &start, 0.015);
+        for i in 0..start.len() {
+            for step in [0.02, 0.005] {
+                for s in moved(&start[i], step) {
+                    let change = domain.change(&sheet, &start, i, s);
+                    let mut strips = start.clone();
+                    strips[i] = s;
+                    let whole = Model::solve(&domain, strips, vec![Vec::new(); 2]);
+                    let (_, misfit) = Sheet::fit(domain.energy, change.uu, change.ud);
+                    let scale = domain.energy.max(1e-12);
+                    assert!(
+                        (misfit - whole.misfit).abs() / scale < 1e-9,
+                        "strip {i} moved to {s:?}: {misfit} against {}",
+                        whole.misfit
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn squaring_turns_strips_onto_the_main_direction_or_across_it() {
+        let turned = squared(&[
+            strip([0.0, 0.0], [0.3, 0.0]),
+            strip([0.0, -0.05], [0.02, 0.2]),
+            strip([0.1, 0.0], [0.3, 0.03]),
+        ]);
+        let dir = |s: &Strip| (s.b[1] - s.a[1]).atan2(s.b[0] - s.a[0]).to_degrees();
+        let main = dir(&turned[0]);
+        assert!(main.abs() < 3.0, "main direction {main}");
+        assert!((dir(&turned[1]) - main - 90.0).abs() < 1e-9);
+        assert!((dir(&turned[2]) - main).abs() < 1e-9);
+        // Lengths and middles stay.
+        assert!((turned[1].length_m() - (0.02f64).hypot(0.25)).abs() < 1e-12);
+        assert!(((turned[1].a[1] + turned[1].b[1]) / 2.0 - 0.075).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_tilted_start_comes_back_square() {
+        // A U with its middle bar, the E's hard part, started from strips each turned
+        // a different way about its middle, as a blurred estimate's skeleton gives them.
+        let truth = [
+            strip([-0.1, -0.15], [0.1, -0.15]),
+            strip([-0.1, -0.15], [-0.1, 0.13]),
+            strip([0.1, -0.15], [0.1, 0.13]),
+            strip([0.0, -0.15], [0.0, 0.07]),
+        ];
+        let turned = |s: &Strip, deg: f64| {
+            let (t, m) = (
+                deg.to_radians(),
+                [(s.a[0] + s.b[0]) / 2.0, (s.a[1] + s.b[1]) / 2.0],
+            );
+            let turn = |p: [f64; 2]| {
+                let (x, y) = (p[0] - m[0], p[1] - m[1]);
+                [
+                    m[0] + x * t.cos() - y * t.sin(),
+                    m[1] + x * t.sin() + y * t.cos(),
+                ]
+            };
+            strip(turn(s.a), turn(s.b))
+        };
+        let seeds: Vec<Strip> = truth
+            .iter()
+            .zip([-15.0, 10.0, -6.0, 12.0])
+            .map(|(s, deg)| turned(s, deg))
+            .collect();
+        let fit = fit_strips(
+            &scan_of(&truth),
+            0.1,
+            MODEL,
+            &StripConfig::default(),
+            &seeds,
+        )
+        .expect("the scan holds a response");
+        let iou = drawn_iou(&fit, &truth);
+        // Without squaring up the fit stays turned (IoU 0.74).
+        assert!(iou > 0.9, "IoU {iou:.3} of {fit:?}");
     }
 
     #[test]
