@@ -27,7 +27,6 @@ struct Outcome {
     height_mean_m: f64,
     height_max_m: f64,
     progress: f64,
-    safety_refusals: u64,
 }
 
 fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Outcome {
@@ -133,7 +132,6 @@ fn run_seeded(
         height_mean_m: if hn > 0 { hsum / hn as f64 } else { f64::NAN },
         height_max_m: hmax,
         progress: agent.progress(),
-        safety_refusals: agent.metrics().safety_refusals,
     }
 }
 
@@ -219,12 +217,16 @@ fn rough_patch_mission_then_the_slow_baseline() {
 }
 
 #[test]
-fn a_turn_refused_beside_an_alarm_backs_out_instead_of_stopping() {
+fn the_strips_corner_beside_avoided_alarms_is_passed_without_stopping() {
     // The south end of the demo's middle strip, started where the demo starts
-    // that robot: the clutter C8 lies on the strip's first perimeter lane, and
-    // once it is avoided, the turn onto that lane at its start would swing a
-    // wheel within 0.3 m of it. The agent used to stop itself there; now it
-    // reverses along the way it came and turns from there.
+    // that robot. The clutter C8 lies on the strip's first perimeter lane and the
+    // mine M4 just outside its west side, so once they are avoided the west
+    // perimeter leg is shifted past M4 over its whole length, its start included.
+    // Decided at once, the turn onto the first lane beside C8 used to be refused
+    // (the robot now reverses and turns from there, or needs no turn); decided 4 s
+    // or 8 s late (as over a slow link), the robot cut the corner onto the shifted
+    // west leg toward M4 and stopped itself. A robot short of a leg's start now
+    // crosses over to the leg's shifted path first, square to the leg.
     let mut s = load_scenario("demo-minefield").expect("built-in scenario");
     let strip = demine_common::geometry::split_field(&s.field, 3)[1].clone();
     let (x0, x1, y0) = strip.iter().fold(
@@ -237,15 +239,15 @@ fn a_turn_refused_beside_an_alarm_backs_out_instead_of_stopping() {
     assert!(s.targets.iter().any(|t| t.id == "C8"), "{:?}", s.targets);
     s.robot_start = demine_common::geometry::strip_start(&strip);
     s.field = field;
-    // Decided at once, the refused move is the turn onto that lane; decided
-    // 1.5 s later (as over a link), it is a turn at a connector's start beside
-    // another alarm. Both missions finish.
-    for delay_s in [0.0, 1.5] {
+    for delay_s in [0.0, 1.5, 4.0, 8.0] {
         let out = run_seeded(&s, AgentConfig::default(), 4000.0, 1, delay_s);
         eprintln!("decisions after {delay_s} s: {out:?}");
-        assert!(out.safety_refusals >= 1, "no move was refused: {out:?}");
         assert!(out.complete, "mission did not finish: {out:?}");
-        assert!(out.targets_missed.is_empty(), "{out:?}");
         assert_eq!(out.incursions, 0, "wheel incursions");
+        // Decided 8 s late, the ground ahead of the north perimeter leg's start
+        // is left unswept and U3 there is missed (docs/field-guide.md).
+        if delay_s < 8.0 {
+            assert!(out.targets_missed.is_empty(), "{out:?}");
+        }
     }
 }

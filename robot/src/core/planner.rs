@@ -602,6 +602,10 @@ pub fn wrap_angle(a: f64) -> f64 {
     a
 }
 
+/// Cross-track distance from a leg's path beyond which a robot short of the leg's start
+/// crosses over to the path before following it (m).
+const ENTRY_CROSS_M: f64 = 0.15;
+
 /// Pure pursuit on a leg at cruise speed `v_mps`.
 pub fn follow_leg(
     leg: &Leg,
@@ -622,8 +626,17 @@ pub fn follow_leg(
         };
     }
     let la = cfg.lookahead_m.max(0.05);
-    let ta = a + la;
-    let target = leg.to_field(ta, leg.offset_at(ta.min(len)));
+    // Short of the leg's start, far off its (shifted) path: cross over to the path
+    // first, square to the leg, as the previous leg's line runs on. Pursuing a point
+    // ahead would cut the corner, and a detour already at its full offset where the leg
+    // begins bends around a keep-out there.
+    let (_, c) = leg.to_leg(pose.x_m, pose.y_m);
+    let target = if a < 0.0 && (c - leg.offset_at(a)).abs() > ENTRY_CROSS_M {
+        leg.to_field(a, leg.offset_at(a))
+    } else {
+        let ta = a + la;
+        leg.to_field(ta, leg.offset_at(ta.min(len)))
+    };
     let bearing = (target[1] - pose.y_m).atan2(target[0] - pose.x_m);
     let alpha = wrap_angle(bearing - pose.yaw_rad);
     let max_w = geometry.max_yaw_rate_rad_s;
@@ -882,5 +895,61 @@ mod tests {
         };
         let cmd = follow_leg(&leg, &back, 0.2, &g, &cfg);
         assert!(cmd.turning && cmd.v_mps == 0.0);
+    }
+
+    #[test]
+    fn short_of_a_shifted_leg_the_robot_crosses_over_before_following() {
+        // A leg whose detour is at full offset where it begins: a keep-out just
+        // before its start off to the right, two more along it to the left, one
+        // side for all (the right, the shorter way round). The robot, 0.8 m short
+        // of the start on the unshifted line, must not cut the corner toward the
+        // first keep-out (the demo's west perimeter leg beside M4).
+        let g = RobotGeometry::default();
+        let cfg = PlannerConfig::default();
+        let mut leg = Leg::new(LegKind::Perimeter, [0.0, 0.0], [0.0, -1.0], 1.0);
+        let keep_out = KeepOut {
+            alarm_id: 1,
+            x_m: -0.57,
+            y_m: 0.12,
+        };
+        let along = |id: u64, x_m: f64, y_m: f64| KeepOut {
+            alarm_id: id,
+            x_m,
+            y_m,
+        };
+        leg.set_keep_outs(
+            &[keep_out, along(2, 0.53, -0.94), along(3, 0.92, -0.77)],
+            &g,
+            &cfg,
+        );
+        let shift = leg.offset_at(-0.8);
+        assert!(shift < -1.0, "offset {shift}");
+        let mut pose = Pose2 {
+            x_m: 0.0,
+            y_m: 0.8,
+            yaw_rad: -PI / 2.0,
+        };
+        let dt = 0.05;
+        let mut closest = f64::INFINITY;
+        for _ in 0..6000 {
+            let cmd = follow_leg(&leg, &pose, 0.2, &g, &cfg);
+            if cmd.done {
+                break;
+            }
+            pose.yaw_rad += cmd.omega_rad_s * dt;
+            pose.x_m += cmd.v_mps * pose.yaw_rad.cos() * dt;
+            pose.y_m += cmd.v_mps * pose.yaw_rad.sin() * dt;
+            for w in crate::core::safety::wheel_points(&g, &pose) {
+                closest = closest.min((w[0] - keep_out.x_m).hypot(w[1] - keep_out.y_m));
+            }
+        }
+        let (a, c) = leg.to_leg(pose.x_m, pose.y_m);
+        assert!(a >= 0.98 && (c - leg.offset_at(a)).abs() < 0.05, "{pose:?}");
+        // No wheel comes within the HRATC radius of the alarm (0.3 m) on the way
+        // (cutting the corner, one came within 0.13 m).
+        assert!(
+            closest >= 0.3,
+            "a wheel came within {closest:.3} m of the alarm"
+        );
     }
 }
