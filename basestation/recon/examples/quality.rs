@@ -13,7 +13,7 @@
 //! `--ridge-floor F`, `--ridge-arm M`, `--offset`, `--trust-window`, `--no-trust`,
 //! `--lag-shift`, `--work-cell M` (the sparse path's cell), `--upper C`, `--no-sheet`, `--sheet-caps C,C..`, `--sheet-factor F`,
 //! `--sheet-lambda L`, `--sheet-iterations N`, `--sheet-steps N`, `--sheet-trust M`,
-//! `--sheet-threshold T`, `--quiet-distance M`, `--quiet-fraction F`, `--no-detrend`,
+//! `--sheet-threshold T`, `--quiet-distance M`, `--quiet-fraction F`, `--no-detrend`, `--no-follow-heights`,
 //! `--strips` (the strip-primitive fit, off by default) with `--strip-gate G`,
 //! `--strip-gain G`, `--strip-width M`, `--strip-base N`, `--strip-starts N`, `--strip-no-union`,
 //! `--strip-no-square`, `--strip-no-seed`, `--strip-join M`,
@@ -419,6 +419,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if args.iter().any(|a| a == "--no-detrend") {
         best_cfg.gridding.detrend = false;
+    }
+    if args.iter().any(|a| a == "--no-follow-heights") {
+        best_cfg.follow_heights = false;
     }
     if args.iter().any(|a| a == "--strips") {
         best_cfg.strips = Some(demine_recon::StripPrior::default());

@@ -167,7 +167,39 @@ pub struct Deconvolver {
     planner32: FftPlanner<f32>,
     real_ffts: HashMap<(usize, usize), RealFft2>,
     half_spectra: HashMap<KernelKey, Arc<Vec<C32>>>,
+    /// Coil heights of the scan being solved, when the kernel is to follow them.
+    heights: Option<HeightField>,
 }
+
+/// Each cell's mean coil height over a scan (`heights`, in the gridding's geometry) and
+/// the height the solver's kernel height stands for (`reference_m`, the scan's median):
+/// with it the sparse solver's kernel follows the coil, at `z + h(cell) - reference` for
+/// the data of each cell. Over rough ground or grass the head rides a few centimetres
+/// higher or lower, and the response's peak falls as the sixth power of the height.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HeightField {
+    pub heights: Grid,
+    pub reference_m: f64,
+}
+
+impl HeightField {
+    /// The coil height at (x, y) (the nearest supported cell's; None off the grid or
+    /// where no sample was).
+    fn at(&self, x: f64, y: f64) -> Option<f64> {
+        let k = self.heights.cell_of(x, y)?;
+        self.heights.support[k].then(|| self.heights.values[k])
+    }
+}
+
+/// Kernel heights narrower than this across a scan's cells are solved with one kernel (m).
+pub const MIN_HEIGHT_SPAN_M: f64 = 0.01;
+/// The kernel heights a coil-following solve blends: these quantiles of its cells'
+/// heights (2 or 5 levels measured the same within 0.02 of IoU on rough ground).
+const HEIGHT_LEVEL_QUANTILES: [f64; 3] = [0.05, 0.5, 0.95];
+/// Kernel heights are rounded to this (m), which bounds the cached kernel spectra.
+const HEIGHT_STEP_M: f64 = 0.002;
+/// Most kernel spectra kept between scans.
+const MAX_CACHED_SPECTRA: usize = 256;
 
 impl Default for Deconvolver {
     fn default() -> Self {
@@ -205,7 +237,14 @@ impl Deconvolver {
             planner32: FftPlanner::new(),
             real_ffts: HashMap::new(),
             half_spectra: HashMap::new(),
+            heights: None,
         }
+    }
+
+    /// Sets (or clears) the coil heights the sparse solver's kernel follows; see
+    /// [`HeightField`].
+    pub fn set_heights(&mut self, heights: Option<HeightField>) {
+        self.heights = heights;
     }
 
     fn real_fft(&mut self, w: usize, h: usize) -> &mut RealFft2 {
@@ -235,6 +274,9 @@ impl Deconvolver {
         };
         if let Some(s) = self.half_spectra.get(&key) {
             return Arc::clone(s);
+        }
+        if self.half_spectra.len() >= MAX_CACHED_SPECTRA {
+            self.half_spectra.clear();
         }
         let k = kernel_image(w, h, cell_m, z_m, model, reach);
         let mut image: Vec<f32> = k.iter().map(|v| *v as f32).collect();
@@ -388,7 +430,13 @@ impl Deconvolver {
             };
         };
         let (bw, bh) = (i1 - i0, j1 - j0);
-        let reach = (kernel_reach_m(model, z_m, cfg.kernel_floor) / cell).ceil() as usize;
+        let levels = self.height_levels(grid, (i0, i1, j0, j1), z_m);
+        let z_reach = levels
+            .as_ref()
+            .and_then(|l| l.last().copied())
+            .unwrap_or(z_m);
+        let reach =
+            (kernel_reach_m(model, z_reach.max(z_m), cfg.kernel_floor) / cell).ceil() as usize;
         // The real transform runs along rows: an even width takes its fast path.
         let w = 2 * fast_len((bw + 2 * reach).div_ceil(2));
         let h = fast_len(bh + 2 * reach);
@@ -430,6 +478,18 @@ impl Deconvolver {
         let masked = (0..dh).any(|jd| trusted[jd * w..jd * w + dw].contains(&0.0));
         let n_trusted: f32 = trusted.iter().sum();
         let g_sum: f32 = g.iter().sum();
+        if let Some(levels) = levels {
+            let domain = MixDomain {
+                box_cells: (i0, j0, bw, bh),
+                reach,
+                size: (w, h),
+                g: &g,
+                trusted: &trusted,
+                energy,
+                n_trusted,
+            };
+            return self.sparse_mixed(grid, &domain, &levels, z_m, model, cfg, start);
+        }
         let fft = self.real_fft(w, h);
         let mut spectrum = vec![C32::default(); fft.spectrum_len()];
         // The data fill the domain's first `dh` rows, the estimate its rows `box_rows`:
@@ -570,6 +630,316 @@ impl Deconvolver {
         SparseFit {
             estimate,
             misfit_rel: misfit / energy.max(f64::MIN_POSITIVE),
+        }
+    }
+}
+
+/// The data domain of a sparse solve, as [`Deconvolver::sparse_mixed`] takes it: the
+/// active box (first column and row, width, height), the kernel's reach around it in
+/// cells, the FFT domain's size, the data and trust on it, the data's energy and the
+/// number of trusted cells.
+struct MixDomain<'a> {
+    box_cells: (usize, usize, usize, usize),
+    reach: usize,
+    size: (usize, usize),
+    g: &'a [f32],
+    trusted: &'a [f32],
+    energy: f64,
+    n_trusted: f32,
+}
+
+impl Deconvolver {
+    /// Kernel heights for the box's cells when the coil heights are set and spread over
+    /// at least [`MIN_HEIGHT_SPAN_M`] (5th to 95th percentile): the
+    /// [`HEIGHT_LEVEL_QUANTILES`] of z + h(cell) - reference, rounded; None otherwise (one
+    /// kernel at `z_m`).
+    fn height_levels(
+        &self,
+        grid: &Grid,
+        (i0, i1, j0, j1): (usize, usize, usize, usize),
+        z_m: f64,
+    ) -> Option<Vec<f64>> {
+        let field = self.heights.as_ref()?;
+        let mut zs: Vec<f64> = (j0..j1)
+            .flat_map(|j| (i0..i1).map(move |i| (i, j)))
+            .filter(|&(i, j)| grid.support[grid.index(i, j)])
+            .filter_map(|(i, j)| field.at(grid.x_m(i), grid.y_m(j)))
+            .map(|h| z_m + h - field.reference_m)
+            .collect();
+        if zs.len() < 8 {
+            return None;
+        }
+        let lo = crate::grid::percentile(&mut zs, 0.05);
+        let hi = crate::grid::percentile(&mut zs, 0.95);
+        if hi - lo < MIN_HEIGHT_SPAN_M {
+            return None;
+        }
+        let round = |z: f64| ((z / HEIGHT_STEP_M).round() * HEIGHT_STEP_M).max(0.01);
+        let mut levels: Vec<f64> = HEIGHT_LEVEL_QUANTILES
+            .iter()
+            .map(|q| round(crate::grid::percentile(&mut zs, *q)))
+            .collect();
+        levels.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
+        (levels.len() >= 2).then_some(levels)
+    }
+
+    /// The sparse solve with a kernel that follows the coil: the response at a data cell
+    /// is the estimate seen through the kernels at `levels`, blended by where the cell's
+    /// kernel height lies between them, each kernel scaled to its height's strength
+    /// (the kernel at `z_m` has unit sum). Otherwise as [`Deconvolver::sparse_from`].
+    #[allow(clippy::too_many_arguments)]
+    fn sparse_mixed(
+        &mut self,
+        grid: &Grid,
+        d: &MixDomain<'_>,
+        levels: &[f64],
+        z_m: f64,
+        model: KernelModel,
+        cfg: &SparseConfig,
+        start: Option<&[f64]>,
+    ) -> SparseFit {
+        let (i0, j0, bw, bh) = d.box_cells;
+        let (w, h) = d.size;
+        let reach = d.reach;
+        let cell = grid.cell_m;
+        let (dw, dh) = (bw + 2 * reach, bh + 2 * reach);
+        let inv_n = 1.0 / (w * h) as f32;
+        // Each level's kernel, scaled by its strength against the kernel at `z_m`.
+        let strength = |z: f64| -> f64 {
+            let r = reach as isize;
+            (-r..=r)
+                .flat_map(|j| (-r..=r).map(move |i| (i, j)))
+                .map(|(i, j)| model.value(i as f64 * cell, j as f64 * cell, z))
+                .sum()
+        };
+        let reference = strength(z_m).max(f64::MIN_POSITIVE);
+        let mut forward = Vec::with_capacity(levels.len());
+        let mut adjoint = Vec::with_capacity(levels.len());
+        for &z in levels {
+            let scale = (strength(z) / reference) as f32 * inv_n;
+            let hs = self.kernel_half_spectrum((w, h), cell, z, model, reach);
+            forward.push(hs.iter().map(|c| c * scale).collect::<Vec<C32>>());
+            adjoint.push(hs.iter().map(|c| c.conj() * scale).collect::<Vec<C32>>());
+        }
+        // Blend weights per data cell: piecewise linear in the cell's kernel height.
+        let field = self.heights.clone();
+        let mut weights = vec![vec![0.0f32; w * dh]; levels.len()];
+        for jd in 0..dh {
+            let j = (jd + j0).checked_sub(reach).filter(|j| *j < grid.ny);
+            for id in 0..dw {
+                let i = (id + i0).checked_sub(reach).filter(|i| *i < grid.nx);
+                let z = match (i, j, &field) {
+                    (Some(i), Some(j), Some(f)) => f
+                        .at(grid.x_m(i), grid.y_m(j))
+                        .map_or(z_m, |hc| z_m + hc - f.reference_m),
+                    _ => z_m,
+                };
+                let k = levels.partition_point(|l| *l <= z);
+                let p = jd * w + id;
+                if k == 0 {
+                    weights[0][p] = 1.0;
+                } else if k == levels.len() {
+                    weights[k - 1][p] = 1.0;
+                } else {
+                    let t = ((z - levels[k - 1]) / (levels[k] - levels[k - 1])) as f32;
+                    weights[k - 1][p] = 1.0 - t;
+                    weights[k][p] = t;
+                }
+            }
+        }
+        let fft = self.real_fft(w, h);
+        let n_spec = fft.spectrum_len();
+        let mut ops = MixOps {
+            forward,
+            adjoint,
+            weights,
+            w,
+            h,
+            dh,
+            bw,
+            bh,
+            reach,
+            spectrum: vec![C32::default(); n_spec],
+            part: vec![C32::default(); n_spec],
+            sum: vec![C32::default(); n_spec],
+            image: vec![0.0f32; w * h],
+            tmp: vec![0.0f32; w * h],
+        };
+        let mut model_img = vec![0.0f32; w * dh];
+        let (g, trusted) = (&d.g[..w * dh], &d.trusted[..w * dh]);
+        // The residual (K x - g) on trusted cells, the best constant offset removed when
+        // it is fitted.
+        let residual_of = |m: &mut [f32]| {
+            let mut total = 0.0f32;
+            for ((v, gv), t) in m.iter_mut().zip(g).zip(trusted) {
+                *v = (*v - gv) * t;
+                total += *v;
+            }
+            if cfg.fit_offset {
+                let mean = total / d.n_trusted.max(1.0);
+                for (v, t) in m.iter_mut().zip(trusted) {
+                    *v -= mean * t;
+                }
+            }
+        };
+        let mut back = Vec::new();
+        let data: Vec<f32> = g.iter().zip(trusted).map(|(v, t)| v * t).collect();
+        ops.project(&data, fft, &mut back);
+        let bp_max = back.iter().copied().fold(0.0, f32::max);
+        let mut x = vec![0.0f32; bw * bh];
+        if bp_max > 0.0 {
+            // The step: 1 / the largest eigenvalue of K^T M K, by a few power iterations
+            // (blended kernels of different strengths have no closed form).
+            let mut v: Vec<f32> = back.iter().map(|b| b.max(0.0)).collect();
+            let mut l = 1.0f32;
+            for _ in 0..8 {
+                let norm = v
+                    .iter()
+                    .map(|a| a * a)
+                    .sum::<f32>()
+                    .sqrt()
+                    .max(f32::MIN_POSITIVE);
+                v.iter_mut().for_each(|a| *a /= norm);
+                ops.respond(&v, &mut model_img, fft);
+                for (m, t) in model_img.iter_mut().zip(trusted) {
+                    *m *= t;
+                }
+                let mut next = Vec::new();
+                ops.project(&model_img, fft, &mut next);
+                l = next
+                    .iter()
+                    .zip(&v)
+                    .map(|(a, b)| a * b)
+                    .sum::<f32>()
+                    .max(1e-6);
+                v = next;
+            }
+            let step = 1.0 / (1.1 * l);
+            let lambda = cfg.lambda_rel as f32 * bp_max;
+            let upper = if cfg.upper_rel > 0.0 {
+                cfg.upper_rel as f32 * bp_max
+            } else {
+                f32::INFINITY
+            };
+            if let Some(start) = start.filter(|v| v.len() == x.len()) {
+                for (xv, sv) in x.iter_mut().zip(start) {
+                    *xv = (*sv as f32).clamp(0.0, upper);
+                }
+            }
+            let mut y = x.clone();
+            let mut t = 1.0f32;
+            let mut grad = Vec::new();
+            for iteration in 0..cfg.iterations {
+                if let Some((at_iteration, limit)) = cfg.give_up
+                    && iteration == at_iteration
+                {
+                    ops.respond(&x, &mut model_img, fft);
+                    residual_of(&mut model_img);
+                    let misfit: f64 = model_img.iter().map(|r| f64::from(*r).powi(2)).sum();
+                    if misfit / d.energy.max(f64::MIN_POSITIVE) > limit {
+                        break;
+                    }
+                }
+                ops.respond(&y, &mut model_img, fft);
+                residual_of(&mut model_img);
+                ops.project(&model_img, fft, &mut grad);
+                let t_next = 0.5 * (1.0 + (1.0 + 4.0 * t * t).sqrt());
+                let momentum = (t - 1.0) / t_next;
+                for ((xv, yv), gv) in x.iter_mut().zip(y.iter_mut()).zip(&grad) {
+                    let next = (*yv - step * (gv + lambda)).clamp(0.0, upper);
+                    *yv = next + momentum * (next - *xv);
+                    *xv = next;
+                }
+                t = t_next;
+            }
+        }
+        ops.respond(&x, &mut model_img, fft);
+        residual_of(&mut model_img);
+        let misfit: f64 = model_img.iter().map(|r| f64::from(*r).powi(2)).sum();
+        let mut estimate = Grid::zeros(bw, bh, grid.x_m(i0), grid.y_m(j0), cell);
+        estimate.values = x.iter().map(|v| f64::from(*v)).collect();
+        for j in 0..bh {
+            for i in 0..bw {
+                estimate.support[j * bw + i] = grid.support[grid.index(i + i0, j + j0)];
+            }
+        }
+        SparseFit {
+            estimate,
+            misfit_rel: misfit / d.energy.max(f64::MIN_POSITIVE),
+        }
+    }
+}
+
+/// The blended kernels of [`Deconvolver::sparse_mixed`] and their work buffers.
+struct MixOps {
+    forward: Vec<Vec<C32>>,
+    adjoint: Vec<Vec<C32>>,
+    /// Per level, its weight at each cell of the data domain's rows.
+    weights: Vec<Vec<f32>>,
+    w: usize,
+    h: usize,
+    dh: usize,
+    bw: usize,
+    bh: usize,
+    reach: usize,
+    spectrum: Vec<C32>,
+    part: Vec<C32>,
+    sum: Vec<C32>,
+    image: Vec<f32>,
+    tmp: Vec<f32>,
+}
+
+impl MixOps {
+    fn box_rows(&self) -> std::ops::Range<usize> {
+        self.reach..self.reach + self.bh
+    }
+
+    fn at(&self, i: usize, j: usize) -> usize {
+        (j + self.reach) * self.w + i + self.reach
+    }
+
+    /// The blended response of a box estimate `x` on the data domain's rows (`out`).
+    fn respond(&mut self, x: &[f32], out: &mut [f32], fft: &mut RealFft2) {
+        let (w, dh, bw) = (self.w, self.dh, self.bw);
+        self.image.fill(0.0);
+        for (j, row) in x.chunks_exact(bw).enumerate() {
+            let k = self.at(0, j);
+            self.image[k..k + bw].copy_from_slice(row);
+        }
+        let rows = self.box_rows();
+        fft.forward_rows(&mut self.image, &mut self.spectrum, rows);
+        out.fill(0.0);
+        for (fw, wt) in self.forward.iter().zip(&self.weights) {
+            for ((p, s), f) in self.part.iter_mut().zip(&self.spectrum).zip(fw) {
+                *p = s * f;
+            }
+            fft.inverse_rows(&mut self.part, &mut self.tmp, 0..dh);
+            for ((o, t), wv) in out.iter_mut().zip(&self.tmp[..w * dh]).zip(wt) {
+                *o += t * wv;
+            }
+        }
+    }
+
+    /// K^T of a data-domain image `r` (its first `dh` rows), on the box (`out`).
+    fn project(&mut self, r: &[f32], fft: &mut RealFft2, out: &mut Vec<f32>) {
+        let (w, h, dh, bw, bh) = (self.w, self.h, self.dh, self.bw, self.bh);
+        self.sum.fill(C32::default());
+        for (ad, wt) in self.adjoint.iter().zip(&self.weights) {
+            for ((t, rv), wv) in self.tmp[..w * dh].iter_mut().zip(r).zip(wt) {
+                *t = rv * wv;
+            }
+            fft.forward_rows(&mut self.tmp, &mut self.part, 0..dh);
+            for ((s, p), a) in self.sum.iter_mut().zip(&self.part).zip(ad) {
+                *s += p * a;
+            }
+        }
+        self.image.resize(w * h, 0.0);
+        let rows = self.box_rows();
+        fft.inverse_rows(&mut self.sum, &mut self.image, rows);
+        out.clear();
+        for j in 0..bh {
+            let k = self.at(0, j);
+            out.extend_from_slice(&self.image[k..k + bw]);
         }
     }
 }
@@ -845,5 +1215,68 @@ mod tests {
         let g = Grid::zeros(30, 30, 0.0, 0.0, 0.02);
         let fit = d.sparse(&g, 0.1, KernelModel::Dipole, &SparseConfig::default());
         assert!(fit.estimate.values.iter().all(|v| *v == 0.0));
+    }
+
+    #[test]
+    fn a_kernel_that_follows_the_coil_keeps_a_bar_seen_from_higher_up() {
+        // A 30 cm bar whose east half the coil passed 3 cm higher (grass): its response
+        // there peaks about half as high. With one kernel at the median height the
+        // solver reads that as less metal; with the coil's heights it keeps the bar whole.
+        let model = KernelModel::CoilLoop { radius_m: 0.085 };
+        let (nx, ny, cell) = (70, 50, 0.01);
+        let (x0, y0) = (-0.35, -0.25);
+        let coil_h = |x: f64| 0.10 + 0.03 / (1.0 + (-x / 0.02).exp());
+        let reach = 30isize;
+        let unit: f64 = (-reach..=reach)
+            .flat_map(|j| (-reach..=reach).map(move |i| (i, j)))
+            .map(|(i, j)| model.value(i as f64 * cell, j as f64 * cell, 0.115))
+            .sum();
+        let mut data = Grid::zeros(nx, ny, x0, y0, cell);
+        let mut heights = Grid::zeros(nx, ny, x0, y0, cell);
+        for j in 0..ny {
+            for i in 0..nx {
+                let (x, y) = (data.x_m(i), data.y_m(j));
+                let z = coil_h(x);
+                let mut v = 0.0;
+                for bj in -1..=1 {
+                    for bi in -15..=15 {
+                        let (bx, by) = (f64::from(bi) * cell, f64::from(bj) * cell);
+                        v += model.value(x - bx, y - by, z);
+                    }
+                }
+                let k = data.index(i, j);
+                data.values[k] = 1000.0 * v / unit;
+                heights.values[k] = z;
+            }
+        }
+        let cfg = SparseConfig {
+            iterations: 300,
+            ..SparseConfig::default()
+        };
+        let halves = |fit: &SparseFit| {
+            let e = &fit.estimate;
+            let (mut west, mut east) = (0.0, 0.0);
+            for j in 0..e.ny {
+                for i in 0..e.nx {
+                    let v = e.values[e.index(i, j)];
+                    if e.x_m(i) < 0.0 { west += v } else { east += v }
+                }
+            }
+            east / west.max(f64::MIN_POSITIVE)
+        };
+        let mut d = Deconvolver::new();
+        let one = halves(&d.sparse(&data, 0.115, model, &cfg));
+        d.set_heights(Some(HeightField {
+            heights,
+            reference_m: 0.115,
+        }));
+        let follow = d.sparse(&data, 0.115, model, &cfg);
+        let followed = halves(&follow);
+        assert!(one < 0.6, "one kernel: east / west metal {one:.2}");
+        assert!(
+            (0.7..1.4).contains(&followed),
+            "following the coil: east / west metal {followed:.2}"
+        );
+        assert!(follow.misfit_rel < 0.05, "misfit {}", follow.misfit_rel);
     }
 }

@@ -196,6 +196,9 @@ pub struct Gridded {
     pub drift_per_sample: f64,
     /// Median coil height above ground (m).
     pub median_h_m: f64,
+    /// Each cell's mean coil height above ground (m; the grid's geometry and support),
+    /// for a kernel that follows the coil.
+    pub heights: Grid,
     /// Robust noise level of the baseline samples (counts).
     pub noise_sigma: f64,
 }
@@ -306,6 +309,8 @@ pub fn grid_coils_with(
         .filter(|(c, _)| !c.is_empty())
         .map(|(_, f)| f.2)
         .collect();
+    let mut heights_grid = Grid::zeros(nx, ny, x0, y0, cell);
+    splat.apply(corrected.iter().flatten().map(|s| s.h), &mut heights_grid);
     splat.apply(cleaned_values(corrected, &fits), &mut grid);
     taper(&mut grid, cfg.taper_cells);
     heights.clear();
@@ -316,6 +321,7 @@ pub fn grid_coils_with(
         baseline,
         drift_per_sample: drift,
         median_h_m,
+        heights: heights_grid,
         noise_sigma: median(&mut sigmas),
     })
 }

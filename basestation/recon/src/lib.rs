@@ -43,7 +43,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
 
 pub use classify::ShapeClass;
-pub use deconv::{Deconvolver, SparseConfig, SparseFit};
+pub use deconv::{Deconvolver, HeightField, SparseConfig, SparseFit};
 pub use error::ReconError;
 pub use grid::{Grid, GridScratch, GriddingConfig};
 pub use kernel::KernelModel;
@@ -125,6 +125,9 @@ pub struct ReconConfig {
     pub sheet: Option<SheetPrior>,
     /// Strip primitives tried where the sheet prior is trusted (None: not tried).
     pub strips: Option<StripPrior>,
+    /// The sparse path's kernel follows each cell's coil height (where the heights over
+    /// the active box spread over at least 1 cm) instead of one kernel at the median.
+    pub follow_heights: bool,
 }
 
 /// Strip primitives in place of the sheet estimate: tried where the sheet prior is
@@ -227,6 +230,7 @@ impl Default for ReconConfig {
             z_search_iterations: 40,
             sheet: Some(SheetPrior::default()),
             strips: None,
+            follow_heights: true,
         }
     }
 }
@@ -327,6 +331,11 @@ impl Reconstructor {
         let gridded = grid::grid_coils_with(coils, &gridding, &mut self.scratch)?;
         let raw = gridded.grid;
         let h = gridded.median_h_m.max(0.02);
+        self.deconvolver
+            .set_heights(self.cfg.follow_heights.then_some(HeightField {
+                heights: gridded.heights,
+                reference_m: h,
+            }));
         let mut misfit_rel = None;
         let mut strip_fit = None;
         let (mut estimate, shape_cfg, z, depth_m) = match method {
