@@ -30,7 +30,7 @@ pub struct SimulateSummary {
 }
 
 /// Runs the robot agent over a scenario's target (search lane, alarm, its own
-/// shape scan) and writes the coil samples as CSV (`x,y,h,value,coil`) and the
+/// shape scan) and writes the coil samples as CSV (`x,y,h,value,coil[,ground]`) and the
 /// truth footprint as GeoJSON. `agent` holds the agent's settings (shape
 /// window, sweep speed, ...); `placement` says whether the samples sit where
 /// the coils truly were or where the agent located them.
@@ -46,20 +46,32 @@ pub fn simulate(
         .with_context(|| format!("loading scenario {scenario}"))?;
     let scan = demine_robot::shape_scan::agent_shape_scan_placed(&sc, seed, agent, placement)
         .with_context(|| format!("scanning scenario {scenario}"))?;
-    let mut csv = String::with_capacity(scan.samples.len() * 40 + 16);
-    // `coil` is an extra column: each coil has its own baseline.
-    csv.push_str("x,y,h,value,coil\n");
+    let mut csv = String::with_capacity(scan.samples.len() * 48 + 24);
     // Only the samples in the scan's area, as the base station takes them.
     let kept: Vec<_> = scan
         .samples
         .iter()
-        .filter(|s| scan.area.contains(s.x, s.y))
+        .zip(&scan.grounds)
+        .filter(|(s, _)| scan.area.contains(s.x, s.y))
         .collect();
-    for s in &kept {
+    // `coil` is an extra column: each coil has its own baseline. `ground`: the ground's
+    // elevation under the coil, empty where it is not known.
+    let with_ground = kept.iter().any(|(_, g)| g.is_some());
+    csv.push_str(if with_ground {
+        "x,y,h,value,coil,ground\n"
+    } else {
+        "x,y,h,value,coil\n"
+    });
+    for (s, g) in &kept {
         csv.push_str(&format!(
-            "{:.5},{:.5},{:.5},{},{}\n",
+            "{:.5},{:.5},{:.5},{},{}",
             s.x, s.y, s.h, s.value, s.coil
         ));
+        match g {
+            Some(g) if with_ground => csv.push_str(&format!(",{g:.5}\n")),
+            _ if with_ground => csv.push_str(",\n"),
+            _ => csv.push('\n'),
+        }
     }
     std::fs::write(out, csv).with_context(|| format!("writing {}", out.display()))?;
     std::fs::write(truth, serde_json::to_string_pretty(&scan.truth)?)

@@ -53,6 +53,7 @@ pub fn reconstruct_samples(
             y: s.y_m,
             h: s.h_m,
             value: f64::from(s.ch[2]),
+            ground: None,
         });
     }
     let groups: Vec<&[Sample]> = coils

@@ -61,6 +61,9 @@ pub struct PlacementError {
 pub struct AgentScan {
     /// Coil samples of the scan, in time order (channel 3 counts).
     pub samples: Vec<ScanSample>,
+    /// Elevation of the ground under each sample's coil (m; the truth's or the agent's
+    /// map's, as the samples are placed), where known.
+    pub grounds: Vec<Option<f64>>,
     /// Footprint of the target (GeoJSON Polygon or MultiPolygon).
     pub truth: serde_json::Value,
     pub target_id: String,
@@ -119,6 +122,7 @@ pub fn agent_shape_scan_placed(
     let mut prev_t = hw.now_s();
     let mut alarm: Option<(u64, [f64; 2], f64)> = None;
     let mut err = ErrorSums::default();
+    let mut grounds = Vec::new();
     while hw.now_s() < MAX_S {
         let frame = hw.poll();
         let now = hw.sim().truth();
@@ -150,6 +154,10 @@ pub fn agent_shape_scan_placed(
                     Placement::Truth => (x, y, h),
                     Placement::Agent => (ax, ay, ah),
                 };
+                grounds.push(match placement {
+                    Placement::Truth => Some(hw.sim().ground_height(x, y)),
+                    Placement::Agent => located.ground_m,
+                });
                 samples.push(ScanSample {
                     x,
                     y,
@@ -177,6 +185,7 @@ pub fn agent_shape_scan_placed(
                     {
                         return Ok(AgentScan {
                             samples,
+                            grounds,
                             truth: demine_sim::target_geojson(target),
                             target_id: target.id.clone(),
                             alarm_xy: xy,

@@ -13,7 +13,7 @@
 //! `--ridge-floor F`, `--ridge-arm M`, `--offset`, `--trust-window`, `--no-trust`,
 //! `--lag-shift`, `--work-cell M` (the sparse path's cell), `--upper C`, `--no-sheet`, `--sheet-caps C,C..`, `--sheet-factor F`,
 //! `--sheet-lambda L`, `--sheet-iterations N`, `--sheet-steps N`, `--sheet-trust M`,
-//! `--sheet-threshold T`, `--quiet-distance M`, `--quiet-fraction F`, `--no-detrend`, `--no-follow-heights`,
+//! `--sheet-threshold T`, `--quiet-distance M`, `--quiet-fraction F`, `--no-detrend`, `--no-follow-heights`, `--no-ground` (leave out a scan's ground column),
 //! `--strips` (the strip-primitive fit, off by default) with `--strip-gate G`,
 //! `--strip-gain G`, `--strip-width M`, `--strip-base N`, `--strip-starts N`, `--strip-no-union`,
 //! `--strip-no-square`, `--strip-no-seed`, `--strip-join M`,
@@ -275,14 +275,16 @@ fn run_skimage(root: &Path) -> bool {
 }
 
 /// A scan as `demine simulate` wrote it: CSV `x,y,h,value,coil` and the truth GeoJSON.
-fn read_scan(
-    dir: &std::path::Path,
-    name: &str,
-) -> Result<demine_sim::ShapeScan, Box<dyn std::error::Error>> {
+/// The scan in `DIR/{name}.csv` (`x,y,h,value,coil[,ground]`) with its truth, and each
+/// sample's ground elevation where the file gives it.
+type ReadScan = (demine_sim::ShapeScan, Vec<Option<f64>>);
+
+fn read_scan(dir: &std::path::Path, name: &str) -> Result<ReadScan, Box<dyn std::error::Error>> {
     let text = std::fs::read_to_string(dir.join(format!("{name}.csv")))?;
     let truth: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join(format!("{name}.json")))?)?;
     let mut samples = Vec::new();
+    let mut grounds = Vec::new();
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
     for line in text.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
@@ -300,14 +302,23 @@ fn read_scan(
             coil: f[4].parse()?,
             t_s: 0.0,
         });
+        grounds.push(
+            f.get(5)
+                .filter(|g| !g.trim().is_empty())
+                .map(|g| g.trim().parse())
+                .transpose()?,
+        );
     }
-    Ok(demine_sim::ShapeScan {
-        samples,
-        truth,
-        window: [lo, hi],
-        target_id: name.to_string(),
-        duration_s: 0.0,
-    })
+    Ok((
+        demine_sim::ShapeScan {
+            samples,
+            truth,
+            window: [lo, hi],
+            target_id: name.to_string(),
+            duration_s: 0.0,
+        },
+        grounds,
+    ))
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -475,22 +486,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         let t_scan = Instant::now();
         let scenario = demine_sim::load_scenario(name)?;
-        let scan = match &inputs {
+        let (scan, grounds) = match &inputs {
             Some(dir) => read_scan(dir, name)?,
-            None => demine_sim::scripted_shape_scan(&scenario, seed)?,
+            None => (
+                demine_sim::scripted_shape_scan(&scenario, seed)?,
+                Vec::new(),
+            ),
         };
+        let use_ground = !args.iter().any(|a| a == "--no-ground");
         eprintln!(
             "{name}: {} samples scanned in {:.1} s",
             scan.samples.len(),
             t_scan.elapsed().as_secs_f64()
         );
         let mut coils: Vec<Vec<Sample>> = vec![Vec::new(); 3];
-        for s in &scan.samples {
+        for (k, s) in scan.samples.iter().enumerate() {
             coils[usize::from(s.coil.min(2))].push(Sample {
                 x: s.x,
                 y: s.y,
                 h: s.h,
                 value: s.value,
+                ground: grounds.get(k).copied().flatten().filter(|_| use_ground),
             });
         }
         let refs: Vec<&[Sample]> = coils.iter().map(Vec::as_slice).collect();

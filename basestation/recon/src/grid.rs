@@ -199,6 +199,8 @@ pub struct Gridded {
     /// Each cell's mean coil height above ground (m; the grid's geometry and support),
     /// for a kernel that follows the coil.
     pub heights: Grid,
+    /// Each cell's mean ground elevation under the coil (m), where every sample gave one.
+    pub ground: Option<Grid>,
     /// Robust noise level of the baseline samples (counts).
     pub noise_sigma: f64,
 }
@@ -311,6 +313,18 @@ pub fn grid_coils_with(
         .collect();
     let mut heights_grid = Grid::zeros(nx, ny, x0, y0, cell);
     splat.apply(corrected.iter().flatten().map(|s| s.h), &mut heights_grid);
+    let known = corrected
+        .iter()
+        .flatten()
+        .filter(|s| s.ground.is_some())
+        .count();
+    let ground = (known > 0
+        && known as f64 >= MIN_GROUND_SHARE * corrected.iter().map(Vec::len).sum::<usize>() as f64)
+        .then(|| {
+            let mut g = Grid::zeros(nx, ny, x0, y0, cell);
+            splat.apply_known(corrected.iter().flatten().map(|s| s.ground), &mut g);
+            g
+        });
     splat.apply(cleaned_values(corrected, &fits), &mut grid);
     taper(&mut grid, cfg.taper_cells);
     heights.clear();
@@ -322,6 +336,7 @@ pub fn grid_coils_with(
         drift_per_sample: drift,
         median_h_m,
         heights: heights_grid,
+        ground,
         noise_sigma: median(&mut sigmas),
     })
 }
@@ -338,6 +353,10 @@ fn coils_bounds(coils: &[&[Sample]]) -> (f64, f64, f64, f64) {
         |(a, b, c, d), (e, f, g, h)| (a.min(e), b.max(f), c.min(g), d.max(h)),
     )
 }
+
+/// Share of a scan's samples that must know the ground under them for the ground's
+/// elevation to be gridded.
+const MIN_GROUND_SHARE: f64 = 0.9;
 
 /// Fewest quiet samples that replace a coil's border baseline.
 const MIN_QUIET_SAMPLES: usize = 32;
@@ -591,6 +610,31 @@ impl Splat {
     }
 }
 
+impl Splat {
+    /// As [`Splat::apply`] for values some samples lack (None): a cell's mean is over the
+    /// samples that have one; cells none of those reach are marked unsupported.
+    fn apply_known(&mut self, values: impl Iterator<Item = Option<f64>>, grid: &mut Grid) {
+        self.vsum.clear();
+        self.vsum.resize(self.wsum.len(), 0.0);
+        let mut wsum = vec![0.0f64; self.wsum.len()];
+        for (k, v) in values.enumerate().take(self.starts.len().saturating_sub(1)) {
+            let Some(v) = v else { continue };
+            let run = self.starts[k]..self.starts[k + 1];
+            for (c, w) in &self.pairs[run] {
+                self.vsum[*c as usize] += f64::from(*w) * v;
+                wsum[*c as usize] += f64::from(*w);
+            }
+        }
+        for (k, (ws, vs)) in wsum.iter().zip(&self.vsum).enumerate() {
+            if *ws > 0.0 {
+                grid.values[k] = vs / ws;
+            } else {
+                grid.support[k] = false;
+            }
+        }
+    }
+}
+
 /// Interpolates samples onto `grid` by [`Splat`] (a single use of its weights).
 #[cfg(test)]
 fn interpolate(samples: &[Sample], values: &[f64], radius: f64, grid: &mut Grid) {
@@ -636,6 +680,7 @@ mod tests {
                     y,
                     h: 0.1,
                     value: f(x, y, out.len()),
+                    ground: None,
                 });
             }
         }
@@ -657,6 +702,7 @@ mod tests {
                     y: py,
                     h: 0.1,
                     value: f(px, py),
+                    ground: None,
                 });
             }
         }
@@ -786,6 +832,7 @@ mod tests {
                     y: 0.2 + (k % 60) as f64 * 0.01,
                     h: 0.1,
                     value,
+                    ground: None,
                 }
             })
             .collect();
@@ -813,12 +860,14 @@ mod tests {
                 y: 0.0,
                 h: 0.1,
                 value: 0.0,
+                ground: None,
             },
             Sample {
                 x: 15.0,
                 y: 15.0,
                 h: 0.1,
                 value: 0.0,
+                ground: None,
             },
         ];
         assert!(matches!(
@@ -831,7 +880,7 @@ mod tests {
         #[test]
         fn interpolation_stays_within_sample_range(vals in proptest::collection::vec(-1e4f64..1e4, 64)) {
             let samples: Vec<Sample> = vals.iter().enumerate().map(|(k, v)| Sample {
-                x: (k % 8) as f64 * 0.02, y: (k / 8) as f64 * 0.02, h: 0.1, value: *v }).collect();
+                x: (k % 8) as f64 * 0.02, y: (k / 8) as f64 * 0.02, h: 0.1, value: *v, ground: None }).collect();
             let mut grid = Grid::zeros(15, 15, 0.0, 0.0, 0.01);
             let values: Vec<f64> = samples.iter().map(|s| s.value).collect();
             interpolate(&samples, &values, 0.03, &mut grid);

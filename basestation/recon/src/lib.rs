@@ -331,9 +331,13 @@ impl Reconstructor {
         let gridded = grid::grid_coils_with(coils, &gridding, &mut self.scratch)?;
         let raw = gridded.grid;
         let h = gridded.median_h_m.max(0.02);
+        let heights = match &gridded.ground {
+            Some(ground) => above_object(&raw, &gridded.heights, ground),
+            None => gridded.heights,
+        };
         self.deconvolver
             .set_heights(self.cfg.follow_heights.then_some(HeightField {
-                heights: gridded.heights,
+                heights,
                 reference_m: h,
             }));
         let mut misfit_rel = None;
@@ -528,6 +532,30 @@ impl Reconstructor {
         }
         (z, chosen, true)
     }
+}
+
+/// The coil's height above the object per cell, where the ground's elevation under the
+/// coil is known: its height above that ground plus the ground's rise above the object's
+/// (the median ground over the cells where the response is at least a tenth of its peak,
+/// where the object lies). Over bumps and stones the ground under the coil is not the
+/// ground the object lies on.
+fn above_object(raw: &Grid, heights: &Grid, ground: &Grid) -> Grid {
+    let peak = raw.max_supported();
+    let mut under: Vec<f64> = (0..raw.values.len())
+        .filter(|&k| raw.support[k] && ground.support[k] && raw.values[k] >= 0.1 * peak)
+        .map(|k| ground.values[k])
+        .collect();
+    if peak <= 0.0 || under.is_empty() {
+        return heights.clone();
+    }
+    let object = grid::median(&mut under);
+    let mut out = heights.clone();
+    for (k, v) in out.values.iter_mut().enumerate() {
+        if ground.support[k] {
+            *v += ground.values[k] - object;
+        }
+    }
+    out
 }
 
 /// The result as the CLI and base station store it:

@@ -12,19 +12,25 @@ pub const MAX_WINDOW_M: f64 = 20.0;
 pub const MAX_HEIGHT_M: f64 = 2.0;
 
 /// One detector reading: coil centre `x`, `y` (metres, any planar frame), coil height
-/// above ground `h` (metres) and the channel-3 value (larger = more metal; any offset).
+/// above ground `h` (metres) and the channel-3 value (larger = more metal; any offset);
+/// where known, the elevation of the ground under the coil (`ground`, metres, any datum
+/// common to the scan), which lets the kernel follow the coil's height above the object
+/// rather than above the ground under the coil.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Sample {
     pub x: f64,
     pub y: f64,
     pub h: f64,
     pub value: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ground: Option<f64>,
 }
 
 const COLUMNS: [&str; 4] = ["x", "y", "h", "value"];
 
 /// Parses CSV text whose header row names `x`, `y`, `h` and `value` in any order
-/// (other columns are ignored; blank lines and lines starting with `#` are skipped).
+/// (other columns are ignored, except an optional `ground`: the ground's elevation under
+/// the coil, empty where not known; blank lines and lines starting with `#` are skipped).
 /// Line numbers in errors count from 1.
 pub fn parse_samples_csv(text: &str) -> Result<Vec<Sample>, ReconError> {
     let (samples, _) = parse_csv(text)?;
@@ -78,9 +84,11 @@ fn parse_csv(text: &str) -> Result<Parsed, ReconError> {
         }
     }
     let coil_col = names.iter().position(|n| n == "coil");
+    let ground_col = names.iter().position(|n| n == "ground");
     let needed = index
         .iter()
         .chain(coil_col.iter())
+        .chain(ground_col.iter())
         .max()
         .map_or(0, |m| m + 1);
     // A row's line count bounds the samples: one pass of a byte count sizes the vector.
@@ -88,13 +96,19 @@ fn parse_csv(text: &str) -> Result<Parsed, ReconError> {
     let mut labels = Vec::new();
     // Which of the picked fields each of the first `needed` columns fills.
     let mut slot_of = vec![usize::MAX; needed];
-    for (slot, col) in index.iter().chain(coil_col.iter()).enumerate() {
+    // Slots 0-3: x, y, h, value; 4: coil; 5: ground.
+    for (slot, col) in index.iter().enumerate() {
         slot_of[*col] = slot;
+    }
+    for (slot, col) in [(4, coil_col), (5, ground_col)] {
+        if let Some(col) = col {
+            slot_of[col] = slot;
+        }
     }
     for (line, row) in lines {
         // Pick the wanted fields in one pass over the bytes, without collecting the row
         // (',' is ASCII, so every field is valid UTF-8 again).
-        let mut picked: [&[u8]; 5] = [b""; 5];
+        let mut picked: [&[u8]; 6] = [b""; 6];
         let mut found = 0usize;
         for (field, slot) in row.as_bytes().split(|b| *b == b',').zip(&slot_of) {
             found += 1;
@@ -116,11 +130,21 @@ fn parse_csv(text: &str) -> Result<Parsed, ReconError> {
                 None => parse_number(&String::from_utf8_lossy(field), line, name)?,
             };
         }
+        // An empty `ground` field: not known under this sample.
+        let ground = match picked[5].trim_ascii() {
+            _ if ground_col.is_none() => None,
+            b"" => None,
+            field => Some(match plain_decimal(field) {
+                Some(x) => x,
+                None => parse_number(&String::from_utf8_lossy(field), line, "ground")?,
+            }),
+        };
         samples.push(Sample {
             x: v[0],
             y: v[1],
             h: v[2],
             value: v[3],
+            ground,
         });
         if coil_col.is_some() {
             labels.push(String::from_utf8_lossy(picked[4]).trim().to_string());
@@ -219,6 +243,7 @@ pub fn parse_grid_csv(text: &str, pitch_m: f64, h_m: f64) -> Result<Vec<Sample>,
                 y: row_index as f64 * pitch_m,
                 h: h_m,
                 value: parse_number(f, line, "cell")?,
+                ground: None,
             });
         }
         row_index += 1;
@@ -252,7 +277,14 @@ pub fn validate_coils(coils: &[&[Sample]]) -> Result<(), ReconError> {
         f64::NEG_INFINITY,
     );
     for (index, s) in coils.iter().flat_map(|c| c.iter()).enumerate() {
-        for (what, v) in [("x", s.x), ("y", s.y), ("h", s.h), ("value", s.value)] {
+        let ground = ("ground", s.ground.unwrap_or(0.0));
+        for (what, v) in [
+            ("x", s.x),
+            ("y", s.y),
+            ("h", s.h),
+            ("value", s.value),
+            ground,
+        ] {
             if !v.is_finite() {
                 return Err(ReconError::SampleNotFinite { index, what });
             }
@@ -320,6 +352,39 @@ mod tests {
             }
             (got, want) => panic!("input {text:?}: got {got:?}, want {want:?}"),
         }
+    }
+
+    #[test]
+    fn a_ground_column_is_read_where_given_and_checked() {
+        let text = format!(
+            "x,y,h,value,ground\n{}",
+            (0..20)
+                .map(|i| match i {
+                    3 => format!("{},{},0.1,{i},\n", i % 5, i / 5),
+                    _ => format!("{},{},0.1,{i},{}\n", i % 5, i / 5, 0.01 * f64::from(i)),
+                })
+                .collect::<String>()
+        );
+        let samples = parse_samples_csv(&text).expect("parses");
+        assert_eq!(samples[2].ground, Some(0.02));
+        assert_eq!(samples[3].ground, None, "an empty field is not known");
+        // Without the column no sample knows its ground.
+        let plain = parse_samples_csv(&format!("x,y,h,value\n{}", rows(20))).expect("parses");
+        assert!(plain.iter().all(|s| s.ground.is_none()));
+        check(
+            &format!(
+                "x,y,h,value,ground\n{}1,1,0.1,1,high\n",
+                rows(20).replace('\n', ",0\n")
+            ),
+            Err("line 22: column `ground` holds `high`"),
+        );
+        check(
+            &format!(
+                "x,y,h,value,ground\n{}1,1,0.1,1,inf\n",
+                rows(20).replace('\n', ",0\n")
+            ),
+            Err("column `ground` is not a finite"),
+        );
     }
 
     #[test]

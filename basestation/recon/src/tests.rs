@@ -50,6 +50,7 @@ pub(crate) fn synth_scan(
                 y: y + 0.002 * noise(),
                 h: h + 0.004 * noise(),
                 value: -98000.0 + v * 2e-7 + 0.05 * k + 8.0 * noise(),
+                ground: None,
             });
             x += 0.004;
         }
@@ -233,4 +234,30 @@ fn a_bar_ending_near_the_window_border_keeps_its_length() {
     let (west, east) = mask_x_extent(&r);
     assert!(east > 0.50, "east end at {east:.3} m, truth 0.52 m");
     assert!(west < 0.19, "west end at {west:.3} m, truth 0.16 m");
+}
+
+#[test]
+fn the_kernel_height_is_taken_above_the_object_where_the_ground_is_known() {
+    // The coil rode 10 cm above the ground under it everywhere, but beside the object
+    // the ground (stones) stands 3 cm above the ground the object lies on: there the
+    // coil is 13 cm above the object.
+    let mut raw = Grid::zeros(20, 10, 0.0, 0.0, 0.01);
+    let heights = raw.with_values(vec![0.1; 200]);
+    let mut ground = raw.with_values(vec![0.03; 200]);
+    for j in 3..7 {
+        for i in 5..15 {
+            let k = raw.index(i, j);
+            raw.values[k] = 100.0;
+            ground.values[k] = 0.0;
+        }
+    }
+    let k_beside = raw.index(1, 1);
+    let k_over = raw.index(8, 4);
+    raw.values[k_beside] = 5.0;
+    let above = above_object(&raw, &heights, &ground);
+    assert!((above.values[k_over] - 0.1).abs() < 1e-12);
+    assert!((above.values[k_beside] - 0.13).abs() < 1e-12);
+    // Flat ground: the heights as they were.
+    let flat = above_object(&raw, &heights, &raw.with_values(vec![0.2; 200]));
+    assert_eq!(flat.values, heights.values);
 }

@@ -295,6 +295,8 @@ pub struct LocatedSample {
     pub y_m: f64,
     /// Coil height above the mapped ground (m), if the map knows the ground there.
     pub h_m: Option<f64>,
+    /// Elevation of the mapped ground under the coil (m, the map's frame), if known.
+    pub ground_m: Option<f64>,
     pub counts: [i32; 3],
 }
 
@@ -812,7 +814,8 @@ impl Agent {
             joints.lift_rad,
             r.coil,
         );
-        let h_m = self.map.height_at(sx, sy).map(|g| sz + self.base_z_m - g);
+        let ground_m = self.map.height_at(sx, sy);
+        let h_m = ground_m.map(|g| sz + self.base_z_m - g);
         let ch = self.cfg.alarm.channel;
         let base_before = self.detector.baseline(r.coil, ch);
         let update = self.detector.update(r, x, y);
@@ -864,6 +867,7 @@ impl Agent {
             x_m: sx,
             y_m: sy,
             h_m,
+            ground_m,
             counts: r.counts,
         }
     }
