@@ -51,6 +51,7 @@ fn batch(robot: &str, i: u64) -> Vec<u8> {
                 y_m: (row % 100) as f64 * 0.2,
                 h_m: 0.1,
                 ch: [1200, -340, 5000 + (seq % 97) as i32],
+                ground_m: None,
             }
         })
         .collect();

@@ -103,7 +103,8 @@ enum Cmd {
         #[arg(long, default_value = "best")]
         method: ReconMethod,
     },
-    /// Reconstruct a shape from a CSV of samples (x,y,h,value).
+    /// Reconstruct a shape from a CSV of samples (x,y,h,value; optional ground: the
+    /// ground's elevation under the coil, empty where not known).
     Reconstruct {
         #[arg(long)]
         input: PathBuf,

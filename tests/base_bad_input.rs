@@ -72,6 +72,7 @@ fn sample(x_m: f64) -> DetectorSample {
         y_m: 0.0,
         h_m: 0.1,
         ch: [1, 2, 3],
+        ground_m: None,
     }
 }
 

@@ -53,7 +53,7 @@ pub fn reconstruct_samples(
             y: s.y_m,
             h: s.h_m,
             value: f64::from(s.ch[2]),
-            ground: None,
+            ground: s.ground_m,
         });
     }
     let groups: Vec<&[Sample]> = coils
@@ -159,6 +159,7 @@ mod tests {
                         y_m: y,
                         h_m: h,
                         ch: [0, 0, v as i32],
+                        ground_m: None,
                     });
                     seq += 1;
                 };

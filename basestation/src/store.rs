@@ -134,6 +134,8 @@ const MIGRATIONS: &[&str] = &[
         action TEXT NOT NULL,
         detail TEXT NOT NULL
      );",
+    // 2: the ground's elevation under each sample's coil, where the robot sent it.
+    "ALTER TABLE samples ADD COLUMN ground_m REAL;",
 ];
 
 /// One SQLite connection with demine's schema.
@@ -276,8 +278,8 @@ impl Store {
         {
             let mut stmt = tx
                 .prepare_cached(
-                    "INSERT OR IGNORE INTO samples (robot_id, seq, t_s, coil, x_m, y_m, h_m, ch0, ch1, ch2)
-                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
+                    "INSERT OR IGNORE INTO samples (robot_id, seq, t_s, coil, x_m, y_m, h_m, ch0, ch1, ch2, ground_m)
+                     VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)",
                 )
                 .map_err(sql("preparing sample insert"))?;
             for s in samples {
@@ -292,7 +294,8 @@ impl Store {
                         s.h_m,
                         s.ch[0],
                         s.ch[1],
-                        s.ch[2]
+                        s.ch[2],
+                        s.ground_m
                     ])
                     .map_err(sql("inserting a sample"))?;
             }
@@ -311,7 +314,7 @@ impl Store {
         let mut stmt = self
             .conn
             .prepare_cached(
-                "SELECT seq, t_s, coil, x_m, y_m, h_m, ch0, ch1, ch2 FROM samples
+                "SELECT seq, t_s, coil, x_m, y_m, h_m, ch0, ch1, ch2, ground_m FROM samples
                  WHERE robot_id = ?1 AND seq BETWEEN ?2 AND ?3 ORDER BY seq",
             )
             .map_err(sql("preparing sample query"))?;
@@ -325,6 +328,7 @@ impl Store {
                     y_m: r.get(4)?,
                     h_m: r.get(5)?,
                     ch: [r.get(6)?, r.get(7)?, r.get(8)?],
+                    ground_m: r.get(9)?,
                 })
             })
             .map_err(sql("querying samples"))?;
@@ -870,6 +874,7 @@ mod tests {
             y_m: 2.0,
             h_m: 0.1,
             ch: [1, 2, 3],
+            ground_m: None,
         }
     }
 
@@ -886,6 +891,19 @@ mod tests {
         assert_eq!(s.sample_count("r1").expect("count"), 10);
         assert_eq!(s.samples_in_range("r1", 2, 4).expect("range").len(), 3);
         assert_eq!(s.max_seq("r1").expect("max"), Some(9));
+    }
+
+    #[test]
+    fn a_samples_ground_comes_back_as_sent() {
+        let mut s = Store::open_in_memory().expect("store");
+        let with = DetectorSample {
+            ground_m: Some(-0.031),
+            ..sample(0)
+        };
+        s.insert_samples("r1", &[with, sample(1)]).expect("insert");
+        let back = s.samples_in_range("r1", 0, 1).expect("range");
+        assert_eq!(back[0].ground_m, Some(-0.031));
+        assert_eq!(back[1].ground_m, None);
     }
 
     #[test]

@@ -181,6 +181,7 @@ fn batch(i: u64) -> Vec<u8> {
                 y_m: 2.0,
                 h_m: 0.1,
                 ch: [1, 2, (seq % 997) as i32],
+                ground_m: None,
             }
         })
         .collect();

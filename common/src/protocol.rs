@@ -142,6 +142,11 @@ pub struct DetectorSample {
     pub h_m: f64,
     /// The three channel values of that coil (raw counts).
     pub ch: [i32; 3],
+    /// Elevation of the mapped ground under the coil (m, the robot's map frame), when the
+    /// map knows it there: the reconstruction takes the kernel's height above the object
+    /// from it. Absent in messages of robots that do not send it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ground_m: Option<f64>,
 }
 
 /// A batch of detector samples.
@@ -489,7 +494,8 @@ pub fn validate(msg: &Message) -> Result<(), DecodeError> {
                     return Err(invalid(kind, format!("coil {} does not exist", s.coil)));
                 }
                 finite(kind, "t_s", s.t_s)?;
-                for (n, v) in [("x_m", s.x_m), ("y_m", s.y_m), ("h_m", s.h_m)] {
+                let ground = ("ground_m", s.ground_m.unwrap_or(0.0));
+                for (n, v) in [("x_m", s.x_m), ("y_m", s.y_m), ("h_m", s.h_m), ground] {
                     coord(kind, n, v)?;
                 }
             }

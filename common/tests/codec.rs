@@ -38,6 +38,7 @@ fn sample_batch() -> Message {
             y_m: 2.0,
             h_m: 0.1,
             ch: [-155981, -129075, -98482],
+            ground_m: None,
         }],
     })
 }
@@ -167,6 +168,7 @@ fn non_finite_and_bad_ids_are_rejected() {
             y_m: 0.0,
             h_m: 0.1,
             ch: [0; 3],
+            ground_m: None,
         }],
     });
     assert!(matches!(
@@ -199,6 +201,7 @@ fn absurd_coordinates_and_scan_sizes_are_rejected() {
             y_m: -2.0e6,
             h_m: 0.1,
             ch: [0; 3],
+            ground_m: None,
         }],
     });
     assert!(matches!(
@@ -250,16 +253,20 @@ fn arb_sample() -> impl Strategy<Value = DetectorSample> {
         finite(),
         finite(),
         any::<[i32; 3]>(),
+        proptest::option::of(finite()),
     )
-        .prop_map(|(t_s, seq, coil, x_m, y_m, h_m, ch)| DetectorSample {
-            t_s,
-            seq,
-            coil,
-            x_m,
-            y_m,
-            h_m,
-            ch,
-        })
+        .prop_map(
+            |(t_s, seq, coil, x_m, y_m, h_m, ch, ground_m)| DetectorSample {
+                t_s,
+                seq,
+                coil,
+                x_m,
+                y_m,
+                h_m,
+                ch,
+                ground_m,
+            },
+        )
 }
 
 fn arb_mode() -> impl Strategy<Value = RobotMode> {

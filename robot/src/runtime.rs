@@ -316,6 +316,7 @@ pub async fn run<H: Hardware>(
                     y_m: located.y_m,
                     h_m,
                     ch: r.counts,
+                    ground_m: located.ground_m,
                 });
                 seq += 1;
             }

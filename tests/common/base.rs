@@ -183,6 +183,7 @@ pub fn line_samples(first_seq: u64, n: usize) -> Vec<DetectorSample> {
                 y_m: 1.0,
                 h_m: 0.1,
                 ch: [10, 20, seq as i32 % 1000],
+                ground_m: None,
             }
         })
         .collect()
@@ -212,6 +213,7 @@ pub fn l_scan(first_seq: u64) -> ScanFixture {
             y_m: s.y,
             h_m: s.h,
             ch: [0, 0, s.value.round() as i32],
+            ground_m: None,
         })
         .collect();
     let [lo, hi] = scan.window;
