@@ -620,17 +620,33 @@ impl Deconvolver {
             }
         }
         let misfit = misfit_of(&x, &mut image, &mut spectrum, fft);
-        let mut estimate = Grid::zeros(bw, bh, grid.x_m(i0), grid.y_m(j0), cell);
-        estimate.values = x.iter().map(|v| f64::from(*v)).collect();
-        for j in 0..bh {
-            for i in 0..bw {
-                estimate.support[j * bw + i] = grid.support[grid.index(i + i0, j + j0)];
-            }
+        box_fit(
+            grid,
+            (i0, j0, bw, bh),
+            &x,
+            misfit / energy.max(f64::MIN_POSITIVE),
+        )
+    }
+}
+
+/// A sparse fit's result: the estimate `x` on the active box (first column and row,
+/// width, height) of `grid`, with the grid's support there, and its relative misfit.
+fn box_fit(
+    grid: &Grid,
+    (i0, j0, bw, bh): (usize, usize, usize, usize),
+    x: &[f32],
+    misfit_rel: f64,
+) -> SparseFit {
+    let mut estimate = Grid::zeros(bw, bh, grid.x_m(i0), grid.y_m(j0), grid.cell_m);
+    estimate.values = x.iter().map(|v| f64::from(*v)).collect();
+    for j in 0..bh {
+        for i in 0..bw {
+            estimate.support[j * bw + i] = grid.support[grid.index(i + i0, j + j0)];
         }
-        SparseFit {
-            estimate,
-            misfit_rel: misfit / energy.max(f64::MIN_POSITIVE),
-        }
+    }
+    SparseFit {
+        estimate,
+        misfit_rel,
     }
 }
 
@@ -856,17 +872,12 @@ impl Deconvolver {
         ops.respond(&x, &mut model_img, fft);
         residual_of(&mut model_img);
         let misfit: f64 = model_img.iter().map(|r| f64::from(*r).powi(2)).sum();
-        let mut estimate = Grid::zeros(bw, bh, grid.x_m(i0), grid.y_m(j0), cell);
-        estimate.values = x.iter().map(|v| f64::from(*v)).collect();
-        for j in 0..bh {
-            for i in 0..bw {
-                estimate.support[j * bw + i] = grid.support[grid.index(i + i0, j + j0)];
-            }
-        }
-        SparseFit {
-            estimate,
-            misfit_rel: misfit / d.energy.max(f64::MIN_POSITIVE),
-        }
+        box_fit(
+            grid,
+            d.box_cells,
+            &x,
+            misfit / d.energy.max(f64::MIN_POSITIVE),
+        )
     }
 }
 

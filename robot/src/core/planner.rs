@@ -866,6 +866,23 @@ mod tests {
         assert!(alone.offset_at(5.0) < 0.0);
     }
 
+    /// Drives `pose` along `leg` by pure pursuit at 0.2 m/s in 0.05 s steps until the leg
+    /// is done or `steps` run out, calling `each` with every new pose.
+    fn drive(leg: &Leg, pose: &mut Pose2, steps: usize, mut each: impl FnMut(&Pose2)) {
+        let (g, cfg) = (RobotGeometry::default(), PlannerConfig::default());
+        let dt = 0.05;
+        for _ in 0..steps {
+            let cmd = follow_leg(leg, pose, 0.2, &g, &cfg);
+            if cmd.done {
+                break;
+            }
+            pose.yaw_rad += cmd.omega_rad_s * dt;
+            pose.x_m += cmd.v_mps * pose.yaw_rad.cos() * dt;
+            pose.y_m += cmd.v_mps * pose.yaw_rad.sin() * dt;
+            each(pose);
+        }
+    }
+
     #[test]
     fn pure_pursuit_converges_onto_the_leg() {
         let g = RobotGeometry::default();
@@ -876,16 +893,7 @@ mod tests {
             y_m: 0.2,
             yaw_rad: 0.0,
         };
-        let dt = 0.05;
-        for _ in 0..4000 {
-            let cmd = follow_leg(&leg, &pose, 0.2, &g, &cfg);
-            if cmd.done {
-                break;
-            }
-            pose.yaw_rad += cmd.omega_rad_s * dt;
-            pose.x_m += cmd.v_mps * pose.yaw_rad.cos() * dt;
-            pose.y_m += cmd.v_mps * pose.yaw_rad.sin() * dt;
-        }
+        drive(&leg, &mut pose, 4000, |_| {});
         assert!(pose.x_m >= 4.98 && pose.y_m.abs() < 0.02, "{pose:?}");
         // Facing backwards: turns in place first.
         let back = Pose2 {
@@ -929,20 +937,12 @@ mod tests {
             y_m: 0.8,
             yaw_rad: -PI / 2.0,
         };
-        let dt = 0.05;
         let mut closest = f64::INFINITY;
-        for _ in 0..6000 {
-            let cmd = follow_leg(&leg, &pose, 0.2, &g, &cfg);
-            if cmd.done {
-                break;
-            }
-            pose.yaw_rad += cmd.omega_rad_s * dt;
-            pose.x_m += cmd.v_mps * pose.yaw_rad.cos() * dt;
-            pose.y_m += cmd.v_mps * pose.yaw_rad.sin() * dt;
-            for w in crate::core::safety::wheel_points(&g, &pose) {
+        drive(&leg, &mut pose, 6000, |pose| {
+            for w in crate::core::safety::wheel_points(&g, pose) {
                 closest = closest.min((w[0] - keep_out.x_m).hypot(w[1] - keep_out.y_m));
             }
-        }
+        });
         let (a, c) = leg.to_leg(pose.x_m, pose.y_m);
         assert!(a >= 0.98 && (c - leg.offset_at(a)).abs() < 0.05, "{pose:?}");
         // No wheel comes within the HRATC radius of the alarm (0.3 m) on the way
