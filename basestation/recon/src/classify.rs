@@ -41,6 +41,13 @@ pub const ELONGATED_FROM: f64 = 2.5;
 /// Elongation below which a solid body counts as compact.
 pub const COMPACT_BELOW: f64 = 2.0;
 
+/// Pieces that lie in one straight line read as one elongated body: at most this many...
+pub const ALIGNED_PARTS_MAX: usize = 3;
+/// ...whose outline together is at least this elongated...
+pub const ALIGNED_FROM: f64 = 4.0;
+/// ...and at most this wide (m).
+pub const ALIGNED_WIDTH_MAX_M: f64 = 0.1;
+
 /// Class, confidence (0..1) and reason for a shape's features.
 pub fn classify(f: &Features) -> (ShapeClass, f64, String) {
     let cm = |m: f64| m * 100.0;
@@ -50,6 +57,26 @@ pub fn classify(f: &Features) -> (ShapeClass, f64, String) {
             ShapeClass::Clutter,
             0.2,
             "no metal response stands out of the noise".to_string(),
+        );
+    }
+    // A few pieces in one narrow straight line: one long body that the reconstruction
+    // broke (the ground or grass weakened its response in places). Read as elongated,
+    // the side that avoids it.
+    if (2..=ALIGNED_PARTS_MAX).contains(&f.parts)
+        && f.elongation >= ALIGNED_FROM
+        && f.width_m <= ALIGNED_WIDTH_MAX_M
+    {
+        let conf = 0.5 + 0.3 * ramp(f.elongation, ALIGNED_FROM, 2.0 * ALIGNED_FROM);
+        return (
+            ShapeClass::Elongated,
+            conf,
+            format!(
+                "{} pieces in a straight line {:.0} x {:.0} cm at {:.0} deg: one long body",
+                f.parts,
+                cm(f.length_m),
+                cm(f.width_m),
+                f.orientation_deg
+            ),
         );
     }
     if f.parts >= 2 {
@@ -199,6 +226,33 @@ mod tests {
             ShapeClass::Clutter,
         );
         check(Features::default(), ShapeClass::Clutter);
+    }
+
+    #[test]
+    fn pieces_in_one_straight_line_read_as_one_long_body() {
+        // A 26 cm bar broken in two on rough ground (as reconstructed): elongated.
+        let broken = Features {
+            parts: 2,
+            ..body(0.26, 0.05, 0.52)
+        };
+        check(broken, ShapeClass::Elongated);
+        let (_, _, reason) = classify(&broken);
+        assert!(reason.contains("2 pieces in a straight line"), "{reason}");
+        // Pieces spread wider, or many of them, stay clutter.
+        check(
+            Features {
+                parts: 2,
+                ..body(0.6, 0.12, 0.3)
+            },
+            ShapeClass::Clutter,
+        );
+        check(
+            Features {
+                parts: 4,
+                ..body(0.4, 0.05, 0.5)
+            },
+            ShapeClass::Clutter,
+        );
     }
 
     #[test]
