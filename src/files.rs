@@ -87,11 +87,13 @@ pub fn simulate(
 }
 
 /// Reconstructs a shape from a CSV of samples; writes the result JSON and
-/// optionally a PNG of raw grid, estimate and outline.
+/// optionally a PNG of raw grid, estimate and outline. `strips` adds the strip
+/// primitive fit (seconds, not milliseconds).
 pub fn reconstruct(
     input: &Path,
     out: &Path,
     png: Option<&Path>,
+    strips: bool,
 ) -> anyhow::Result<serde_json::Value> {
     let meta = std::fs::metadata(input).with_context(|| format!("reading {}", input.display()))?;
     if meta.len() > 256 * 1024 * 1024 {
@@ -107,7 +109,11 @@ pub fn reconstruct(
     let coils = demine_recon::parse_coil_samples_csv(&text)
         .with_context(|| format!("{}", input.display()))?;
     let groups: Vec<&[demine_recon::Sample]> = coils.iter().map(Vec::as_slice).collect();
-    let mut rec = demine_recon::Reconstructor::new(demine_recon::ReconConfig::default());
+    let cfg = demine_recon::ReconConfig {
+        strips: strips.then(demine_recon::StripPrior::default),
+        ..demine_recon::ReconConfig::default()
+    };
+    let mut rec = demine_recon::Reconstructor::new(cfg);
     let result = rec.reconstruct_coils(&groups).context("reconstructing")?;
     let json = demine_recon::result_json(&result);
     std::fs::write(out, serde_json::to_string_pretty(&json)?)

@@ -99,7 +99,7 @@ enum Cmd {
         /// Store to create (default: FILE.replay.sqlite beside the recording).
         #[arg(long)]
         db: Option<PathBuf>,
-        /// Reconstruction method: best or wiener.
+        /// Reconstruction method: best, strips or wiener.
         #[arg(long, default_value = "best")]
         method: ReconMethod,
     },
@@ -112,6 +112,10 @@ enum Cmd {
         out: PathBuf,
         #[arg(long)]
         png: Option<PathBuf>,
+        /// Also fit strip primitives where the sheet estimate is trusted, kept where they
+        /// fit better (resolves an E's middle bar; seconds instead of milliseconds).
+        #[arg(long)]
+        strips: bool,
     },
 }
 
@@ -231,8 +235,13 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             print!("{}", summary.table());
             Ok(())
         }
-        Cmd::Reconstruct { input, out, png } => {
-            let json = demine::files::reconstruct(&input, &out, png.as_deref())?;
+        Cmd::Reconstruct {
+            input,
+            out,
+            png,
+            strips,
+        } => {
+            let json = demine::files::reconstruct(&input, &out, png.as_deref(), strips)?;
             eprintln!(
                 "demine: {} (confidence {}) written to {}",
                 json["class"],

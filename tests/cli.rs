@@ -124,6 +124,60 @@ fn simulate_then_reconstruct_every_seed_case() {
 }
 
 #[test]
+fn the_strip_fit_draws_the_es_three_arms() {
+    // The robot's own scan of the E (seed 1): `--strips` draws its three arms (an E's
+    // skeleton has exactly three ends; the default method's has four here).
+    let dir = common::temp_dir("cli-strips");
+    let (csv, truth) = (dir.join("e.csv"), dir.join("e.json"));
+    let out = demine(&[
+        "simulate",
+        "--scenario",
+        "seed-E-0",
+        "--out",
+        &csv.to_string_lossy(),
+        "--truth",
+        &truth.to_string_lossy(),
+        "--seed",
+        "1",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let ends = |extra: &[&str]| {
+        let result = dir.join("r.json");
+        let mut args = vec![
+            "reconstruct",
+            "--input",
+            csv.to_str().expect("utf-8 path"),
+            "--out",
+            result.to_str().expect("utf-8 path"),
+        ];
+        args.extend_from_slice(extra);
+        let out = demine(&args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&result).expect("result"))
+                .expect("result json");
+        r["features"]["skeleton_ends"]
+            .as_u64()
+            .expect("skeleton ends")
+    };
+    assert_eq!(ends(&["--strips"]), 3);
+    assert_ne!(
+        ends(&[]),
+        3,
+        "the default method now resolves the E: update this test"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn bad_input_gives_a_one_line_reason_and_a_failure_exit() {
     let dir = common::temp_dir("cli-bad");
     let cases = [

@@ -53,6 +53,9 @@ pub enum ReconMethod {
     Best,
     /// The paper's Wiener filter.
     Wiener,
+    /// The measured best, then strip primitives fitted where the sheet prior is trusted,
+    /// kept where they fit better (resolves an E's middle bar; seconds per scan).
+    Strips,
 }
 
 impl ReconMethod {
@@ -60,14 +63,20 @@ impl ReconMethod {
         match self {
             ReconMethod::Best => "best",
             ReconMethod::Wiener => "wiener",
+            ReconMethod::Strips => "strips",
         }
     }
 
-    /// The reconstruction crate's method this name stands for.
-    pub fn method(self) -> demine_recon::Method {
+    /// The reconstruction settings this name stands for.
+    pub fn config(self) -> demine_recon::ReconConfig {
+        use demine_recon::{Method, ReconConfig, StripPrior};
         match self {
-            ReconMethod::Best => demine_recon::Method::Best,
-            ReconMethod::Wiener => demine_recon::Method::PaperWiener,
+            ReconMethod::Best => ReconConfig::with_method(Method::Best),
+            ReconMethod::Wiener => ReconConfig::with_method(Method::PaperWiener),
+            ReconMethod::Strips => ReconConfig {
+                strips: Some(StripPrior::default()),
+                ..ReconConfig::with_method(Method::Best)
+            },
         }
     }
 }
@@ -78,7 +87,10 @@ impl std::str::FromStr for ReconMethod {
         match s {
             "best" => Ok(ReconMethod::Best),
             "wiener" => Ok(ReconMethod::Wiener),
-            other => Err(format!("unknown method {other:?}: use best or wiener")),
+            "strips" => Ok(ReconMethod::Strips),
+            other => Err(format!(
+                "unknown method {other:?}: use best, wiener or strips"
+            )),
         }
     }
 }
@@ -236,6 +248,20 @@ mod tests {
         let bad: BaseConfig =
             toml::from_str("[recording]\nflush_interval_s = 0.0\n").expect("toml");
         assert!(bad.validate().is_err());
+    }
+
+    #[test]
+    fn the_strip_method_is_the_best_with_strips_and_names_itself() {
+        let cfg: BaseConfig = toml::from_str("recon_method = \"strips\"\n").expect("toml");
+        assert_eq!(cfg.recon_method, ReconMethod::Strips);
+        assert_eq!("strips".parse::<ReconMethod>(), Ok(ReconMethod::Strips));
+        assert_eq!(ReconMethod::Strips.as_str(), "strips");
+        let recon = ReconMethod::Strips.config();
+        assert_eq!(recon.method, demine_recon::Method::Best);
+        assert!(recon.strips.is_some());
+        assert!(ReconMethod::Best.config().strips.is_none());
+        let err = "stripes".parse::<ReconMethod>().expect_err("unknown");
+        assert!(err.contains("best, wiener or strips"), "{err}");
     }
 
     #[test]

@@ -26,7 +26,7 @@ pub fn reconstruct_samples(
     cx: f64,
     cy: f64,
     half_m: f64,
-    method: demine_recon::Method,
+    cfg: ReconConfig,
 ) -> Result<Output, demine_recon::ReconError> {
     let area = demine_common::geometry::ScanArea {
         x_m: cx,
@@ -61,7 +61,7 @@ pub fn reconstruct_samples(
         .filter(|c| !c.is_empty())
         .map(Vec::as_slice)
         .collect();
-    let mut rec = Reconstructor::new(ReconConfig::with_method(method));
+    let mut rec = Reconstructor::new(cfg);
     let r = rec.reconstruct_coils(&groups)?;
     let json = demine_recon::result_json(&r);
     let png = demine_recon::render_png(&r);
@@ -174,9 +174,9 @@ mod tests {
 
     #[test]
     fn samples_taken_with_the_head_raised_are_left_out() {
-        let method = demine_recon::Method::Best;
-        let clean = reconstruct_samples(&scan(false), 0.2, 0.2, 0.3, method).expect("clean");
-        let mixed = reconstruct_samples(&scan(true), 0.2, 0.2, 0.3, method).expect("mixed");
+        let cfg = || ReconConfig::with_method(demine_recon::Method::Best);
+        let clean = reconstruct_samples(&scan(false), 0.2, 0.2, 0.3, cfg()).expect("clean");
+        let mixed = reconstruct_samples(&scan(true), 0.2, 0.2, 0.3, cfg()).expect("mixed");
         assert_eq!(clean.json, mixed.json);
         assert_eq!(clean.summary.class, "compact");
     }

@@ -856,7 +856,7 @@ async fn reconstruct_scan(
     let (cx, cy, half) = (scan.x_m, scan.y_m, scan.half_size_m.max(0.2));
     let method = state.cfg.recon_method;
     let result = tokio::task::spawn_blocking(move || {
-        crate::reconstruct::reconstruct_samples(&samples, cx, cy, half, method.method())
+        crate::reconstruct::reconstruct_samples(&samples, cx, cy, half, method.config())
     })
     .await
     .map_err(|e| ServiceError::Task(e.to_string()))?;
