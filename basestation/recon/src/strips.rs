@@ -113,27 +113,53 @@ fn segment_distance2(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     ex * ex + ey * ey
 }
 
-/// Inclusive cell ranges (i0, i1, j0, j1) of a grid (`nx` x `ny` cells of `cell` m from
-/// `origin`) that may hold part of the strip `a`-`b`: its bounding box and one cell more.
-fn cell_range(
-    (nx, ny): (usize, usize),
+/// A grid's cells: `dims` (columns, rows) of side `cell` m, the first centred on `origin`.
+#[derive(Debug, Clone, Copy)]
+struct Lattice {
+    dims: (usize, usize),
     origin: [f64; 2],
     cell: f64,
-    a: [f64; 2],
-    b: [f64; 2],
-    half_width: f64,
-) -> (usize, usize, usize, usize) {
-    let lo = |u: f64, o: f64| (((u - half_width - o) / cell).floor() - 1.0).max(0.0) as usize;
-    let hi = |u: f64, o: f64, n: usize| {
-        ((((u + half_width - o) / cell).ceil() + 1.0).max(0.0) as usize).min(n.saturating_sub(1))
-    };
-    (
-        lo(a[0].min(b[0]), origin[0]),
-        hi(a[0].max(b[0]), origin[0], nx),
-        lo(a[1].min(b[1]), origin[1]),
-        hi(a[1].max(b[1]), origin[1], ny),
-    )
 }
+
+impl Lattice {
+    /// Inclusive cell ranges (i0, i1, j0, j1) that may hold part of the strip `a`-`b` of
+    /// half width `half_width`: its bounding box and one cell more.
+    fn range(&self, a: [f64; 2], b: [f64; 2], half_width: f64) -> (usize, usize, usize, usize) {
+        let ((nx, ny), origin, cell) = (self.dims, self.origin, self.cell);
+        let lo = |u: f64, o: f64| (((u - half_width - o) / cell).floor() - 1.0).max(0.0) as usize;
+        let hi = |u: f64, o: f64, n: usize| {
+            ((((u + half_width - o) / cell).ceil() + 1.0).max(0.0) as usize)
+                .min(n.saturating_sub(1))
+        };
+        (
+            lo(a[0].min(b[0]), origin[0]),
+            hi(a[0].max(b[0]), origin[0], nx),
+            lo(a[1].min(b[1]), origin[1]),
+            hi(a[1].max(b[1]), origin[1], ny),
+        )
+    }
+
+    /// Share of each cell the strip covers, by 4 x 4 points per cell: (cell index,
+    /// share) for the cells it touches.
+    fn coverage(&self, a: [f64; 2], b: [f64; 2], half_width: f64) -> Vec<(usize, f64)> {
+        let ((nx, ny), origin, cell) = (self.dims, self.origin, self.cell);
+        let (i0, i1, j0, j1) = self.range(a, b, half_width);
+        let mut out = Vec::new();
+        for j in j0..=j1.min(ny.saturating_sub(1)) {
+            for i in i0..=i1.min(nx.saturating_sub(1)) {
+                let c = [origin[0] + i as f64 * cell, origin[1] + j as f64 * cell];
+                let share = cell_share(c, cell, a, b, half_width, SUB_POINTS);
+                if share > 0.0 {
+                    out.push((j * nx + i, share));
+                }
+            }
+        }
+        out
+    }
+}
+
+/// Points per cell side a cell's covered share is counted on.
+const SUB_POINTS: usize = 4;
 
 /// Share of the cell centred on `c` (side `cell`) the strip `a`-`b` covers, counted on
 /// `sub` x `sub` points; a cell wholly inside or outside is known from its centre.
@@ -167,31 +193,6 @@ fn cell_share(
         }
     }
     n as f64 / (sub * sub) as f64
-}
-
-/// Share of each cell of a grid (`nx` x `ny` cells of `cell` m from `origin`) the strip
-/// covers, by `sub` x `sub` points per cell: (cell index, share) for the cells it touches.
-fn coverage(
-    (nx, ny): (usize, usize),
-    origin: [f64; 2],
-    cell: f64,
-    a: [f64; 2],
-    b: [f64; 2],
-    half_width: f64,
-    sub: usize,
-) -> Vec<(usize, f64)> {
-    let (i0, i1, j0, j1) = cell_range((nx, ny), origin, cell, a, b, half_width);
-    let mut out = Vec::new();
-    for j in j0..=j1.min(ny.saturating_sub(1)) {
-        for i in i0..=i1.min(nx.saturating_sub(1)) {
-            let c = [origin[0] + i as f64 * cell, origin[1] + j as f64 * cell];
-            let share = cell_share(c, cell, a, b, half_width, sub);
-            if share > 0.0 {
-                out.push((j * nx + i, share));
-            }
-        }
-    }
-    out
 }
 
 /// The data domain: the grid padded by the kernel's reach; only cells backed by samples
@@ -281,17 +282,18 @@ impl Domain {
         }
     }
 
+    /// The domain's cells.
+    fn lattice(&self) -> Lattice {
+        Lattice {
+            dims: (self.w, self.h),
+            origin: self.origin,
+            cell: self.cell,
+        }
+    }
+
     /// The strip's coverage of the domain's cells.
     fn cover(&self, s: &Strip, half_width: f64) -> Vec<(usize, f64)> {
-        coverage(
-            (self.w, self.h),
-            self.origin,
-            self.cell,
-            s.a,
-            s.b,
-            half_width,
-            4,
-        )
+        self.lattice().coverage(s.a, s.b, half_width)
     }
 
     /// A strip's own response, or nothing when the strips answer as one sheet (only
@@ -370,9 +372,9 @@ impl Domain {
     /// u.data. Only the cells either strip may touch are looked at, so a small move costs
     /// a small part of a whole response.
     fn change(&self, sheet: &Sheet, strips: &[Strip], i: usize, s: Strip) -> Change {
-        let dims = (self.w, self.h);
         let half = sheet.half;
-        let range = |t: &Strip| cell_range(dims, self.origin, self.cell, t.a, t.b, half);
+        let lattice = self.lattice();
+        let range = |t: &Strip| lattice.range(t.a, t.b, half);
         let (r0, r1) = (range(&strips[i]), range(&s));
         let (i0, i1, j0, j1) = (
             r0.0.min(r1.0),
@@ -394,7 +396,7 @@ impl Domain {
                     self.origin[0] + ii as f64 * self.cell,
                     self.origin[1] + j as f64 * self.cell,
                 ];
-                let share_of = |t: &Strip| cell_share(c, self.cell, t.a, t.b, half, 4);
+                let share_of = |t: &Strip| cell_share(c, self.cell, t.a, t.b, half, SUB_POINTS);
                 let new_share = share_of(&s);
                 // The union changes only where the moved strip's own share does.
                 if new_share == share_of(&strips[i]) {
@@ -1351,15 +1353,12 @@ pub fn rasterise(fit: &StripFit, like: &Grid, min_share: f64, join_gap_m: f64) -
         if s.amplitude < min_share * top || top <= 0.0 {
             continue;
         }
-        for (k, share) in coverage(
-            (like.nx, like.ny),
-            [like.x0_m, like.y0_m],
-            like.cell_m,
-            s.a,
-            s.b,
-            fit.width_m / 2.0,
-            4,
-        ) {
+        let lattice = Lattice {
+            dims: (like.nx, like.ny),
+            origin: [like.x0_m, like.y0_m],
+            cell: like.cell_m,
+        };
+        for (k, share) in lattice.coverage(s.a, s.b, fit.width_m / 2.0) {
             out.values[k] = out.values[k].max(share);
         }
     }
