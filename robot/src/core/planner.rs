@@ -247,6 +247,19 @@ impl Leg {
                 } else {
                     right
                 };
+                // A keep-out between the line and the shifted path is shifted around
+                // as well: the ramp back to the line would cross it, so the path
+                // keeps its offset past it.
+                for &k in &sides {
+                    let c = all[k].1;
+                    if c * offset_m > 0.0
+                        && c.abs() < offset_m.abs()
+                        && !assigned[k]
+                        && !shifted.contains(&k)
+                    {
+                        shifted.push(k);
+                    }
+                }
                 let trial: Vec<Detour> = shifted
                     .iter()
                     .map(|&k| Detour {
@@ -606,6 +619,10 @@ pub fn wrap_angle(a: f64) -> f64 {
 /// crosses over to the path before following it (m).
 const ENTRY_CROSS_M: f64 = 0.15;
 
+/// A crossing whose bearing lies further than this off the robot's heading is driven
+/// in reverse (rad; 120 degrees).
+const REVERSE_CROSS_RAD: f64 = 2.0 * PI / 3.0;
+
 /// Pure pursuit on a leg at cruise speed `v_mps`.
 pub fn follow_leg(
     leg: &Leg,
@@ -631,7 +648,8 @@ pub fn follow_leg(
     // ahead would cut the corner, and a detour already at its full offset where the leg
     // begins bends around a keep-out there.
     let (_, c) = leg.to_leg(pose.x_m, pose.y_m);
-    let target = if a < 0.0 && (c - leg.offset_at(a)).abs() > ENTRY_CROSS_M {
+    let crossing = a < 0.0 && (c - leg.offset_at(a)).abs() > ENTRY_CROSS_M;
+    let target = if crossing {
         leg.to_field(a, leg.offset_at(a))
     } else {
         let ta = a + la;
@@ -640,6 +658,32 @@ pub fn follow_leg(
     let bearing = (target[1] - pose.y_m).atan2(target[0] - pose.x_m);
     let alpha = wrap_angle(bearing - pose.yaw_rad);
     let max_w = geometry.max_yaw_rate_rad_s;
+    let d = (target[0] - pose.x_m).hypot(target[1] - pose.y_m).max(1e-6);
+    // A crossing that lies behind the robot is made in reverse, back along the line it
+    // came in on: turning round where a leg begins swings the wheels through a circle,
+    // and a keep-out beside the corner may lie within it.
+    if crossing && alpha.abs() > REVERSE_CROSS_RAD {
+        let back = wrap_angle(alpha - PI);
+        if back.abs() > cfg.turn_in_place_rad {
+            let w = (2.0 * back).clamp(-cfg.turn_rate_rad_s, cfg.turn_rate_rad_s);
+            return FollowCommand {
+                v_mps: 0.0,
+                omega_rad_s: w,
+                along_m: a,
+                turning: true,
+                done: false,
+            };
+        }
+        let speed = v_mps.min(geometry.max_speed_mps).min(0.5 * d + 0.02) * back.cos().max(0.2);
+        let w = (speed * 2.0 * back.sin() / d).clamp(-max_w, max_w);
+        return FollowCommand {
+            v_mps: -speed,
+            omega_rad_s: w,
+            along_m: a,
+            turning: false,
+            done: false,
+        };
+    }
     // Turn in place rather than swing wide: a swing drives the wheels over ground
     // beside the path that the head has not swept.
     if alpha.abs() > cfg.turn_in_place_rad {
@@ -652,7 +696,6 @@ pub fn follow_leg(
             done: false,
         };
     }
-    let d = (target[0] - pose.x_m).hypot(target[1] - pose.y_m).max(1e-6);
     // Slow down near the end so the leg ends on its mark.
     let v = v_mps
         .min(geometry.max_speed_mps)
@@ -951,5 +994,92 @@ mod tests {
             closest >= 0.3,
             "a wheel came within {closest:.3} m of the alarm"
         );
+    }
+
+    #[test]
+    fn a_crossing_behind_the_robot_is_made_in_reverse_not_by_turning_round() {
+        // The demo's strip 2: the robot stands at the corner where the perimeter leg
+        // begins, facing away from the leg's shifted path, after scanning an alarm
+        // ahead of it; a keep-out lies on the leg 0.7 m from it. Turning round there
+        // brought a wheel to 0.32 m of the alarm, the wheel check refused it, and the
+        // robot stopped itself. Backing over to the path keeps the wheels clear.
+        let g = RobotGeometry::default();
+        let cfg = PlannerConfig::default();
+        let mut leg = Leg::new(LegKind::Perimeter, [0.0, 0.0], [3.5, 0.0], 1.0);
+        let keep_out = KeepOut {
+            alarm_id: 1,
+            x_m: 0.53,
+            y_m: 0.03,
+        };
+        leg.set_keep_outs(&[keep_out], &g, &cfg);
+        let shift = leg.offset_at(-0.17);
+        assert!(shift.abs() > 0.5, "offset {shift}");
+        let away = if shift < 0.0 { PI / 2.0 } else { -PI / 2.0 };
+        let mut pose = Pose2 {
+            x_m: -0.17,
+            y_m: 0.0,
+            yaw_rad: away,
+        };
+        let mut closest = f64::INFINITY;
+        let mut reversed = false;
+        let mut last = pose;
+        drive(&leg, &mut pose, 8000, |p| {
+            for w in crate::core::safety::wheel_points(&g, p) {
+                closest = closest.min((w[0] - keep_out.x_m).hypot(w[1] - keep_out.y_m));
+            }
+            let moved = [p.x_m - last.x_m, p.y_m - last.y_m];
+            reversed |= moved[0] * last.yaw_rad.cos() + moved[1] * last.yaw_rad.sin() < -1e-4;
+            last = *p;
+        });
+        let (a, c) = leg.to_leg(pose.x_m, pose.y_m);
+        assert!(a >= 3.48 && (c - leg.offset_at(a)).abs() < 0.05, "{pose:?}");
+        assert!(reversed, "the crossing was not made in reverse");
+        assert!(
+            closest >= 0.4,
+            "a wheel came within {closest:.3} m of the alarm"
+        );
+    }
+
+    #[test]
+    fn a_keep_out_beside_a_detours_ramp_keeps_the_path_out_past_it() {
+        // The demo minefield's second lane with the alarms of a full mission: M1 and
+        // M4 on the line, two clutter alarms 1 m south of it just past M4, one north.
+        // The detour goes south round M1 and M4; its ramp back to the line used to
+        // pass 0.35 m from the first clutter alarm (a wheel 0.07 m from it), and the
+        // robot stopped itself there.
+        let g = RobotGeometry::default();
+        let cfg = PlannerConfig::default();
+        let mut leg = Leg::new(LegKind::Lane, [-6.88, -2.97], [6.88, -2.97], -1.0);
+        let alarms = [
+            (-1.32, -4.01),
+            (-0.76, -4.00),
+            (6.17, -1.59),
+            (-5.44, -2.95),
+            (-2.70, -3.01),
+            (-6.09, -1.73),
+        ];
+        let keep_outs: Vec<KeepOut> = alarms
+            .iter()
+            .zip(1..)
+            .map(|(&(x_m, y_m), alarm_id)| KeepOut { alarm_id, x_m, y_m })
+            .collect();
+        leg.set_keep_outs(&keep_outs, &g, &cfg);
+        let clear = g.track_width_m / 2.0 + cfg.keep_out_radius_m;
+        let reach = g.wheelbase_m / 2.0;
+        for k in &keep_outs {
+            let (a, c) = leg.to_leg(k.x_m, k.y_m);
+            for s in -10..=10 {
+                let x = a + reach * f64::from(s) / 10.0;
+                if !(0.0..=leg.length_m()).contains(&x) {
+                    continue;
+                }
+                let gap = (c - leg.offset_at(x)).abs();
+                assert!(
+                    gap >= clear,
+                    "alarm {} at {a:.2} m along: the path passes {gap:.2} m from it at {x:.2} m",
+                    k.alarm_id
+                );
+            }
+        }
     }
 }
