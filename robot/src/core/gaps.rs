@@ -4,7 +4,9 @@
 //! Holes come from detours around avoided alarms, from shape scans that turned
 //! the robot, and from corners the lanes cannot reach. For each patch of
 //! uncovered 5 cm cells (nearest first) a straight lane is placed so that the
-//! head, reaching ahead of the body, sweeps across the patch. A lane is only
+//! head, reaching ahead of the body, sweeps across the patch: on a line through
+//! it, or, where no such line fits (a long patch along the field's edge), along
+//! the patch from a line beside it that the sweep still spans it from. A lane is only
 //! used when its connector runs on ground the head has already swept, the body
 //! stays inside the field, every wheel keeps clear of every hazard, and the
 //! robot can turn in place at both ends; otherwise the next of eight headings
@@ -16,7 +18,7 @@ use std::f64::consts::PI;
 use demine_common::geometry::{Pose2, RobotGeometry};
 
 use super::metrics::CoverageGrid;
-use super::planner::{Leg, LegKind, contains};
+use super::planner::{Leg, LegKind, clip_line, contains};
 use super::safety::wheel_points;
 
 /// Inputs of the gap planner.
@@ -31,6 +33,8 @@ pub struct GapParams<'a> {
     pub clearance_m: f64,
     /// Horizontal distance from the body centre to the middle coil (m).
     pub reach_m: f64,
+    /// How far to either side of the body's line the search sweep reaches (m).
+    pub swept_half_m: f64,
     /// Heading tried first (rad): the lanes' direction.
     pub heading_rad: f64,
     /// Patches smaller than this many cells are left.
@@ -43,40 +47,29 @@ pub struct GapParams<'a> {
 pub fn plan_gap_legs(cov: &CoverageGrid, start: [f64; 2], p: &GapParams) -> Vec<Leg> {
     let patches_of = cov;
     // The wheels may cross specks too small to be patches.
-    let filled = cov.with_specks_filled(p.min_cells);
-    let cov = &filled;
-    let mut patches: Vec<([f64; 2], f64)> = patches_of
+    let mut filled = cov.with_specks_filled(p.min_cells);
+    let mut patches: Vec<Patch> = patches_of
         .uncovered_clusters(p.min_cells)
         .into_iter()
-        .map(|cells| {
-            let n = cells.len() as f64;
-            let c = cells
-                .iter()
-                .fold([0.0, 0.0], |a, q| [a[0] + q[0] / n, a[1] + q[1] / n]);
-            let e = cells
-                .iter()
-                .map(|q| (q[0] - c[0]).hypot(q[1] - c[1]))
-                .fold(0.0, f64::max);
-            (c, e)
-        })
+        .map(Patch::of)
         .collect();
     let mut legs = vec![];
     let mut here = start;
     let mut visited = 0;
-    let ground = StandMap::new(cov, p);
+    let mut ground = StandMap::new(&filled, p);
     while !patches.is_empty() && visited < p.max_patches {
         // Nearest patch next.
         let k = (0..patches.len())
             .min_by(|&i, &j| {
-                let di = (patches[i].0[0] - here[0]).hypot(patches[i].0[1] - here[1]);
-                let dj = (patches[j].0[0] - here[0]).hypot(patches[j].0[1] - here[1]);
+                let di = (patches[i].c[0] - here[0]).hypot(patches[i].c[1] - here[1]);
+                let dj = (patches[j].c[0] - here[0]).hypot(patches[j].c[1] - here[1]);
                 di.total_cmp(&dj)
             })
             .unwrap_or(0);
-        let (c, e) = patches.swap_remove(k);
+        let patch = patches.swap_remove(k);
         visited += 1;
         let reach = ground.distances_from(here);
-        if let Some((b0, b1, via)) = lane_for_patch(cov, here, c, e, p, &ground, &reach) {
+        if let Some((b0, b1, via)) = lane_for_patch(&filled, here, &patch, p, &ground, &reach) {
             let mut from = here;
             for q in via.into_iter().chain(std::iter::once(b0)) {
                 if (q[0] - from[0]).hypot(q[1] - from[1]) > 0.05 {
@@ -84,40 +77,113 @@ pub fn plan_gap_legs(cov: &CoverageGrid, start: [f64; 2], p: &GapParams) -> Vec<
                     from = q;
                 }
             }
-            legs.push(Leg::new(LegKind::Lane, b0, b1, 1.0));
+            let lane = Leg::new(LegKind::Lane, b0, b1, 1.0);
+            // Later connectors may cross what this lane will have swept by then.
+            mark_swept_by(&mut filled, &lane, p);
+            ground = StandMap::new(&filled, p);
+            legs.push(lane);
             here = b1;
+            // What the lane leaves of the patch is a patch of its own.
+            let left: Vec<[f64; 2]> = patch
+                .cells
+                .iter()
+                .copied()
+                .filter(|q| filled.is_covered(q[0], q[1]) == Some(false))
+                .collect();
+            // Only where the lane swept a good part of it: a lane that barely
+            // touched the patch would be planned again the same way.
+            if left.len() >= p.min_cells && 4 * left.len() <= 3 * patch.cells.len() {
+                patches.push(Patch::of(left));
+            }
         }
     }
     legs
 }
 
+/// Whether the head, sweeping as it searches, passes over `w` on `lane`: the band
+/// either side of the body's line, from where the head begins to where, at any sweep
+/// angle, it still reaches ahead of the body at the lane's end.
+fn swept_by(lane: &Leg, p: &GapParams, w: [f64; 2]) -> bool {
+    let (a, c) = lane.to_leg(w[0], w[1]);
+    c.abs() <= p.swept_half_m - 0.15 && a >= p.reach_m && a <= lane.length_m() + 0.6 * p.reach_m
+}
+
+/// Marks in `cov` the ground `lane` sweeps (see [`swept_by`]).
+fn mark_swept_by(cov: &mut CoverageGrid, lane: &Leg, p: &GapParams) {
+    let (u, n) = lane.axes();
+    let (a0, a1) = (p.reach_m, lane.length_m() + 0.6 * p.reach_m);
+    let half = p.swept_half_m - 0.15;
+    let (na, nc) = (
+        ((a1 - a0) / 0.025).ceil() as i32,
+        (half / 0.025).floor() as i32,
+    );
+    for i in 0..=na.max(0) {
+        let a = (a0 + 0.025 * f64::from(i)).min(a1);
+        for j in -nc..=nc {
+            let c = 0.025 * f64::from(j);
+            let q = [
+                lane.start[0] + a * u[0] + c * n[0],
+                lane.start[1] + a * u[1] + c * n[1],
+            ];
+            cov.mark_disk(q[0], q[1], 0.03);
+        }
+    }
+}
+
 /// A gap lane: its start, its end, and the connector's waypoints before it.
 type GapLane = ([f64; 2], [f64; 2], Vec<[f64; 2]>);
 
-/// The first of eight headings whose lane over the patch at `c` (radius `e`)
-/// is safe to reach from `here`: (lane start, lane end).
-/// The connector is straight when its wheels stay on swept ground, else the
-/// waypoints `via` of a path over ground where the robot can stand and turn.
+/// An uncovered patch: its centroid, its radius from there, its cells' centres.
+struct Patch {
+    c: [f64; 2],
+    e: f64,
+    cells: Vec<[f64; 2]>,
+}
+
+impl Patch {
+    fn of(cells: Vec<[f64; 2]>) -> Self {
+        let n = cells.len() as f64;
+        let c = cells
+            .iter()
+            .fold([0.0, 0.0], |a, q| [a[0] + q[0] / n, a[1] + q[1] / n]);
+        let e = cells
+            .iter()
+            .map(|q| (q[0] - c[0]).hypot(q[1] - c[1]))
+            .fold(0.0, f64::max);
+        Patch { c, e, cells }
+    }
+}
+
+/// The eight headings a gap lane may take, relative to the plan's lanes.
+const GAP_HEADINGS: [f64; 8] = [
+    0.0,
+    PI,
+    0.5 * PI,
+    -0.5 * PI,
+    0.25 * PI,
+    0.75 * PI,
+    -0.25 * PI,
+    -0.75 * PI,
+];
+
+/// The first of eight headings whose lane over `patch` is safe to reach from
+/// `here`: (lane start, lane end, connector waypoints).
+///
+/// First the body's line runs through the patch's centre and the head across the
+/// disc that holds it. Where no heading allows that (a long patch along the
+/// field's edge, where the body may not go and the run-up does not fit), the
+/// lane runs along the patch's own extent instead, from a line beside it as far
+/// as the sweep still spans the patch.
 fn lane_for_patch(
     cov: &CoverageGrid,
     here: [f64; 2],
-    c: [f64; 2],
-    e: f64,
+    patch: &Patch,
     p: &GapParams,
     ground: &StandMap,
     reach: &[u32],
 ) -> Option<GapLane> {
-    let order = [
-        0.0,
-        PI,
-        0.5 * PI,
-        -0.5 * PI,
-        0.25 * PI,
-        0.75 * PI,
-        -0.25 * PI,
-        -0.75 * PI,
-    ];
-    for rel in order {
+    let (c, e) = (patch.c, patch.e);
+    for rel in GAP_HEADINGS {
         let h = p.heading_rad + rel;
         let d = [h.cos(), h.sin()];
         // The head starts 0.3 m short of the patch and ends 0.1 m past it.
@@ -129,35 +195,99 @@ fn lane_for_patch(
             c[0] + d[0] * (e + 0.1 - p.reach_m),
             c[1] + d[1] * (e + 0.1 - p.reach_m),
         ];
-        if !(contains(p.body_area, b0[0], b0[1]) && contains(p.body_area, b1[0], b1[1])) {
-            continue;
+        if let Some(lane) = safe_lane(cov, here, b0, b1, p, ground, reach) {
+            return Some(lane);
         }
-        let turn_ok = |q: [f64; 2]| can_turn_at(cov, q, p);
-        if !(turn_ok(b0) && turn_ok(b1)) {
-            continue;
+    }
+    for rel in GAP_HEADINGS {
+        let h = p.heading_rad + rel;
+        let (d, n) = ([h.cos(), h.sin()], [-h.sin(), h.cos()]);
+        let (mut a_lo, mut a_hi, mut x_lo, mut x_hi) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for q in &patch.cells {
+            let (dx, dy) = (q[0] - c[0], q[1] - c[1]);
+            let (a, x) = (dx * d[0] + dy * d[1], dx * n[0] + dy * n[1]);
+            (a_lo, a_hi, x_lo, x_hi) = (a_lo.min(a), a_hi.max(a), x_lo.min(x), x_hi.max(x));
         }
-        // The connector only on swept ground; the lane's own wheel tracks are
-        // swept by the head ahead of the body as it goes.
-        if !body_path_ok(cov, b0, b1, p, true) {
-            continue;
+        let mid = (x_lo + x_hi) / 2.0;
+        // Half the patch's width across the lane, to the cells' outer edges.
+        let half = (x_hi - x_lo) / 2.0 + 0.025;
+        // Lines 5 cm apart, nearest the patch's middle first.
+        let room = p.swept_half_m - 0.05 - half;
+        let steps = (room.max(0.0) / 0.05).floor() as i32;
+        // The whole patch first; then, where something is in the way of that, a
+        // metre of it at a time (what is left is planned again after the lane).
+        let mut spans = vec![(a_lo, a_hi)];
+        let mut lo = a_lo;
+        while a_hi - a_lo > 1.0 && lo < a_hi - 0.2 {
+            spans.push((lo, (lo + 1.0).min(a_hi)));
+            lo += 0.5;
         }
-        if body_path_ok(cov, here, b0, p, false) {
-            return Some((b0, b1, vec![]));
-        }
-        // Every run of the path is held to the straight connector's own test.
-        if let Some(via) = ground.path(reach, here, b0) {
-            let mut stops = vec![here];
-            stops.extend(via.iter().copied());
-            stops.push(b0);
-            if stops
-                .windows(2)
-                .all(|w| body_path_ok(cov, w[0], w[1], p, false))
-            {
-                return Some((b0, b1, via));
+        for (lo, hi) in spans {
+            for k in (0..=2 * steps).map(|k| if k % 2 == 0 { k / 2 } else { -(k + 1) / 2 }) {
+                let side = 0.05 * f64::from(k);
+                let m = [c[0] + n[0] * (mid + side), c[1] + n[1] * (mid + side)];
+                // Along the line, the body from where the head is 0.3 m short of the
+                // span to 0.1 m past it, cut to the body area.
+                let Some((t0, t1)) = clip_line(p.body_area, m, d) else {
+                    continue;
+                };
+                let s0 = (lo - p.reach_m - 0.3).max(t0 + 0.01);
+                let s1 = (hi + 0.1 - p.reach_m).min(t1 - 0.01);
+                // The head must pass over at least 0.2 m of the patch.
+                if s1.min(hi - p.reach_m) - s0.max(lo - p.reach_m) < 0.2 {
+                    continue;
+                }
+                let b0 = [m[0] + d[0] * s0, m[1] + d[1] * s0];
+                let b1 = [m[0] + d[0] * s1, m[1] + d[1] * s1];
+                if let Some(lane) = safe_lane(cov, here, b0, b1, p, ground, reach) {
+                    return Some(lane);
+                }
             }
         }
     }
     None
+}
+
+/// The lane from `b0` to `b1` with its connector from `here`, if the body stays in
+/// the field, it can turn at both ends, and its wheels keep to swept ground.
+/// The connector is straight when its wheels stay on swept ground, else the
+/// waypoints of a path over ground where the robot can stand and turn.
+fn safe_lane(
+    cov: &CoverageGrid,
+    here: [f64; 2],
+    b0: [f64; 2],
+    b1: [f64; 2],
+    p: &GapParams,
+    ground: &StandMap,
+    reach: &[u32],
+) -> Option<GapLane> {
+    if !(contains(p.body_area, b0[0], b0[1]) && contains(p.body_area, b1[0], b1[1])) {
+        return None;
+    }
+    // At the lane's end, the ground its head swept on the way counts as swept: the
+    // band either side of the line, from where the head began to where, at any
+    // sweep angle, it still reaches ahead of the body at the end.
+    let lane = Leg::new(LegKind::Lane, b0, b1, 1.0);
+    if !(can_turn_at(cov, b0, p) && can_turn_at_or(cov, b1, p, |w| swept_by(&lane, p, w))) {
+        return None;
+    }
+    // The connector only on swept ground; the lane's own wheel tracks are
+    // swept by the head ahead of the body as it goes.
+    if !body_path_ok(cov, b0, b1, p, true) {
+        return None;
+    }
+    if body_path_ok(cov, here, b0, p, false) {
+        return Some((b0, b1, vec![]));
+    }
+    // Every run of the path is held to the straight connector's own test.
+    let via = ground.path(reach, here, b0)?;
+    let mut stops = vec![here];
+    stops.extend(via.iter().copied());
+    stops.push(b0);
+    stops
+        .windows(2)
+        .all(|w| body_path_ok(cov, w[0], w[1], p, false))
+        .then_some((b0, b1, via))
 }
 
 /// The body driven straight from `a` to `b`: inside the field, every wheel on
@@ -205,6 +335,16 @@ fn body_path_ok(
 
 /// Turning in place at `q`: the wheels' circle on swept ground, clear of hazards.
 fn can_turn_at(cov: &CoverageGrid, q: [f64; 2], p: &GapParams) -> bool {
+    can_turn_at_or(cov, q, p, |_| false)
+}
+
+/// [`can_turn_at`], counting as swept also the ground `swept_by_then` says is.
+fn can_turn_at_or(
+    cov: &CoverageGrid,
+    q: [f64; 2],
+    p: &GapParams,
+    swept_by_then: impl Fn([f64; 2]) -> bool,
+) -> bool {
     let g = p.geometry;
     let r = (g.wheelbase_m / 2.0).hypot(g.track_width_m / 2.0);
     if p.hazards
@@ -215,7 +355,8 @@ fn can_turn_at(cov: &CoverageGrid, q: [f64; 2], p: &GapParams) -> bool {
     }
     (0..16).all(|k| {
         let a = k as f64 * PI / 8.0;
-        cov.is_covered(q[0] + r * a.cos(), q[1] + r * a.sin()) == Some(true)
+        let w = [q[0] + r * a.cos(), q[1] + r * a.sin()];
+        cov.is_covered(w[0], w[1]) == Some(true) || swept_by_then(w)
     })
 }
 
@@ -417,6 +558,7 @@ mod tests {
             hazards: &[],
             clearance_m: 0.32,
             reach_m: 1.1,
+            swept_half_m: 0.83,
             heading_rad: 0.0,
             min_cells: 4,
             max_patches: 10,
@@ -455,18 +597,22 @@ mod tests {
             hazards: &hazards,
             clearance_m: 0.32,
             reach_m: 1.1,
+            swept_half_m: 0.83,
             heading_rad: 0.0,
             min_cells: 4,
             max_patches: 10,
         };
+        // Connectors on ground swept before or by the lanes driven before them.
+        let mut by_then = cov.clone();
         for leg in plan_gap_legs(&cov, [-2.0, 0.0], &p) {
-            assert!(body_path_ok(
-                &cov,
-                leg.start,
-                leg.end,
-                &p,
-                leg.kind == LegKind::Lane
-            ));
+            let lane = leg.kind == LegKind::Lane;
+            assert!(
+                body_path_ok(&by_then, leg.start, leg.end, &p, lane),
+                "{leg:?}"
+            );
+            if lane {
+                mark_swept_by(&mut by_then, &leg, &p);
+            }
             let yaw = leg.heading_rad();
             for t in [0.0, 0.5, 1.0] {
                 let pose = Pose2 {
@@ -498,6 +644,7 @@ mod tests {
             hazards: &[],
             clearance_m: 0.32,
             reach_m: 1.1,
+            swept_half_m: 0.83,
             heading_rad: 0.5 * PI,
             min_cells: 4,
             max_patches: 10,
@@ -516,14 +663,73 @@ mod tests {
         for w in legs.windows(2) {
             assert!((w[0].end[0] - w[1].start[0]).hypot(w[0].end[1] - w[1].start[1]) < 1e-9);
         }
+        // Every connector on ground swept before or by the lanes driven before it.
+        let mut by_then = cov.clone();
         for leg in &legs {
-            assert!(body_path_ok(
-                &cov,
-                leg.start,
-                leg.end,
-                &p,
-                leg.kind == LegKind::Lane
-            ));
+            let lane = leg.kind == LegKind::Lane;
+            assert!(
+                body_path_ok(&by_then, leg.start, leg.end, &p, lane),
+                "{leg:?}"
+            );
+            if lane {
+                mark_swept_by(&mut by_then, leg, &p);
+            }
+        }
+    }
+
+    #[test]
+    fn a_long_hole_along_the_fields_edge_is_swept_from_a_line_beside_it() {
+        let g = RobotGeometry::default();
+        // A field 5 m by 2.5 m whose body area keeps 0.75 m from its edges (1 m
+        // across): a hole 1.6 m long and 0.25 m deep runs along the north edge, 0.2 m
+        // inside it. No body line through it fits and a lane heading north would
+        // need more run-up than the field has; a lane along it, further in, sweeps it.
+        let hole = |x: f64, y: f64| (-0.5..1.1).contains(&x) && (0.8..1.05).contains(&y);
+        let mut cov = CoverageGrid::new(
+            &[[-2.5, -1.25], [2.5, -1.25], [2.5, 1.25], [-2.5, 1.25]],
+            0.05,
+        );
+        for i in 0..100 {
+            for j in 0..50 {
+                let (x, y) = (
+                    -2.5 + 0.05 * i as f64 + 0.025,
+                    -1.25 + 0.05 * j as f64 + 0.025,
+                );
+                if !hole(x, y) {
+                    cov.mark_disk(x, y, 0.01);
+                }
+            }
+        }
+        let body = vec![[-1.75, -0.5], [1.75, -0.5], [1.75, 0.5], [-1.75, 0.5]];
+        let p = GapParams {
+            geometry: &g,
+            body_area: &body,
+            hazards: &[],
+            clearance_m: 0.32,
+            reach_m: 1.1,
+            swept_half_m: 0.83,
+            heading_rad: 0.0,
+            min_cells: 4,
+            max_patches: 10,
+        };
+        let legs = plan_gap_legs(&cov, [-1.7, 0.45], &p);
+        let lane = legs
+            .iter()
+            .find(|l| l.kind == LegKind::Lane)
+            .expect("a lane beside the hole");
+        for q in [lane.start, lane.end] {
+            assert!(contains(&body, q[0], q[1]), "{q:?} outside the body area");
+        }
+        // Every cell of the hole is within the sweep's reach of the body's line and
+        // passed by the head (reaching 1.1 m ahead) between the lane's ends.
+        for (x, y) in [(-0.48, 0.82), (-0.48, 1.03), (1.08, 0.82), (1.08, 1.03)] {
+            let (a, c) = lane.to_leg(x, y);
+            assert!(c.abs() <= 0.83, "({x}, {y}) {c:.2} m off the body's line");
+            assert!(
+                a >= 1.1 - 0.05 && a <= lane.length_m() + 1.1 + 0.05,
+                "({x}, {y}) at {a:.2} m along, the lane is {:.2} m",
+                lane.length_m()
+            );
         }
     }
 }
