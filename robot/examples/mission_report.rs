@@ -55,6 +55,14 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
     let mut next_trail_s = 0.0;
     // Legs of the first plan: whatever comes after them are gap lanes.
     let mut first_plan_legs: Option<usize> = None;
+    // `DEMINE_DECISION_DELAY`: seconds between an alarm awaiting its decision and the
+    // decision (avoid); 0 by default.
+    let decision_delay_s = std::env::var("DEMINE_DECISION_DELAY")
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok())
+        .unwrap_or(0.0)
+        .max(0.0);
+    let mut due: Vec<(f64, u64)> = Vec::new();
     while hw.sim().time_s() < max_s {
         if first_plan_legs.is_none() {
             first_plan_legs = agent.plan().map(|p| p.legs.len());
@@ -90,9 +98,17 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         agent.set_head_contacts(truth.head_contacts);
         for e in agent.drain_events() {
             if let AgentEvent::AwaitingDecision { alarm_id } = e {
-                let _ = agent.decide(alarm_id, Decision::Avoid);
+                due.push((hw.sim().time_s() + decision_delay_s, alarm_id));
             }
         }
+        let now = hw.sim().time_s();
+        due.retain(|&(at, alarm_id)| {
+            if at > now {
+                return true;
+            }
+            let _ = agent.decide(alarm_id, Decision::Avoid);
+            false
+        });
         let wheels = wheel_points(hw.sim().geometry(), &truth.pose);
         let close = agent.alarms().iter().filter(|a| a.is_hazard()).any(|a| {
             wheels
@@ -112,6 +128,14 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
             hn += 1;
             hmin = hmin.min(h);
             hmax = hmax.max(h);
+        }
+        // `DEMINE_TRAIL=1`: the last of the agent's state also when time runs out.
+        let out_of_time =
+            hw.sim().time_s() + 0.01 >= max_s && std::env::var_os("DEMINE_TRAIL").is_some();
+        if out_of_time {
+            for line in &trail {
+                eprintln!("  {line}");
+            }
         }
         if matches!(
             agent.mode(),
@@ -140,6 +164,18 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         }
     }
     if let (Some(n), Some(plan)) = (first_plan_legs, agent.plan()) {
+        let legs = |from: usize, to: usize| -> Vec<String> {
+            plan.legs[from.min(plan.legs.len())..to.min(plan.legs.len())]
+                .iter()
+                .map(|l| {
+                    format!(
+                        "{:?} ({:.2},{:.2})->({:.2},{:.2})",
+                        l.kind, l.start[0], l.start[1], l.end[0], l.end[1]
+                    )
+                })
+                .collect()
+        };
+        eprintln!("the plan's legs: {}", legs(0, n).join(", "));
         let extra: Vec<String> = plan.legs[n.min(plan.legs.len())..]
             .iter()
             .map(|l| {
@@ -276,8 +312,10 @@ fn print(name: &str, r: &Report) {
 /// `DEMINE_ALARM_THRESHOLD`, `DEMINE_ALARM_RELEASE` (counts), `DEMINE_SHAPE_WINDOW`,
 /// `DEMINE_SHAPE_BEHIND`, `DEMINE_SHAPE_CROSS_MAX`, `DEMINE_SHAPE_STEP` (m),
 /// `DEMINE_SHAPE_SWEEP_SPEED` (rad/s), `DEMINE_SHAPE_EXTEND` (share of the peak), `DEMINE_FILL_GAPS` (0/1),
+/// `DEMINE_FACE_ALARM` (0/1),
 /// `DEMINE_GAP_ROUNDS`, `DEMINE_GAP_MIN_CELLS`, `DEMINE_MAP_AGE` (s a map cell stays known),
-/// `DEMINE_MAP_PROCESS_NOISE` (m^2/s).
+/// `DEMINE_MAP_PROCESS_NOISE` (m^2/s). (`DEMINE_DECISION_DELAY` and `DEMINE_FIELD_DEPTH`
+/// are read where they are used.)
 fn config_from_env() -> AgentConfig {
     let num = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
     let mut cfg = AgentConfig::default();
@@ -304,6 +342,9 @@ fn config_from_env() -> AgentConfig {
     }
     if let Some(v) = num("DEMINE_SHAPE_SWEEP_SPEED") {
         cfg.shape_sweep_speed_rad_s = v;
+    }
+    if let Some(v) = num("DEMINE_FACE_ALARM") {
+        cfg.shape_face_alarm = v != 0.0;
     }
     if let Some(v) = num("DEMINE_FILL_GAPS") {
         cfg.fill_gaps = v != 0.0;
@@ -356,6 +397,22 @@ fn main() {
             .targets
             .retain(|t| demine_robot::core::planner::contains(&strip, t.x_m, t.y_m));
         scenario.field = strip;
+    }
+    // `DEMINE_FIELD_DEPTH`: keep only the field's southern part this deep (m), with the
+    // targets inside it (the mission tests' corner of a strip).
+    if let Some(depth) = std::env::var("DEMINE_FIELD_DEPTH")
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok())
+    {
+        let (x0, x1, y0) = scenario.field.iter().fold(
+            (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY),
+            |(a, b, c), p| (a.min(p[0]), b.max(p[0]), c.min(p[1])),
+        );
+        let field = vec![[x0, y0], [x1, y0], [x1, y0 + depth], [x0, y0 + depth]];
+        scenario
+            .targets
+            .retain(|t| demine_robot::core::planner::contains(&field, t.x_m, t.y_m));
+        scenario.field = field;
     }
     let base = config_from_env();
     let only = args.next();

@@ -315,4 +315,47 @@ mod tests {
         // GNSS at 1 cm and the arm's encoders: off, but by centimetres.
         assert!(e.rms_xy_m > 0.0 && e.rms_xy_m < 0.05, "{e:?}");
     }
+
+    #[test]
+    fn an_alarm_off_to_the_side_is_scanned_facing_it_in_fewer_steps() {
+        // The seed C moved 2 m along the robot's line (the field made longer, so the
+        // robot stands on ground its head has swept when the alarm comes) and 0.55 m
+        // to the side: its alarm comes from the end of a sweep, well off the heading.
+        // (Measured this way: I-0 30-41 % shorter at 0.35-0.55 m to the side, I-90
+        // 23-35 %, C-0 26-38 %, L-90 19-36 %; the L-0 and the copper loop, whose far
+        // parts make the turned scan add steps, 1 % and 10 % longer.)
+        let mut sc = demine_sim::load_scenario("seed-C-0").expect("built-in scenario");
+        sc.field = vec![[-3.0, -1.5], [4.0, -1.5], [4.0, 1.5], [-3.0, 1.5]];
+        sc.targets[0].x_m += 2.0;
+        sc.targets[0].y_m += 0.55;
+        let t = sc.targets[0].clone();
+        let run = |face: bool| {
+            let cfg = AgentConfig {
+                shape_face_alarm: face,
+                ..AgentConfig::default()
+            };
+            agent_shape_scan(&sc, 1, cfg).expect("scan")
+        };
+        let (facing, square) = (run(true), run(false));
+        eprintln!(
+            "facing {:.0} s, along the lane {:.0} s",
+            facing.scan_duration_s, square.scan_duration_s
+        );
+        assert!(
+            facing.scan_duration_s <= 0.8 * square.scan_duration_s,
+            "facing {:.0} s, along the lane {:.0} s",
+            facing.scan_duration_s,
+            square.scan_duration_s
+        );
+        // Still dense over the target, from every coil.
+        let near: Vec<_> = facing
+            .samples
+            .iter()
+            .filter(|s| (s.x - t.x_m).hypot(s.y - t.y_m) < 0.2)
+            .collect();
+        assert!(near.len() > 1500, "{} samples near the target", near.len());
+        for coil in 0..3u8 {
+            assert!(near.iter().any(|s| s.coil == coil), "coil {coil} missing");
+        }
+    }
 }

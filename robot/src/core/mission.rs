@@ -70,6 +70,9 @@ pub struct AgentConfig {
     /// an alarm raised at the end of a wide search sweep is scanned with the
     /// window shifted back toward the line, where the 80-degree arc reaches.
     pub shape_cross_max_m: f64,
+    /// Turn to face an alarm off to one side before its shape scan, where the wheels
+    /// may (fewer steps: the window then lies square across the sweep's arc).
+    pub shape_face_alarm: bool,
     /// Detector response time (s): the coil must not cross more than its footprint in it.
     pub detector_response_s: f64,
     /// Along-track coverage of one pass of the head (m): the coil footprint diameter.
@@ -144,6 +147,7 @@ impl Default for AgentConfig {
             shape_extend_share: 0.2,
             shape_window_m: 0.6,
             shape_cross_max_m: 1.0,
+            shape_face_alarm: true,
             detector_response_s: 0.1,
             coil_coverage_m: 0.2,
             sweep_overlap_m: 0.03,
@@ -202,6 +206,12 @@ pub use demine_common::geometry::ScanArea;
 /// 0.575 (lowest 0.386) with 0.3 m; a square of 0.4 m around the alarm, as
 /// before, gave 0.383. `demine simulate` writes the same square's samples.
 const SCAN_AREA_MARGIN_M: f64 = 0.3;
+
+/// A shape scan turns to face its alarm when the alarm lies at least this far off the
+/// robot's heading (rad, about 6 degrees) ...
+const SCAN_TURN_MIN_RAD: f64 = 0.1;
+/// ... and at most this far (rad, 50 degrees).
+const SCAN_TURN_MAX_RAD: f64 = 0.87;
 
 /// Appends `p` to a path of body positions once it is `TRAIL_STEP_M` from the
 /// last, keeping at most `max` points.
@@ -390,11 +400,26 @@ impl Intent {
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum ScanPhase {
-    Settle { until_s: f64 },
+    Settle {
+        until_s: f64,
+    },
+    /// Turning in place to face the alarm (scans turned toward it only).
+    Turning,
     Backing,
-    Lowering { until_s: f64 },
-    Sweeping { lo_seen: f64, hi_seen: f64 },
-    Stepping { target_along_m: f64 },
+    Lowering {
+        until_s: f64,
+    },
+    Sweeping {
+        lo_seen: f64,
+        hi_seen: f64,
+    },
+    Stepping {
+        target_along_m: f64,
+    },
+    /// Back along the scan's own line to where it began, head raised (turned scans).
+    Returning,
+    /// Turning back to the heading the robot had when the alarm came (turned scans).
+    TurningBack,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -418,6 +443,8 @@ struct ShapeScan {
     /// toward a long-lasting response, so the scan measures against this one).
     base0: [f64; 3],
     phase: ScanPhase,
+    /// Where the scan is turned toward its alarm: the heading to turn back to.
+    turned_from_rad: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -498,6 +525,8 @@ pub struct Agent {
     retreating: bool,
     /// Rounds of gap lanes planned so far in this mission.
     gap_rounds: u32,
+    /// Index of the first gap leg in the plan, once any were added.
+    gap_from: Option<usize>,
     /// The last base command the wheel check refused, for diagnostics.
     refused_cmd: Option<(f64, f64)>,
     /// GNSS fixes averaged while the base stands still.
@@ -599,6 +628,7 @@ impl Agent {
             last_cmd: (0.0, 0.0),
             refused_cmd: None,
             gap_rounds: 0,
+            gap_from: None,
             trail: VecDeque::new(),
             retreat: VecDeque::new(),
             retreats: 0,
@@ -703,6 +733,7 @@ impl Agent {
         self.retreats = 0;
         self.retreating = false;
         self.gap_rounds = 0;
+        self.gap_from = None;
         self.set_mode(Mode::Search);
     }
 
@@ -1278,7 +1309,39 @@ impl Agent {
         pose: &Pose2,
         t_s: f64,
     ) -> ShapeScan {
-        let (s, c) = pose.yaw_rad.sin_cos();
+        let plain = self.shape_scan_toward(alarm_id, ax, ay, pose, pose.yaw_rad, t_s);
+        // An alarm off to one side takes many more steps: the sweep's arc meets the
+        // window's near side early and its far corner late. Facing the alarm, the
+        // window lies square across the arc; turn where the wheels may.
+        let bearing = (ay - pose.y_m).atan2(ax - pose.x_m);
+        let turn = wrap_angle(bearing - pose.yaw_rad);
+        if !self.cfg.shape_face_alarm
+            || !(SCAN_TURN_MIN_RAD..=SCAN_TURN_MAX_RAD).contains(&turn.abs())
+        {
+            return plain;
+        }
+        let mut turned = self.shape_scan_toward(alarm_id, ax, ay, pose, bearing, t_s);
+        let robot_start = turned.pivot_start_m - self.geometry.arm_base_x_m;
+        if turned.steps_total >= plain.steps_total
+            || !self.may_turn_and_back(pose, bearing, robot_start)
+        {
+            return plain;
+        }
+        turned.turned_from_rad = Some(pose.yaw_rad);
+        turned
+    }
+
+    /// The shape scan of the alarm at (`ax`, `ay`) with its steps along `heading_rad`.
+    fn shape_scan_toward(
+        &self,
+        alarm_id: u64,
+        ax: f64,
+        ay: f64,
+        pose: &Pose2,
+        heading_rad: f64,
+        t_s: f64,
+    ) -> ShapeScan {
+        let (s, c) = heading_rad.sin_cos();
         let (dx, dy) = (ax - pose.x_m, ay - pose.y_m);
         let along = dx * c + dy * s;
         let reach = self.cfg.shape_cross_max_m.abs();
@@ -1304,7 +1367,7 @@ impl Agent {
         ShapeScan {
             alarm_id,
             origin: [pose.x_m, pose.y_m],
-            heading_rad: pose.yaw_rad,
+            heading_rad,
             alarm_along_m: along,
             alarm_cross_m: cross,
             pivot_start_m,
@@ -1316,7 +1379,46 @@ impl Agent {
             scan_peak: 0.0,
             base0: [f64::NAN; 3],
             phase: ScanPhase::Settle { until_s: t_s + 0.3 },
+            turned_from_rad: None,
         }
+    }
+
+    /// Whether the robot at `pose` may turn in place to `heading` and then drive
+    /// straight along it to `along_m` (either way): every wheel, through the turn and
+    /// the move, on ground the head has swept and clear of every hazard.
+    fn may_turn_and_back(&self, pose: &Pose2, heading: f64, along_m: f64) -> bool {
+        let Some(cov) = self.coverage.as_ref() else {
+            return false;
+        };
+        let hazards: Vec<[f64; 2]> = self.book.hazards().map(|a| [a.x_m, a.y_m]).collect();
+        let clear = self.cfg.wheel_safety_radius_m + 0.05;
+        let ok = |p: &Pose2| {
+            super::safety::wheel_points(&self.geometry, p)
+                .iter()
+                .all(|w| {
+                    cov.is_covered(w[0], w[1]) == Some(true)
+                        && hazards
+                            .iter()
+                            .all(|h| (w[0] - h[0]).hypot(w[1] - h[1]) >= clear)
+                })
+        };
+        let turn = wrap_angle(heading - pose.yaw_rad);
+        let turning = (0..=8).all(|k| {
+            ok(&Pose2 {
+                yaw_rad: pose.yaw_rad + turn * f64::from(k) / 8.0,
+                ..*pose
+            })
+        });
+        let n = (along_m.abs() / 0.05).ceil() as i32;
+        let moving = (0..=n).all(|k| {
+            let a = along_m * f64::from(k) / f64::from(n.max(1));
+            ok(&Pose2 {
+                x_m: pose.x_m + a * heading.cos(),
+                y_m: pose.y_m + a * heading.sin(),
+                yaw_rad: heading,
+            })
+        });
+        turning && moving
     }
 
     /// After the last pending alarm is settled: back to the resume point, then follow.
@@ -1381,6 +1483,11 @@ impl Agent {
             hazards: &hazards,
             clearance_m: self.cfg.wheel_safety_radius_m + 0.05,
             reach_m: reach,
+            swept_half_m: swept_half_width_m(
+                &self.geometry,
+                self.cfg.search_sweep_half_rad,
+                self.cfg.planner.coil_footprint_radius_m,
+            ),
             heading_rad: heading,
             min_cells: self.cfg.gap_min_cells,
             max_patches: self.cfg.gap_max_patches,
@@ -1440,12 +1547,21 @@ impl Agent {
 
     fn on_refused(&mut self, pose: &Pose2, _t_s: f64) {
         match self.activity {
-            // A refused shape-scan step ends the scan where it is.
-            Activity::Scan(scan) => self.finish_scan(&scan),
+            // A refused shape-scan step ends the scan where it is; a scan turned
+            // toward its alarm goes back along its own line and turns back first.
+            Activity::Scan(mut scan) => match (scan.turned_from_rad, scan.phase) {
+                (Some(_), ScanPhase::Returning | ScanPhase::TurningBack) => self.settle_scan(&scan),
+                (Some(_), _) => {
+                    self.report_scan(&scan);
+                    scan.phase = ScanPhase::Returning;
+                    self.set_activity(Activity::Scan(scan));
+                }
+                (None, _) => self.finish_scan(&scan),
+            },
             // A refused move on the plan: back out along the way the body came, then
             // try again from there; stop only when that does not help.
             Activity::Follow => {
-                if !self.start_retreat(pose) {
+                if !self.start_retreat(pose) && !self.drop_gap_legs() {
                     self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm))
                 }
             }
@@ -1458,6 +1574,11 @@ impl Agent {
                 self.backtrack.clear();
                 self.set_activity(Activity::Follow);
             }
+            Activity::Backtrack if self.retreating => {
+                if !self.drop_gap_legs() {
+                    self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm))
+                }
+            }
             Activity::Reposition { .. } | Activity::Backtrack => {
                 self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm))
             }
@@ -1467,6 +1588,24 @@ impl Agent {
 
     /// Reverses up to `RETREAT_RUN_M` along the recent forward path; false when
     /// there is no such path or this leg has backed out too often.
+    /// On a gap leg that cannot be driven (an alarm found since it was planned lies
+    /// where its wheels must turn): drop it and the gap legs after it, and plan the
+    /// next round from here. Gap legs only refill holes; the plan's own legs are never
+    /// dropped. False when not on a gap leg.
+    fn drop_gap_legs(&mut self) -> bool {
+        let Some(from) = self.gap_from.filter(|&g| self.leg >= g) else {
+            return false;
+        };
+        if let Some(plan) = self.plan.as_mut() {
+            plan.legs.truncate(self.leg.max(from));
+        }
+        self.backtrack.clear();
+        self.retreating = false;
+        self.retreats = 0;
+        self.set_activity(Activity::Follow);
+        true
+    }
+
     fn start_retreat(&mut self, pose: &Pose2) -> bool {
         if self.retreats >= RETREATS_PER_LEG {
             return false;
@@ -1521,10 +1660,21 @@ impl Agent {
     }
 
     fn finish_scan(&mut self, scan: &ShapeScan) {
+        self.report_scan(scan);
+        self.settle_scan(scan);
+    }
+
+    /// The scan's samples are all taken: say so, with the square they lie in.
+    fn report_scan(&mut self, scan: &ShapeScan) {
         let alarm_id = scan.alarm_id;
         let area = self.scan_area(scan);
         self.events
             .push(AgentEvent::ShapeScanDone { alarm_id, area });
+    }
+
+    /// The scan is over: go on if its alarm is decided, else wait for the decision.
+    fn settle_scan(&mut self, scan: &ShapeScan) {
+        let alarm_id = scan.alarm_id;
         let decided = self.book.get(alarm_id).and_then(|a| a.decision).is_some();
         if decided {
             self.after_decision();
@@ -1629,6 +1779,7 @@ impl Agent {
                 let legs = self.plan_gaps(pose);
                 if !legs.is_empty() {
                     if let Some(plan) = self.plan.as_mut() {
+                        self.gap_from.get_or_insert(plan.legs.len());
                         plan.legs.extend(legs);
                     }
                     return Intent::still(true);
@@ -1813,9 +1964,52 @@ impl Agent {
         let intent = match scan.phase {
             ScanPhase::Settle { until_s } => {
                 if t_s >= until_s {
-                    scan.phase = ScanPhase::Backing;
+                    scan.phase = if scan.turned_from_rad.is_some() {
+                        ScanPhase::Turning
+                    } else {
+                        ScanPhase::Backing
+                    };
                 }
                 Intent::still(true)
+            }
+            ScanPhase::Turning | ScanPhase::TurningBack => {
+                let to = match scan.phase {
+                    ScanPhase::TurningBack => scan.turned_from_rad.unwrap_or(scan.heading_rad),
+                    _ => scan.heading_rad,
+                };
+                let err = wrap_angle(to - pose.yaw_rad);
+                if err.abs() < 0.02 {
+                    if scan.phase == ScanPhase::TurningBack {
+                        self.settle_scan(&scan);
+                        return Intent::still(true);
+                    }
+                    scan.phase = ScanPhase::Backing;
+                    Intent::still(true)
+                } else {
+                    Intent {
+                        omega_rad_s: (2.0 * err).clamp(-0.3, 0.3),
+                        ..Intent::still(true)
+                    }
+                }
+            }
+            ScanPhase::Returning => {
+                let (v, w, err) = self.straight_to(
+                    pose,
+                    scan.origin,
+                    scan.heading_rad,
+                    0.0,
+                    self.cfg.reposition_speed_mps,
+                );
+                if err.abs() < 0.01 {
+                    scan.phase = ScanPhase::TurningBack;
+                    Intent::still(true)
+                } else {
+                    Intent {
+                        v_mps: v,
+                        omega_rad_s: w,
+                        ..Intent::still(true)
+                    }
+                }
             }
             ScanPhase::Backing => {
                 let (v, w, err) = self.straight_to(
@@ -1872,17 +2066,27 @@ impl Agent {
                         fraction,
                     });
                     if scan.steps_done >= scan.steps_total {
-                        self.finish_scan(&scan);
-                        return Intent {
-                            sweep: SweepIntent::Stop,
-                            ..Intent::still(true)
+                        if scan.turned_from_rad.is_some() {
+                            // Reported now; the base station reconstructs while the
+                            // robot goes back to where it turned.
+                            self.report_scan(&scan);
+                            scan.phase = ScanPhase::Returning;
+                        } else {
+                            self.finish_scan(&scan);
+                            return Intent {
+                                sweep: SweepIntent::Stop,
+                                ..Intent::still(true)
+                            };
+                        }
+                    }
+                    if scan.phase != ScanPhase::Returning {
+                        let (s, c) = scan.heading_rad.sin_cos();
+                        let along =
+                            (pose.x_m - scan.origin[0]) * c + (pose.y_m - scan.origin[1]) * s;
+                        scan.phase = ScanPhase::Stepping {
+                            target_along_m: along + self.cfg.shape_step_m,
                         };
                     }
-                    let (s, c) = scan.heading_rad.sin_cos();
-                    let along = (pose.x_m - scan.origin[0]) * c + (pose.y_m - scan.origin[1]) * s;
-                    scan.phase = ScanPhase::Stepping {
-                        target_along_m: along + self.cfg.shape_step_m,
-                    };
                 } else {
                     scan.phase = ScanPhase::Sweeping {
                         lo_seen: lo,
@@ -2138,6 +2342,7 @@ mod tests {
             scan_peak: 0.0,
             base0: [f64::NAN; 3],
             phase: ScanPhase::Settle { until_s: 0.0 },
+            turned_from_rad: None,
         };
         let half = cfg.shape_window_m / 2.0;
         let ahead = half - cfg.shape_window_behind_m;

@@ -67,6 +67,10 @@ pub struct MissionSnapshot {
     pub trail: Vec<[f64; 2]>,
     pub backtrack: Vec<[f64; 2]>,
     pub gap_rounds: u32,
+    /// Index of the first gap leg (absent in snapshots from before gap legs could be
+    /// dropped).
+    #[serde(default)]
+    pub gap_from: Option<usize>,
 }
 
 impl MissionSnapshot {
@@ -123,6 +127,7 @@ impl Agent {
             trail: self.trail.iter().copied().collect(),
             backtrack: self.backtrack.iter().copied().collect(),
             gap_rounds: self.gap_rounds,
+            gap_from: self.gap_from,
         }
     }
 
@@ -169,6 +174,7 @@ impl Agent {
         agent.trail = snap.trail.into_iter().collect();
         agent.backtrack = snap.backtrack.into_iter().collect();
         agent.gap_rounds = snap.gap_rounds;
+        agent.gap_from = snap.gap_from;
         agent.paused_from = snap.paused_from;
         // Set directly: a restore is not a mode change to report.
         agent.mode = snap.mode;
