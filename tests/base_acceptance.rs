@@ -3,7 +3,8 @@
 //! test reads back over HTTP and zenoh. Covers ingest, merging two robots'
 //! alarms into one target, the reconstruction published on
 //! `demine/base/{base_id}/target`, a decision reaching the robot and its ack
-//! being recorded, login and roles, the GeoJSON export, and JSON errors.
+//! being recorded, a standing "avoid" passed on to a later alarm on the target,
+//! login and roles, the GeoJSON export, and JSON errors.
 
 mod common;
 
@@ -165,6 +166,18 @@ async fn ingest_merge_reconstruct_decide_and_ack() {
     h.wait_metric("demine_acks_received_total", 1).await;
     let reader = Store::open(&h.data_dir.join("base.sqlite")).expect("open the store");
     assert_eq!(reader.command_ack("r1", cmd1).expect("ack"), Some(true));
+    assert_eq!(reader.decisions(target_id).expect("decisions").len(), 1);
+
+    // A later alarm on the avoided target (a repeat over the same object) is avoided
+    // at once, without a scan or a second decision of its own.
+    h.send(
+        "r1",
+        RobotTopic::Alarm,
+        &alarm("r1", 7, scan.x_m + 0.1, scan.y_m - 0.1),
+    )
+    .await;
+    let (_, d7, by7) = next_matching(&cmd_r1, "the standing decision", decision_of(7)).await;
+    assert_eq!((d7, by7.as_str()), (Decision::Avoid, "standing decision"));
     assert_eq!(reader.decisions(target_id).expect("decisions").len(), 1);
 
     // GeoJSON export (RFC 7946): lon/lat near the configured origin, closed rings.

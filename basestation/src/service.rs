@@ -748,6 +748,27 @@ async fn on_alarm(state: &Arc<BaseState>, a: Alarm) -> Result<(), ServiceError> 
     };
     tracing::info!(robot = %a.robot_id, alarm = a.alarm_id, target = target_id, x = a.x_m, y = a.y_m, "alarm");
     let _ = state.events.send(json!({"type": "alarm", "robot_id": a.robot_id, "alarm_id": a.alarm_id, "target_id": target_id, "x_m": a.x_m, "y_m": a.y_m, "strength": a.strength}));
+    // A new alarm on a target already decided "avoid" is avoided too, at once: the
+    // safe side needs no second look (an "ignore" does: it waits for its own scan
+    // and the operator).
+    if matches!(assignment, Assignment::Existing(_)) {
+        let standing = with_store(&state.store, move |s| s.decisions(target_id)).await?;
+        if standing
+            .last()
+            .is_some_and(|d| d.decision == Decision::Avoid.as_str())
+        {
+            send_command(
+                state,
+                &a.robot_id,
+                CommandAction::Decision {
+                    alarm_id: a.alarm_id,
+                    decision: Decision::Avoid,
+                },
+                "standing decision",
+            )
+            .await?;
+        }
+    }
     publish_target(state, target_id).await
 }
 

@@ -73,6 +73,11 @@ pub struct AgentConfig {
     /// Turn to face an alarm off to one side before its shape scan, where the wheels
     /// may (fewer steps: the window then lies square across the sweep's arc).
     pub shape_face_alarm: bool,
+    /// An alarm raised inside the window of a shape scan already made waits this long
+    /// (s) for its decision before it gets a scan of its own: the window's samples
+    /// already show it, and the base station passes a standing "avoid" of the target
+    /// on at once. 0: every alarm gets its own scan.
+    pub shape_reuse_wait_s: f64,
     /// Detector response time (s): the coil must not cross more than its footprint in it.
     pub detector_response_s: f64,
     /// Along-track coverage of one pass of the head (m): the coil footprint diameter.
@@ -148,6 +153,7 @@ impl Default for AgentConfig {
             shape_window_m: 0.6,
             shape_cross_max_m: 1.0,
             shape_face_alarm: true,
+            shape_reuse_wait_s: 20.0,
             detector_response_s: 0.1,
             coil_coverage_m: 0.2,
             sweep_overlap_m: 0.03,
@@ -527,6 +533,11 @@ pub struct Agent {
     gap_rounds: u32,
     /// Index of the first gap leg in the plan, once any were added.
     gap_from: Option<usize>,
+    /// The windows the coils swept densely in this mission's finished shape scans.
+    scanned: Vec<ScanArea>,
+    /// An alarm held inside one of those windows, and when it gets its own scan if
+    /// still undecided (s).
+    reuse_until: Option<(u64, f64)>,
     /// The last base command the wheel check refused, for diagnostics.
     refused_cmd: Option<(f64, f64)>,
     /// GNSS fixes averaged while the base stands still.
@@ -629,6 +640,8 @@ impl Agent {
             refused_cmd: None,
             gap_rounds: 0,
             gap_from: None,
+            scanned: Vec::new(),
+            reuse_until: None,
             trail: VecDeque::new(),
             retreat: VecDeque::new(),
             retreats: 0,
@@ -734,6 +747,8 @@ impl Agent {
         self.retreating = false;
         self.gap_rounds = 0;
         self.gap_from = None;
+        self.scanned.clear();
+        self.reuse_until = None;
         self.set_mode(Mode::Search);
     }
 
@@ -1292,6 +1307,17 @@ impl Agent {
                     .push(AgentEvent::AwaitingDecision { alarm_id: id });
                 return;
             }
+            let wait = self.cfg.shape_reuse_wait_s;
+            let inside = |w: &ScanArea| {
+                (alarm.x_m - w.x_m).abs().max((alarm.y_m - w.y_m).abs()) <= w.half_size_m - 0.05
+            };
+            if wait > 0.0 && self.scanned.iter().any(inside) {
+                self.reuse_until = Some((id, t_s + wait));
+                self.set_activity(Activity::Hold { alarm_id: id });
+                self.events
+                    .push(AgentEvent::AwaitingDecision { alarm_id: id });
+                return;
+            }
             let scan = self.plan_shape_scan(id, alarm.x_m, alarm.y_m, pose, t_s);
             self.events
                 .push(AgentEvent::ShapeScanStarted { alarm_id: id });
@@ -1668,6 +1694,10 @@ impl Agent {
     fn report_scan(&mut self, scan: &ShapeScan) {
         let alarm_id = scan.alarm_id;
         let area = self.scan_area(scan);
+        self.scanned.push(ScanArea {
+            half_size_m: area.half_size_m - SCAN_AREA_MARGIN_M,
+            ..area
+        });
         self.events
             .push(AgentEvent::ShapeScanDone { alarm_id, area });
     }
@@ -1705,7 +1735,22 @@ impl Agent {
         match self.activity {
             Activity::Follow => self.run_follow(pose, joints),
             Activity::Scan(scan) => self.run_scan(scan, t_s, pose, joints),
-            Activity::Hold { .. } => Intent::still(true),
+            Activity::Hold { alarm_id } => {
+                // Held inside an earlier scan's window and still undecided: scan it.
+                if let Some((held, until)) = self.reuse_until
+                    && held == alarm_id
+                    && t_s >= until
+                {
+                    self.reuse_until = None;
+                    let alarm = self.book.get(alarm_id).copied();
+                    if let Some(a) = alarm.filter(|a| a.decision.is_none()) {
+                        let scan = self.plan_shape_scan(alarm_id, a.x_m, a.y_m, pose, t_s);
+                        self.events.push(AgentEvent::ShapeScanStarted { alarm_id });
+                        self.set_activity(Activity::Scan(scan));
+                    }
+                }
+                Intent::still(true)
+            }
             Activity::Backtrack => self.run_backtrack(pose),
             Activity::Reposition {
                 target,
@@ -2245,6 +2290,78 @@ mod tests {
 
     fn agent() -> Agent {
         Agent::new(AgentConfig::default(), RobotGeometry::default())
+    }
+
+    #[test]
+    fn an_alarm_inside_a_scanned_window_waits_for_its_decision_before_a_scan_of_its_own() {
+        let mut a = agent();
+        let field = vec![[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [0.0, 4.0]];
+        a.start_mission(field, 0.0).expect("start");
+        let pose = Pose2 {
+            x_m: 1.0,
+            y_m: 1.0,
+            yaw_rad: 0.0,
+        };
+        // A scan already swept the 0.6 m square round (2.5, 1.0).
+        a.scanned.push(ScanArea {
+            x_m: 2.5,
+            y_m: 1.0,
+            half_size_m: 0.3,
+        });
+        let raise = |a: &mut Agent, x_m: f64| {
+            let d = crate::core::alarm::Detection {
+                x_m,
+                y_m: 1.0,
+                strength: 900.0,
+                t_s: 0.0,
+                coil: 1,
+            };
+            let BookEntry::Raised(alarm) = a.book.add(&d, 0.2) else {
+                panic!("not raised");
+            };
+            a.pending.push_back(alarm.id);
+            alarm.id
+        };
+        let inside = raise(&mut a, 2.6);
+        a.drain_events();
+        a.start_next_pending(&pose, 10.0);
+        assert_eq!(a.activity, Activity::Hold { alarm_id: inside });
+        let events = a.drain_events();
+        assert!(
+            events.contains(&AgentEvent::AwaitingDecision { alarm_id: inside }),
+            "{events:?}"
+        );
+        assert!(
+            !events
+                .iter()
+                .any(|e| matches!(e, AgentEvent::ShapeScanStarted { .. })),
+            "{events:?}"
+        );
+        // Decided in time: no scan; the robot goes on.
+        a.decide(inside, Decision::Avoid).expect("decide");
+        assert!(!matches!(a.activity, Activity::Scan(_)), "{:?}", a.activity);
+        // Undecided past the wait: it gets its own scan.
+        let late = raise(&mut a, 2.4);
+        a.start_next_pending(&pose, 20.0);
+        assert_eq!(a.activity, Activity::Hold { alarm_id: late });
+        let joints = JointReadings::default();
+        a.run_activity(20.0 + a.cfg.shape_reuse_wait_s - 1.0, &pose, &joints);
+        assert_eq!(a.activity, Activity::Hold { alarm_id: late });
+        a.run_activity(20.0 + a.cfg.shape_reuse_wait_s, &pose, &joints);
+        assert!(
+            matches!(a.activity, Activity::Scan(s) if s.alarm_id == late),
+            "{:?}",
+            a.activity
+        );
+        // Outside every scanned window: scanned straight away.
+        let outside = raise(&mut a, 4.5);
+        a.activity = Activity::Follow;
+        a.start_next_pending(&pose, 60.0);
+        assert!(
+            matches!(a.activity, Activity::Scan(s) if s.alarm_id == outside),
+            "{:?}",
+            a.activity
+        );
     }
 
     #[test]
