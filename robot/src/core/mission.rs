@@ -1417,7 +1417,9 @@ impl Agent {
             return false;
         };
         let hazards: Vec<[f64; 2]> = self.book.hazards().map(|a| [a.x_m, a.y_m]).collect();
-        let clear = self.cfg.wheel_safety_radius_m + 0.05;
+        // Room beyond the wheel check's own margin (0.02 m), for the pose estimate's
+        // wander while it looks ahead.
+        let clear = self.cfg.wheel_safety_radius_m + 0.08;
         let ok = |p: &Pose2| {
             super::safety::wheel_points(&self.geometry, p)
                 .iter()
@@ -1428,16 +1430,20 @@ impl Agent {
                             .all(|h| (w[0] - h[0]).hypot(w[1] - h[1]) >= clear)
                 })
         };
+        // The turn checked 0.2 rad past its end, the move 0.05 m past its end: the
+        // wheel check looks ahead of every command.
         let turn = wrap_angle(heading - pose.yaw_rad);
-        let turning = (0..=8).all(|k| {
+        let past = turn + 0.2 * turn.signum();
+        let turning = (0..=10).all(|k| {
             ok(&Pose2 {
-                yaw_rad: pose.yaw_rad + turn * f64::from(k) / 8.0,
+                yaw_rad: pose.yaw_rad + past * f64::from(k) / 10.0,
                 ..*pose
             })
         });
-        let n = (along_m.abs() / 0.05).ceil() as i32;
+        let to = along_m + 0.05 * along_m.signum();
+        let n = (to.abs() / 0.05).ceil() as i32;
         let moving = (0..=n).all(|k| {
-            let a = along_m * f64::from(k) / f64::from(n.max(1));
+            let a = to * f64::from(k) / f64::from(n.max(1));
             ok(&Pose2 {
                 x_m: pose.x_m + a * heading.cos(),
                 y_m: pose.y_m + a * heading.sin(),
@@ -1571,12 +1577,39 @@ impl Agent {
         self.start_next_pending(&pose, t);
     }
 
-    fn on_refused(&mut self, pose: &Pose2, _t_s: f64) {
+    fn on_refused(&mut self, pose: &Pose2, t_s: f64) {
         match self.activity {
             // A refused shape-scan step ends the scan where it is; a scan turned
             // toward its alarm goes back along its own line and turns back first.
             Activity::Scan(mut scan) => match (scan.turned_from_rad, scan.phase) {
                 (Some(_), ScanPhase::Returning | ScanPhase::TurningBack) => self.settle_scan(&scan),
+                // Refused before a single sweep: scan along the old heading instead
+                // (the turn back is away from whatever refused the move).
+                (
+                    Some(from),
+                    ScanPhase::Settle { .. }
+                    | ScanPhase::Turning
+                    | ScanPhase::Backing
+                    | ScanPhase::Lowering { .. },
+                ) => match self.book.get(scan.alarm_id).copied() {
+                    Some(alarm) => {
+                        let start = Pose2 {
+                            x_m: scan.origin[0],
+                            y_m: scan.origin[1],
+                            yaw_rad: from,
+                        };
+                        let plain = self.shape_scan_toward(
+                            scan.alarm_id,
+                            alarm.x_m,
+                            alarm.y_m,
+                            &start,
+                            from,
+                            t_s,
+                        );
+                        self.set_activity(Activity::Scan(plain));
+                    }
+                    None => self.finish_scan(&scan),
+                },
                 (Some(_), _) => {
                     self.report_scan(&scan);
                     scan.phase = ScanPhase::Returning;
@@ -2361,6 +2394,47 @@ mod tests {
             matches!(a.activity, Activity::Scan(s) if s.alarm_id == outside),
             "{:?}",
             a.activity
+        );
+    }
+
+    #[test]
+    fn a_turn_toward_an_alarm_refused_before_any_sweep_falls_back_to_a_scan_along_the_heading() {
+        let mut a = agent();
+        let field = vec![[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [0.0, 4.0]];
+        a.start_mission(field, 0.0).expect("start");
+        let pose = Pose2 {
+            x_m: 1.0,
+            y_m: 1.0,
+            yaw_rad: 0.0,
+        };
+        let d = crate::core::alarm::Detection {
+            x_m: 2.2,
+            y_m: 1.5,
+            strength: 900.0,
+            t_s: 0.0,
+            coil: 0,
+        };
+        let BookEntry::Raised(alarm) = a.book.add(&d, 0.2) else {
+            panic!("not raised");
+        };
+        let bearing = (0.5f64).atan2(1.2);
+        let mut turned = a.shape_scan_toward(alarm.id, 2.2, 1.5, &pose, bearing, 5.0);
+        turned.turned_from_rad = Some(0.0);
+        turned.phase = ScanPhase::Turning;
+        a.set_activity(Activity::Scan(turned));
+        a.drain_events();
+        a.on_refused(&pose, 6.0);
+        let Activity::Scan(plain) = a.activity else {
+            panic!("{:?}", a.activity);
+        };
+        assert_eq!(plain.turned_from_rad, None);
+        assert!(plain.heading_rad.abs() < 1e-12, "{plain:?}");
+        assert!(matches!(plain.phase, ScanPhase::Settle { .. }), "{plain:?}");
+        // Nothing reported: there were no samples yet.
+        assert!(
+            !a.drain_events()
+                .iter()
+                .any(|e| matches!(e, AgentEvent::ShapeScanDone { .. })),
         );
     }
 
