@@ -3,8 +3,9 @@
 //! test reads back over HTTP and zenoh. Covers ingest, merging two robots'
 //! alarms into one target, the reconstruction published on
 //! `demine/base/{base_id}/target`, a decision reaching the robot and its ack
-//! being recorded, a standing "avoid" passed on to a later alarm on the target,
-//! login and roles, the GeoJSON export, and JSON errors.
+//! being recorded, "avoid" passed at once to a robot alarming on another robot's
+//! target and to a later alarm on an avoided target, login and roles, the GeoJSON
+//! export, and JSON errors.
 
 mod common;
 
@@ -95,6 +96,21 @@ async fn ingest_merge_reconstruct_decide_and_ack() {
         .unwrap_or_default();
     assert_eq!(robots.len(), 2, "{body}");
     assert!(robots.contains(&"r1".into()) && robots.contains(&"r2".into()));
+    // r2 alarmed on an object r1 alarmed on first: r2 keeps clear at once instead of
+    // scanning it too.
+    let decision_of = |robot_alarm: u64| {
+        move |m: Message| match m {
+            Message::Command(c) => match c.action {
+                CommandAction::Decision { alarm_id, decision } if alarm_id == robot_alarm => {
+                    Some((c.cmd_id, decision, c.issued_by))
+                }
+                _ => None,
+            },
+            _ => None,
+        }
+    };
+    let (_, d, by) = next_matching(&cmd_r2, "r2's keep-clear", decision_of(4)).await;
+    assert_eq!((d, by.as_str()), (Decision::Avoid, "another robot's alarm"));
 
     // Ingest: r1's shape scan arrives; every sample is stored once.
     scan.publish(&h, "r1", 1).await;
@@ -128,17 +144,6 @@ async fn ingest_merge_reconstruct_decide_and_ack() {
     let op = h.login(OPERATOR).await;
     let (status, body) = common::http(h.http, "POST", &path, Some(avoid), Some(&op)).await;
     assert_eq!(status, 200, "{body}");
-    let decision_of = |robot_alarm: u64| {
-        move |m: Message| match m {
-            Message::Command(c) => match c.action {
-                CommandAction::Decision { alarm_id, decision } if alarm_id == robot_alarm => {
-                    Some((c.cmd_id, decision, c.issued_by))
-                }
-                _ => None,
-            },
-            _ => None,
-        }
-    };
     let (cmd1, d1, by) = next_matching(&cmd_r1, "r1's decision", decision_of(1)).await;
     let (_, d2, _) = next_matching(&cmd_r2, "r2's decision", decision_of(4)).await;
     assert_eq!((d1, d2), (Decision::Avoid, Decision::Avoid));

@@ -750,13 +750,23 @@ async fn on_alarm(state: &Arc<BaseState>, a: Alarm) -> Result<(), ServiceError> 
     let _ = state.events.send(json!({"type": "alarm", "robot_id": a.robot_id, "alarm_id": a.alarm_id, "target_id": target_id, "x_m": a.x_m, "y_m": a.y_m, "strength": a.strength}));
     // A new alarm on a target already decided "avoid" is avoided too, at once: the
     // safe side needs no second look (an "ignore" does: it waits for its own scan
-    // and the operator).
+    // and the operator). So is one on an undecided target another robot alarmed on
+    // first: that robot scans it, and this one keeps clear instead of scanning the
+    // same object (the target's own decision still reaches every robot later).
     if matches!(assignment, Assignment::Existing(_)) {
-        let standing = with_store(&state.store, move |s| s.decisions(target_id)).await?;
-        if standing
-            .last()
-            .is_some_and(|d| d.decision == Decision::Avoid.as_str())
-        {
+        let (standing, alarms) = with_store(&state.store, move |s| {
+            Ok((s.decisions(target_id)?, s.alarms_of_target(target_id)?))
+        })
+        .await?;
+        let by = match standing.last() {
+            Some(d) if d.decision == Decision::Avoid.as_str() => Some("standing decision"),
+            Some(_) => None,
+            None => alarms
+                .iter()
+                .any(|o| o.robot_id != a.robot_id)
+                .then_some("another robot's alarm"),
+        };
+        if let Some(by) = by {
             send_command(
                 state,
                 &a.robot_id,
@@ -764,7 +774,7 @@ async fn on_alarm(state: &Arc<BaseState>, a: Alarm) -> Result<(), ServiceError> 
                     alarm_id: a.alarm_id,
                     decision: Decision::Avoid,
                 },
-                "standing decision",
+                by,
             )
             .await?;
         }

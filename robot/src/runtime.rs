@@ -488,6 +488,22 @@ pub async fn run<H: Hardware>(
                         .await?;
                     }
                 }
+                AgentEvent::ShapeScanCancelled { alarm_id } => {
+                    if let Some(w) = scans.remove(&alarm_id) {
+                        publish_scan(
+                            &session,
+                            &id,
+                            alarm_id,
+                            ScanState::Aborted,
+                            0.0,
+                            w.first_seq,
+                            seq.max(1) - 1,
+                            alarm_area(&cfg, w.x_m, w.y_m),
+                            now,
+                        )
+                        .await?;
+                    }
+                }
                 AgentEvent::MissionComplete => {
                     tracing::info!(robot = %id, t = now, "mission complete")
                 }
@@ -764,6 +780,7 @@ fn mission_changed(ev: &AgentEvent) -> bool {
         AgentEvent::AlarmRaised { .. }
             | AgentEvent::ShapeScanStarted { .. }
             | AgentEvent::ShapeScanDone { .. }
+            | AgentEvent::ShapeScanCancelled { .. }
             | AgentEvent::DecisionApplied { .. }
             | AgentEvent::ModeChanged { .. }
             | AgentEvent::MissionComplete

@@ -278,6 +278,10 @@ pub enum AgentEvent {
         /// The ground the scan swept, for picking its samples.
         area: ScanArea,
     },
+    /// A scan given up before its first sweep: its alarm was decided "avoid" first.
+    ShapeScanCancelled {
+        alarm_id: u64,
+    },
     AwaitingDecision {
         alarm_id: u64,
     },
@@ -817,6 +821,29 @@ impl Agent {
             && held == alarm_id
         {
             self.after_decision();
+        }
+        // Avoided before the scan's first sweep (another robot's scan of the same
+        // object decided it, or the operator did): no scan. A scan turned toward the
+        // alarm goes back and turns back first.
+        if let Activity::Scan(mut scan) = self.activity
+            && scan.alarm_id == alarm_id
+            && decision == Decision::Avoid
+            && matches!(
+                scan.phase,
+                ScanPhase::Settle { .. }
+                    | ScanPhase::Turning
+                    | ScanPhase::Backing
+                    | ScanPhase::Lowering { .. }
+            )
+        {
+            self.events
+                .push(AgentEvent::ShapeScanCancelled { alarm_id });
+            if scan.turned_from_rad.is_some() {
+                scan.phase = ScanPhase::Returning;
+                self.set_activity(Activity::Scan(scan));
+            } else {
+                self.after_decision();
+            }
         }
         Ok(())
     }
@@ -2436,6 +2463,54 @@ mod tests {
                 .iter()
                 .any(|e| matches!(e, AgentEvent::ShapeScanDone { .. })),
         );
+    }
+
+    #[test]
+    fn an_avoid_before_the_first_sweep_cancels_the_scan() {
+        let mut a = agent();
+        let field = vec![[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [0.0, 4.0]];
+        a.start_mission(field, 0.0).expect("start");
+        let pose = Pose2 {
+            x_m: 1.0,
+            y_m: 1.0,
+            yaw_rad: 0.0,
+        };
+        let raise = |a: &mut Agent, x_m: f64| {
+            let d = crate::core::alarm::Detection {
+                x_m,
+                y_m: 1.0,
+                strength: 900.0,
+                t_s: 0.0,
+                coil: 1,
+            };
+            let BookEntry::Raised(alarm) = a.book.add(&d, 0.2) else {
+                panic!("not raised");
+            };
+            a.pending.push_back(alarm.id);
+            alarm.id
+        };
+        let early = raise(&mut a, 2.3);
+        a.start_next_pending(&pose, 10.0);
+        assert!(matches!(a.activity, Activity::Scan(s) if s.alarm_id == early));
+        a.drain_events();
+        a.decide(early, Decision::Avoid).expect("decide");
+        assert!(!matches!(a.activity, Activity::Scan(_)), "{:?}", a.activity);
+        assert!(
+            a.drain_events()
+                .contains(&AgentEvent::ShapeScanCancelled { alarm_id: early })
+        );
+        // Once sweeping, a decision lets the scan finish.
+        let late = raise(&mut a, 4.3);
+        a.activity = Activity::Follow;
+        a.start_next_pending(&pose, 20.0);
+        if let Activity::Scan(s) = &mut a.activity {
+            s.phase = ScanPhase::Sweeping {
+                lo_seen: 0.0,
+                hi_seen: 0.0,
+            };
+        }
+        a.decide(late, Decision::Avoid).expect("decide");
+        assert!(matches!(a.activity, Activity::Scan(s) if s.alarm_id == late));
     }
 
     #[test]
