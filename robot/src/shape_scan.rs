@@ -252,15 +252,7 @@ mod tests {
             scan.alarm_xy
         );
         // Dense: many samples within 20 cm of the target, from all three coils.
-        let near: Vec<_> = scan
-            .samples
-            .iter()
-            .filter(|s| (s.x - t.x_m).hypot(s.y - t.y_m) < 0.2)
-            .collect();
-        assert!(near.len() > 1500, "{} samples near the target", near.len());
-        for coil in 0..3u8 {
-            assert!(near.iter().any(|s| s.coil == coil), "coil {coil} missing");
-        }
+        assert_dense_over(&scan, t);
         assert!(scan.samples.iter().all(|s| s.h > 0.0 && s.h < 0.2));
         // The area the agent reports holds the whole footprint with room for
         // the signal around it (the base station takes the samples from there).
@@ -274,6 +266,19 @@ mod tests {
                 room >= 0.1,
                 "footprint point {p:?} has {room:.3} m inside {a:?}"
             );
+        }
+    }
+
+    /// More than 1,500 samples within 20 cm of the target, from each of the three coils.
+    fn assert_dense_over(scan: &AgentScan, t: &demine_sim::TargetSpec) {
+        let near: Vec<_> = scan
+            .samples
+            .iter()
+            .filter(|s| (s.x - t.x_m).hypot(s.y - t.y_m) < 0.2)
+            .collect();
+        assert!(near.len() > 1500, "{} samples near the target", near.len());
+        for coil in 0..3u8 {
+            assert!(near.iter().any(|s| s.coil == coil), "coil {coil} missing");
         }
     }
 
@@ -348,14 +353,6 @@ mod tests {
             square.scan_duration_s
         );
         // Still dense over the target, from every coil.
-        let near: Vec<_> = facing
-            .samples
-            .iter()
-            .filter(|s| (s.x - t.x_m).hypot(s.y - t.y_m) < 0.2)
-            .collect();
-        assert!(near.len() > 1500, "{} samples near the target", near.len());
-        for coil in 0..3u8 {
-            assert!(near.iter().any(|s| s.coil == coil), "coil {coil} missing");
-        }
+        assert_dense_over(&facing, &t);
     }
 }

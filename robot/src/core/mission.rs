@@ -2352,8 +2352,8 @@ mod tests {
         Agent::new(AgentConfig::default(), RobotGeometry::default())
     }
 
-    #[test]
-    fn an_alarm_inside_a_scanned_window_waits_for_its_decision_before_a_scan_of_its_own() {
+    /// An agent on a 6 m by 4 m field, and a pose on its first lane.
+    fn agent_on_a_field() -> (Agent, Pose2) {
         let mut a = agent();
         let field = vec![[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [0.0, 4.0]];
         a.start_mission(field, 0.0).expect("start");
@@ -2362,27 +2362,35 @@ mod tests {
             y_m: 1.0,
             yaw_rad: 0.0,
         };
+        (a, pose)
+    }
+
+    /// Raises an alarm at (`x_m`, 1.0) and queues it for its scan.
+    fn raise_alarm(a: &mut Agent, x_m: f64) -> u64 {
+        let d = crate::core::alarm::Detection {
+            x_m,
+            y_m: 1.0,
+            strength: 900.0,
+            t_s: 0.0,
+            coil: 1,
+        };
+        let BookEntry::Raised(alarm) = a.book.add(&d, 0.2) else {
+            panic!("not raised");
+        };
+        a.pending.push_back(alarm.id);
+        alarm.id
+    }
+
+    #[test]
+    fn an_alarm_inside_a_scanned_window_waits_for_its_decision_before_a_scan_of_its_own() {
+        let (mut a, pose) = agent_on_a_field();
         // A scan already swept the 0.6 m square round (2.5, 1.0).
         a.scanned.push(ScanArea {
             x_m: 2.5,
             y_m: 1.0,
             half_size_m: 0.3,
         });
-        let raise = |a: &mut Agent, x_m: f64| {
-            let d = crate::core::alarm::Detection {
-                x_m,
-                y_m: 1.0,
-                strength: 900.0,
-                t_s: 0.0,
-                coil: 1,
-            };
-            let BookEntry::Raised(alarm) = a.book.add(&d, 0.2) else {
-                panic!("not raised");
-            };
-            a.pending.push_back(alarm.id);
-            alarm.id
-        };
-        let inside = raise(&mut a, 2.6);
+        let inside = raise_alarm(&mut a, 2.6);
         a.drain_events();
         a.start_next_pending(&pose, 10.0);
         assert_eq!(a.activity, Activity::Hold { alarm_id: inside });
@@ -2401,7 +2409,7 @@ mod tests {
         a.decide(inside, Decision::Avoid).expect("decide");
         assert!(!matches!(a.activity, Activity::Scan(_)), "{:?}", a.activity);
         // Undecided past the wait: it gets its own scan.
-        let late = raise(&mut a, 2.4);
+        let late = raise_alarm(&mut a, 2.4);
         a.start_next_pending(&pose, 20.0);
         assert_eq!(a.activity, Activity::Hold { alarm_id: late });
         let joints = JointReadings::default();
@@ -2414,7 +2422,7 @@ mod tests {
             a.activity
         );
         // Outside every scanned window: scanned straight away.
-        let outside = raise(&mut a, 4.5);
+        let outside = raise_alarm(&mut a, 4.5);
         a.activity = Activity::Follow;
         a.start_next_pending(&pose, 60.0);
         assert!(
@@ -2426,26 +2434,12 @@ mod tests {
 
     #[test]
     fn a_turn_toward_an_alarm_refused_before_any_sweep_falls_back_to_a_scan_along_the_heading() {
-        let mut a = agent();
-        let field = vec![[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [0.0, 4.0]];
-        a.start_mission(field, 0.0).expect("start");
-        let pose = Pose2 {
-            x_m: 1.0,
-            y_m: 1.0,
-            yaw_rad: 0.0,
-        };
-        let d = crate::core::alarm::Detection {
-            x_m: 2.2,
-            y_m: 1.5,
-            strength: 900.0,
-            t_s: 0.0,
-            coil: 0,
-        };
-        let BookEntry::Raised(alarm) = a.book.add(&d, 0.2) else {
-            panic!("not raised");
-        };
+        let (mut a, pose) = agent_on_a_field();
+        // An alarm 1.2 m ahead and 0.5 m to the left.
+        let pose = Pose2 { y_m: 0.5, ..pose };
+        let id = raise_alarm(&mut a, 2.2);
         let bearing = (0.5f64).atan2(1.2);
-        let mut turned = a.shape_scan_toward(alarm.id, 2.2, 1.5, &pose, bearing, 5.0);
+        let mut turned = a.shape_scan_toward(id, 2.2, 1.0, &pose, bearing, 5.0);
         turned.turned_from_rad = Some(0.0);
         turned.phase = ScanPhase::Turning;
         a.set_activity(Activity::Scan(turned));
@@ -2467,29 +2461,8 @@ mod tests {
 
     #[test]
     fn an_avoid_before_the_first_sweep_cancels_the_scan() {
-        let mut a = agent();
-        let field = vec![[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [0.0, 4.0]];
-        a.start_mission(field, 0.0).expect("start");
-        let pose = Pose2 {
-            x_m: 1.0,
-            y_m: 1.0,
-            yaw_rad: 0.0,
-        };
-        let raise = |a: &mut Agent, x_m: f64| {
-            let d = crate::core::alarm::Detection {
-                x_m,
-                y_m: 1.0,
-                strength: 900.0,
-                t_s: 0.0,
-                coil: 1,
-            };
-            let BookEntry::Raised(alarm) = a.book.add(&d, 0.2) else {
-                panic!("not raised");
-            };
-            a.pending.push_back(alarm.id);
-            alarm.id
-        };
-        let early = raise(&mut a, 2.3);
+        let (mut a, pose) = agent_on_a_field();
+        let early = raise_alarm(&mut a, 2.3);
         a.start_next_pending(&pose, 10.0);
         assert!(matches!(a.activity, Activity::Scan(s) if s.alarm_id == early));
         a.drain_events();
@@ -2500,7 +2473,7 @@ mod tests {
                 .contains(&AgentEvent::ShapeScanCancelled { alarm_id: early })
         );
         // Once sweeping, a decision lets the scan finish.
-        let late = raise(&mut a, 4.3);
+        let late = raise_alarm(&mut a, 4.3);
         a.activity = Activity::Follow;
         a.start_next_pending(&pose, 20.0);
         if let Activity::Scan(s) = &mut a.activity {
