@@ -1774,6 +1774,29 @@ impl Agent {
         }
     }
 
+    /// Drives along `scan`'s line, head raised, toward `along_m` from its origin; `None`
+    /// once within `tol_m` of it.
+    fn along_scan_line(
+        &self,
+        pose: &Pose2,
+        scan: &ShapeScan,
+        along_m: f64,
+        tol_m: f64,
+    ) -> Option<Intent> {
+        let (v, w, err) = self.straight_to(
+            pose,
+            scan.origin,
+            scan.heading_rad,
+            along_m,
+            self.cfg.reposition_speed_mps,
+        );
+        (err.abs() >= tol_m).then(|| Intent {
+            v_mps: v,
+            omega_rad_s: w,
+            ..Intent::still(true)
+        })
+    }
+
     /// Drives along `heading` until the along-distance to `target` is zero.
     fn straight_to(
         &self,
@@ -2098,43 +2121,18 @@ impl Agent {
                 }
             }
             ScanPhase::Returning => {
-                let (v, w, err) = self.straight_to(
-                    pose,
-                    scan.origin,
-                    scan.heading_rad,
-                    0.0,
-                    self.cfg.reposition_speed_mps,
-                );
-                if err.abs() < 0.01 {
-                    scan.phase = ScanPhase::TurningBack;
-                    Intent::still(true)
-                } else {
-                    Intent {
-                        v_mps: v,
-                        omega_rad_s: w,
-                        ..Intent::still(true)
-                    }
-                }
+                self.along_scan_line(pose, &scan, 0.0, 0.01)
+                    .unwrap_or_else(|| {
+                        scan.phase = ScanPhase::TurningBack;
+                        Intent::still(true)
+                    })
             }
-            ScanPhase::Backing => {
-                let (v, w, err) = self.straight_to(
-                    pose,
-                    scan.origin,
-                    scan.heading_rad,
-                    robot_start,
-                    self.cfg.reposition_speed_mps,
-                );
-                if err.abs() < 0.005 {
+            ScanPhase::Backing => self
+                .along_scan_line(pose, &scan, robot_start, 0.005)
+                .unwrap_or_else(|| {
                     scan.phase = ScanPhase::Lowering { until_s: t_s + 1.0 };
                     Intent::still(true)
-                } else {
-                    Intent {
-                        v_mps: v,
-                        omega_rad_s: w,
-                        ..Intent::still(true)
-                    }
-                }
-            }
+                }),
             ScanPhase::Lowering { until_s } => {
                 if t_s >= until_s {
                     scan.phase = ScanPhase::Sweeping {
