@@ -526,6 +526,27 @@ const NEIGHBOURS: [(i64, i64); 8] = [
 mod tests {
     use super::*;
 
+    /// The gap planner's inputs for the tests: 0.32 m clearance, the head 1.1 m ahead
+    /// of the body, a sweep reaching 0.83 m to either side.
+    fn test_params<'a>(
+        g: &'a RobotGeometry,
+        body: &'a [[f64; 2]],
+        hazards: &'a [[f64; 2]],
+        heading_rad: f64,
+    ) -> GapParams<'a> {
+        GapParams {
+            geometry: g,
+            body_area: body,
+            hazards,
+            clearance_m: 0.32,
+            reach_m: 1.1,
+            swept_half_m: 0.83,
+            heading_rad,
+            min_cells: 4,
+            max_patches: 10,
+        }
+    }
+
     fn square(h: f64) -> Vec<[f64; 2]> {
         vec![[-h, -h], [h, -h], [h, h], [-h, h]]
     }
@@ -552,17 +573,7 @@ mod tests {
         // Everything swept but a 30 cm hole at (1, 1).
         let cov = swept_where(3.0, |x, y| (x - 1.0).hypot(y - 1.0) > 0.15);
         let body = square(2.5);
-        let p = GapParams {
-            geometry: &g,
-            body_area: &body,
-            hazards: &[],
-            clearance_m: 0.32,
-            reach_m: 1.1,
-            swept_half_m: 0.83,
-            heading_rad: 0.0,
-            min_cells: 4,
-            max_patches: 10,
-        };
+        let p = test_params(&g, &body, &[], 0.0);
         let legs = plan_gap_legs(&cov, [-2.0, -2.0], &p);
         let lane = legs
             .iter()
@@ -591,17 +602,7 @@ mod tests {
         let body = square(2.5);
         // A hazard right where the eastward lane's body would stop.
         let hazards = [[-0.2, 0.0]];
-        let p = GapParams {
-            geometry: &g,
-            body_area: &body,
-            hazards: &hazards,
-            clearance_m: 0.32,
-            reach_m: 1.1,
-            swept_half_m: 0.83,
-            heading_rad: 0.0,
-            min_cells: 4,
-            max_patches: 10,
-        };
+        let p = test_params(&g, &body, &hazards, 0.0);
         // Connectors on ground swept before or by the lanes driven before them.
         let mut by_then = cov.clone();
         for leg in plan_gap_legs(&cov, [-2.0, 0.0], &p) {
@@ -638,17 +639,7 @@ mod tests {
             band && (x - 2.0).hypot(y - 1.5) > 0.15
         });
         let body = square(3.5);
-        let p = GapParams {
-            geometry: &g,
-            body_area: &body,
-            hazards: &[],
-            clearance_m: 0.32,
-            reach_m: 1.1,
-            swept_half_m: 0.83,
-            heading_rad: 0.5 * PI,
-            min_cells: 4,
-            max_patches: 10,
-        };
+        let p = test_params(&g, &body, &[], 0.5 * PI);
         let start = [-2.5, -2.0];
         let legs = plan_gap_legs(&cov, start, &p);
         assert!(
@@ -701,17 +692,7 @@ mod tests {
             }
         }
         let body = vec![[-1.75, -0.5], [1.75, -0.5], [1.75, 0.5], [-1.75, 0.5]];
-        let p = GapParams {
-            geometry: &g,
-            body_area: &body,
-            hazards: &[],
-            clearance_m: 0.32,
-            reach_m: 1.1,
-            swept_half_m: 0.83,
-            heading_rad: 0.0,
-            min_cells: 4,
-            max_patches: 10,
-        };
+        let p = test_params(&g, &body, &[], 0.0);
         let legs = plan_gap_legs(&cov, [-1.7, 0.45], &p);
         let lane = legs
             .iter()

@@ -2486,14 +2486,7 @@ mod tests {
 
     #[test]
     fn a_refused_move_backs_out_then_goes_on_and_stops_only_when_out_of_tries() {
-        let mut a = agent();
-        let field = vec![[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [0.0, 4.0]];
-        a.start_mission(field, 0.0).expect("start");
-        let pose = Pose2 {
-            x_m: 1.0,
-            y_m: 1.0,
-            yaw_rad: 0.0,
-        };
+        let (mut a, pose) = agent_on_a_field();
         // The body came 0.5 m along +x to where a move is refused.
         for k in 0..=10 {
             let p = [0.5 + 0.05 * f64::from(k), 1.0];
