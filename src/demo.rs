@@ -11,7 +11,7 @@ use anyhow::{Context, bail};
 use demine_basestation::auth::{Account, Role, hash_password};
 use demine_basestation::config::BaseConfig;
 use demine_basestation::service::{self, with_store};
-use demine_common::protocol::{CommandAction, Decision};
+use demine_common::protocol::Decision;
 use demine_link::ZenohSettings;
 use demine_robot::config::RobotConfig;
 use demine_robot::hardware::SimBackend;
@@ -119,13 +119,21 @@ pub async fn run(
         println!("demine demo: recording to {}", path.display());
     }
 
-    let strips = demine_common::geometry::split_field(&scenario.field, opts.robots);
+    // The field is cut into a strip per robot and each strip into a southern and
+    // a northern half. Each robot starts on the southern half of its strip and,
+    // whenever it completes a cell, is given the free cell next to it nearest
+    // where it stands, so a robot whose cells held few objects helps its
+    // neighbour with the other half of a busy strip.
+    let rows = grid_rows(opts.robots);
+    let cells = demine_common::geometry::split_grid(&scenario.field, opts.robots, rows);
+    let mut queue = WorkQueue::new(cells.len(), rows);
     let (stop_tx, stop_rx) = watch::channel(false);
     let mut robots = Vec::new();
-    for (i, strip) in strips.iter().enumerate() {
+    for i in 0..opts.robots {
         let robot_id = format!("husky-{}", i + 1);
+        let first = i * rows;
         let mut sc = scenario.clone();
-        sc.robot_start = demine_common::geometry::strip_start(strip);
+        sc.robot_start = demine_common::geometry::strip_start(&cells[first]);
         if opts.robots == 1 {
             sc.robot_start = scenario.robot_start;
         }
@@ -140,63 +148,42 @@ pub async fn run(
             ..RobotConfig::default()
         };
         cfg.agent.slow_only = opts.slow_only;
+        // Lanes north-south in every cell, as on a whole strip.
+        if rows > 1 {
+            cfg.agent.planner.lane_heading_deg = Some(90.0);
+        }
+        // The demo ends a robot's run itself, once no strip is left for it.
         let run_opts = RunOptions {
             speedup: Some(opts.speedup),
-            exit_on_complete: opts.headless,
+            exit_on_complete: false,
             ..RunOptions::default()
         };
         let mut rx = stop_rx.clone();
-        robots.push((
-            robot_id.clone(),
-            strip.clone(),
-            tokio::spawn(async move {
+        robots.push(DemoRobot {
+            robot_id: robot_id.clone(),
+            mission: (1, first),
+            finished: false,
+            waiting: false,
+            handle: tokio::spawn(async move {
                 demine_robot::runtime::run(cfg, SimBackend::new(sim), run_opts, async move {
                     let _ = rx.wait_for(|v| *v).await;
                 })
                 .await
             }),
-        ));
+        });
+        queue.take(first);
     }
 
-    // Give each robot its mission once it is online; retry until acknowledged.
-    for (robot_id, strip, _) in &robots {
+    // Give each robot its first strip once it is online.
+    for r in &robots {
         let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
-        while !state.is_online(robot_id) {
+        while !state.is_online(&r.robot_id) {
             if tokio::time::Instant::now() > deadline {
-                bail!("robot {robot_id} did not come online within 20 s");
+                bail!("robot {} did not come online within 20 s", r.robot_id);
             }
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
-        let mut acked = false;
-        for _ in 0..10 {
-            let cmd_id = service::send_command(
-                &state,
-                robot_id,
-                CommandAction::StartMission {
-                    mission_id: 1,
-                    field: strip.clone(),
-                },
-                "demo",
-            )
-            .await?;
-            for _ in 0..20 {
-                tokio::time::sleep(Duration::from_millis(50)).await;
-                let r = robot_id.clone();
-                if with_store(&state.store, move |s| s.command_ack(&r, cmd_id))
-                    .await?
-                    .is_some()
-                {
-                    acked = true;
-                    break;
-                }
-            }
-            if acked {
-                break;
-            }
-        }
-        if !acked {
-            bail!("robot {robot_id} did not acknowledge its mission");
-        }
+        give_mission(&state, &r.robot_id, r.mission.0, &cells[r.mission.1]).await?;
     }
 
     let started = tokio::time::Instant::now();
@@ -213,18 +200,47 @@ pub async fn run(
         if deadline.is_some_and(|d| tokio::time::Instant::now() >= d) {
             break;
         }
-        if robots.iter().all(|(_, _, h)| h.is_finished()) {
+        if robots.iter().all(|r| r.finished || r.handle.is_finished()) {
             break;
         }
-        print_progress(&state).await;
+        for r in robots.iter_mut().filter(|r| !r.finished) {
+            let Some((mission_id, complete, at)) = mission_state(&state, &r.robot_id).await else {
+                continue;
+            };
+            if !(complete && mission_id == Some(r.mission.0)) {
+                continue;
+            }
+            match queue.nearest_free(&cells, r.mission.1, at) {
+                Some(next) => {
+                    r.waiting = false;
+                    queue.take(next);
+                    r.mission = (r.mission.0 + 1, next);
+                    println!(
+                        "[demo] {} completed its cell; now cell {} of {}",
+                        r.robot_id,
+                        next + 1,
+                        cells.len()
+                    );
+                    give_mission(&state, &r.robot_id, r.mission.0, &cells[next]).await?;
+                }
+                // Only cells away from this robot's are left: it waits (one next to
+                // it may still come free only if another robot leaves it).
+                None if queue.left() > 0 => r.waiting = true,
+                None => r.finished = true,
+            }
+        }
+        if robots.iter().all(|r| r.finished || r.waiting) {
+            break;
+        }
+        print_progress(&state, &queue).await;
     }
     let _ = stop_tx.send(true);
     let mut outcomes: Vec<RunOutcome> = Vec::new();
-    for (robot_id, _, handle) in robots {
-        match handle.await {
+    for r in robots {
+        match r.handle.await {
             Ok(Ok(o)) => outcomes.push(o),
-            Ok(Err(e)) => tracing::error!(robot = %robot_id, error = %e, "robot agent failed"),
-            Err(e) => tracing::error!(robot = %robot_id, error = %e, "robot task panicked"),
+            Ok(Err(e)) => tracing::error!(robot = %r.robot_id, error = %e, "robot agent failed"),
+            Err(e) => tracing::error!(robot = %r.robot_id, error = %e, "robot task panicked"),
         }
     }
     // Let the last reconstructions land before the report reads the store.
@@ -240,7 +256,117 @@ pub async fn run(
     Ok(report)
 }
 
-async fn print_progress(state: &std::sync::Arc<service::BaseState>) {
+/// A simulated robot of the demo and the strip it is on.
+struct DemoRobot {
+    robot_id: String,
+    /// Mission id and strip index of the strip it was last given.
+    mission: (u64, usize),
+    /// No strip was left when it completed its last one.
+    finished: bool,
+    /// It has completed its strip; those left lie beyond strips not yet done.
+    waiting: bool,
+    handle: tokio::task::JoinHandle<Result<RunOutcome, demine_robot::runtime::RuntimeError>>,
+}
+
+/// How many cells each robot's strip is cut into across y.
+fn grid_rows(robots: usize) -> usize {
+    if robots > 1 { 2 } else { 1 }
+}
+
+/// Which cells of the grid (`split_grid`'s order: column by column, `rows` per
+/// column) have been handed out.
+#[derive(Debug, Clone)]
+struct WorkQueue {
+    taken: Vec<bool>,
+    rows: usize,
+}
+
+impl WorkQueue {
+    fn new(cells: usize, rows: usize) -> Self {
+        Self {
+            taken: vec![false; cells],
+            rows: rows.max(1),
+        }
+    }
+
+    fn take(&mut self, i: usize) {
+        if let Some(t) = self.taken.get_mut(i) {
+            *t = true;
+        }
+    }
+
+    fn left(&self) -> usize {
+        self.taken.iter().filter(|t| !**t).count()
+    }
+
+    /// The free cell next to cell `from` (sharing an edge with it) whose centre
+    /// is nearest `at`: the robot that swept `from` reaches it over its own swept
+    /// ground, never across a cell another robot is sweeping.
+    fn nearest_free(&self, cells: &[Vec<[f64; 2]>], from: usize, at: [f64; 2]) -> Option<usize> {
+        let centre = |c: &Vec<[f64; 2]>| {
+            let n = c.len().max(1) as f64;
+            let (x, y) = c.iter().fold((0.0, 0.0), |(x, y), p| (x + p[0], y + p[1]));
+            [x / n, y / n]
+        };
+        let rows = self.rows;
+        let next_to = |i: usize| {
+            let (c, r) = ((i / rows) as i64, (i % rows) as i64);
+            let (fc, fr) = ((from / rows) as i64, (from % rows) as i64);
+            (c - fc).abs() + (r - fr).abs() == 1
+        };
+        (0..cells.len().min(self.taken.len()))
+            .filter(|&i| !self.taken[i] && next_to(i) && cells[i].len() >= 3)
+            .min_by(|&i, &j| {
+                let (a, b) = (centre(&cells[i]), centre(&cells[j]));
+                (a[0] - at[0])
+                    .hypot(a[1] - at[1])
+                    .total_cmp(&(b[0] - at[0]).hypot(b[1] - at[1]))
+            })
+    }
+}
+
+/// Sends a robot its strip (with the hazards known so far) and waits for its
+/// acknowledgement, sending again if it is lost.
+async fn give_mission(
+    state: &std::sync::Arc<service::BaseState>,
+    robot_id: &str,
+    mission_id: u64,
+    field: &[[f64; 2]],
+) -> anyhow::Result<()> {
+    for _ in 0..10 {
+        let cmd_id =
+            service::start_mission(state, robot_id, mission_id, field.to_vec(), "demo").await?;
+        for _ in 0..20 {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+            let r = robot_id.to_string();
+            match with_store(&state.store, move |s| s.command_ack(&r, cmd_id)).await? {
+                Some(true) => return Ok(()),
+                Some(false) => bail!("robot {robot_id} refused mission {mission_id}"),
+                None => {}
+            }
+        }
+    }
+    bail!("robot {robot_id} did not acknowledge its mission")
+}
+
+/// A robot's last reported mission id, whether it has completed it, and where it is.
+async fn mission_state(
+    state: &std::sync::Arc<service::BaseState>,
+    robot_id: &str,
+) -> Option<(Option<u64>, bool, [f64; 2])> {
+    let robots = with_store(&state.store, |s| s.robots()).await.ok()?;
+    let t = robots
+        .into_iter()
+        .find(|r| r.robot_id == robot_id)?
+        .last_telemetry?;
+    Some((
+        t["mission_id"].as_u64(),
+        t["mode"].as_str() == Some("complete"),
+        [t["x_m"].as_f64()?, t["y_m"].as_f64()?],
+    ))
+}
+
+async fn print_progress(state: &std::sync::Arc<service::BaseState>, queue: &WorkQueue) {
     let Ok((robots, targets)) = with_store(&state.store, |s| Ok((s.robots()?, s.targets()?))).await
     else {
         return;
@@ -261,8 +387,9 @@ async fn print_progress(state: &std::sync::Arc<service::BaseState>) {
         .filter(|t| t.decision.is_none() && t.state == "reconstructed")
         .count();
     println!(
-        "[demo] {} | targets {} | decisions pending {}",
+        "[demo] {} | cells not started {} | targets {} | decisions pending {}",
         cov.join(", "),
+        queue.left(),
         targets.len(),
         pending
     );
@@ -287,5 +414,31 @@ mod tests {
             assert!((area(s) - 50.0).abs() < 1e-9, "{s:?}");
         }
         assert_eq!(connect_endpoint("tcp/0.0.0.0:7447"), "tcp/127.0.0.1:7447");
+    }
+
+    #[test]
+    fn a_robot_that_completes_its_cell_gets_the_free_cell_next_to_it() {
+        let field = [[-7.5, -5.0], [7.5, -5.0], [7.5, 5.0], [-7.5, 5.0]];
+        let rows = grid_rows(3);
+        let cells = demine_common::geometry::split_grid(&field, 3, rows);
+        assert_eq!((cells.len(), grid_rows(1)), (6, 1));
+        let mut q = WorkQueue::new(cells.len(), rows);
+        // Each robot on the southern half of its strip.
+        for c in [0, 2, 4] {
+            q.take(c);
+        }
+        assert_eq!(q.left(), 3);
+        // The west robot, done at its cell's north-east corner: the half north of it.
+        assert_eq!(q.nearest_free(&cells, 0, [-5.2, -0.3]), Some(1));
+        q.take(1);
+        // Done there too, it may help in the middle strip's north half...
+        assert_eq!(q.nearest_free(&cells, 1, [-5.2, 4.3]), Some(3));
+        q.take(3);
+        // ...but never takes a cell across another robot's strip.
+        assert_eq!(q.nearest_free(&cells, 3, [0.0, 4.3]), Some(5));
+        assert_eq!(q.nearest_free(&cells, 1, [-5.2, 4.3]), None);
+        q.take(5);
+        assert_eq!(q.left(), 0);
+        assert_eq!(q.nearest_free(&cells, 4, [4.0, -0.2]), None);
     }
 }

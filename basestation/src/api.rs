@@ -338,13 +338,11 @@ async fn mission(
         ));
     }
     let mission_id = service::now_ms() as u64;
-    let cmd_id = service::send_command(
+    let cmd_id = service::start_mission(
         &state,
         &body.robot_id,
-        CommandAction::StartMission {
-            mission_id,
-            field: body.field,
-        },
+        mission_id,
+        body.field,
         &user.username,
     )
     .await?;

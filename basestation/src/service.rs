@@ -949,6 +949,37 @@ pub async fn decide(
     publish_target(state, target_id).await
 }
 
+/// Sends a robot a field to cover, with every hazard the base station knows of
+/// (targets not decided `ignore`, from any robot's alarms), so its wheels keep
+/// clear of other robots' finds on the new field and on the way to it.
+pub async fn start_mission(
+    state: &Arc<BaseState>,
+    robot_id: &str,
+    mission_id: u64,
+    field: Vec<[f64; 2]>,
+    who: &str,
+) -> Result<u64, ServiceError> {
+    let hazards = with_store(&state.store, |s| {
+        Ok(s.targets()?
+            .into_iter()
+            .filter(|t| t.decision.as_deref() != Some(Decision::Ignore.as_str()))
+            .map(|t| [t.x_m, t.y_m])
+            .collect::<Vec<_>>())
+    })
+    .await?;
+    send_command(
+        state,
+        robot_id,
+        CommandAction::StartMission {
+            mission_id,
+            field,
+            hazards,
+        },
+        who,
+    )
+    .await
+}
+
 /// Sends a command to a robot, recording it first so its ack can be matched.
 pub async fn send_command(
     state: &Arc<BaseState>,
@@ -958,8 +989,12 @@ pub async fn send_command(
 ) -> Result<u64, ServiceError> {
     let cmd_id = state.next_cmd_id.fetch_add(1, Ordering::Relaxed);
     let action_json = match &action {
-        CommandAction::StartMission { mission_id, field } => {
-            json!({"action": "start_mission", "mission_id": mission_id, "field": field})
+        CommandAction::StartMission {
+            mission_id,
+            field,
+            hazards,
+        } => {
+            json!({"action": "start_mission", "mission_id": mission_id, "field": field, "hazards": hazards})
         }
 
         CommandAction::Pause => json!({"action": "pause"}),

@@ -221,6 +221,25 @@ pub fn split_field(field: &[[f64; 2]], n: usize) -> Vec<Vec<[f64; 2]>> {
         .collect()
 }
 
+/// Splits a field polygon into `cols` strips across x, each cut into `rows` pieces
+/// across y (equal widths, clipped to the field), column by column from the west
+/// and south to north within a column: cell `(c, r)` is at index `c * rows + r`.
+/// Empty pieces (a field narrower than the grid somewhere) are kept as empty
+/// polygons, so the indices hold.
+pub fn split_grid(field: &[[f64; 2]], cols: usize, rows: usize) -> Vec<Vec<[f64; 2]>> {
+    let rows = rows.max(1);
+    let swap = |poly: &[[f64; 2]]| poly.iter().map(|p| [p[1], p[0]]).collect::<Vec<_>>();
+    split_field(field, cols)
+        .into_iter()
+        .flat_map(|strip| {
+            split_field(&swap(&strip), rows)
+                .into_iter()
+                .map(|cell| swap(&cell))
+                .collect::<Vec<_>>()
+        })
+        .collect()
+}
+
 /// Where the demo starts a robot on its strip: 0.8 m east of the strip's south-west
 /// corner, 1.5 m south of it, facing east.
 pub fn strip_start(strip: &[[f64; 2]]) -> Pose2 {
@@ -267,6 +286,40 @@ fn cross(p: [f64; 2], q: [f64; 2], c: f64) -> [f64; 2] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_grid_of_cells_tiles_the_field_column_by_column() {
+        let field = [[-7.5, -5.0], [7.5, -5.0], [7.5, 5.0], [-7.5, 5.0]];
+        let cells = split_grid(&field, 3, 2);
+        assert_eq!(cells.len(), 6);
+        let bbox = |c: &Vec<[f64; 2]>| {
+            c.iter()
+                .fold([f64::MAX, f64::MAX, f64::MIN, f64::MIN], |b, p| {
+                    [
+                        b[0].min(p[0]),
+                        b[1].min(p[1]),
+                        b[2].max(p[0]),
+                        b[3].max(p[1]),
+                    ]
+                })
+        };
+        // Column 1, row 0: x from -2.5 to 2.5, the southern half.
+        let b = bbox(&cells[2]);
+        for (got, want) in b.iter().zip([-2.5, -5.0, 2.5, 0.0]) {
+            assert!((got - want).abs() < 1e-9, "{b:?}");
+        }
+        let area: f64 = cells
+            .iter()
+            .map(|c| {
+                (0..c.len())
+                    .map(|i| c[i][0] * c[(i + 1) % c.len()][1] - c[(i + 1) % c.len()][0] * c[i][1])
+                    .sum::<f64>()
+                    .abs()
+                    / 2.0
+            })
+            .sum();
+        assert!((area - 150.0).abs() < 1e-6, "{area}");
+    }
 
     #[test]
     fn coil_height_follows_isr_convention() {

@@ -232,6 +232,12 @@ pub enum CommandAction {
     StartMission {
         mission_id: u64,
         field: Vec<[f64; 2]>,
+        /// Unresolved or avoided alarms the base station knows of, from every
+        /// robot (field frame, metres): the robot keeps its wheels clear of them
+        /// as of its own, so a field next to another robot's is entered safely.
+        /// Added to protocol v1 with a default (older senders omit it).
+        #[serde(default, skip_serializing_if = "Vec::is_empty")]
+        hazards: Vec<[f64; 2]>,
     },
     Pause,
     Resume,
@@ -527,7 +533,13 @@ pub fn validate(msg: &Message) -> Result<(), DecodeError> {
             }
         }
         Message::Command(c) => {
-            if let CommandAction::StartMission { field, .. } = &c.action {
+            if let CommandAction::StartMission { field, hazards, .. } = &c.action {
+                if hazards.len() > 10_000 {
+                    return Err(invalid(kind, format!("{} hazards", hazards.len())));
+                }
+                if hazards.iter().flatten().any(|v| !v.is_finite()) {
+                    return Err(invalid(kind, "a hazard has a non-finite coordinate"));
+                }
                 if field.len() < 3 || field.len() > 10_000 {
                     return Err(invalid(
                         kind,

@@ -133,6 +133,34 @@ fn empty_truncated_and_garbage_inputs_are_errors() {
 }
 
 #[test]
+fn a_mission_carries_its_hazards_and_one_without_them_still_decodes() {
+    let mission = |hazards: Vec<[f64; 2]>| {
+        Message::Command(Command {
+            cmd_id: 4,
+            base_id: "tent".into(),
+            issued_by: "demo".into(),
+            action: CommandAction::StartMission {
+                mission_id: 2,
+                field: vec![[0.0, 0.0], [5.0, 0.0], [5.0, 5.0]],
+                hazards,
+            },
+        })
+    };
+    let with = mission(vec![[1.0, 2.0], [3.5, -0.5]]);
+    assert_eq!(decode(&encode(&with)).expect("decodes"), with);
+    // An older sender leaves the key out: no hazards, the same encoding as before.
+    let without = mission(vec![]);
+    let generic: ciborium::Value =
+        ciborium::from_reader(encode(&without).as_slice()).expect("cbor");
+    assert!(!format!("{generic:?}").contains("hazards"), "{generic:?}");
+    assert_eq!(decode(&encode(&without)).expect("decodes"), without);
+    assert!(matches!(
+        decode(&encode(&mission(vec![[f64::INFINITY, 0.0]]))),
+        Err(DecodeError::Invalid { .. })
+    ));
+}
+
+#[test]
 fn non_finite_and_bad_ids_are_rejected() {
     let nan = Message::Alarm(Alarm {
         robot_id: "r1".into(),
@@ -350,7 +378,8 @@ fn arb_message() -> impl Strategy<Value = Message> {
                 issued_by: "op".into(),
                 action: CommandAction::StartMission {
                     mission_id: id,
-                    field: pts.into_iter().map(|(x, y)| [x, y]).collect()
+                    field: pts.into_iter().map(|(x, y)| [x, y]).collect(),
+                    hazards: vec![],
                 },
             })),
     ]

@@ -312,7 +312,10 @@ fn print(name: &str, r: &Report) {
 /// `DEMINE_ALARM_THRESHOLD`, `DEMINE_ALARM_RELEASE` (counts), `DEMINE_SHAPE_WINDOW`,
 /// `DEMINE_SHAPE_BEHIND`, `DEMINE_SHAPE_CROSS_MAX`, `DEMINE_SHAPE_STEP` (m),
 /// `DEMINE_SHAPE_SWEEP_SPEED` (rad/s), `DEMINE_SHAPE_EXTEND` (share of the peak), `DEMINE_FILL_GAPS` (0/1),
-/// `DEMINE_FACE_ALARM` (0/1),
+/// `DEMINE_FACE_ALARM` (0/1), `DEMINE_SHAPE_QUIET` (quiet sweeps that end a scan, 0 = off),
+/// `DEMINE_SHAPE_QUIET_SHARE`, `DEMINE_SEARCH_SWEEP` (search half arc, rad),
+/// `DEMINE_SEARCH_SWEEP_SPEED` (rad/s), `DEMINE_LANE_MAX` (widest lane spacing, m),
+/// `DEMINE_CONNECTOR_SPEED` (m/s), `DEMINE_TURN_RATE` (rad/s),
 /// `DEMINE_GAP_ROUNDS`, `DEMINE_GAP_MIN_CELLS`, `DEMINE_MAP_AGE` (s a map cell stays known),
 /// `DEMINE_MAP_PROCESS_NOISE` (m^2/s). (`DEMINE_DECISION_DELAY` and `DEMINE_FIELD_DEPTH`
 /// are read where they are used.)
@@ -345,6 +348,27 @@ fn config_from_env() -> AgentConfig {
     }
     if let Some(v) = num("DEMINE_FACE_ALARM") {
         cfg.shape_face_alarm = v != 0.0;
+    }
+    if let Some(v) = num("DEMINE_SHAPE_QUIET") {
+        cfg.shape_quiet_steps = v.clamp(0.0, 1000.0) as u32;
+    }
+    if let Some(v) = num("DEMINE_SHAPE_QUIET_SHARE") {
+        cfg.shape_quiet_share = v;
+    }
+    if let Some(v) = num("DEMINE_SEARCH_SWEEP") {
+        cfg.search_sweep_half_rad = v;
+    }
+    if let Some(v) = num("DEMINE_SEARCH_SWEEP_SPEED") {
+        cfg.search_sweep_speed_rad_s = v;
+    }
+    if let Some(v) = num("DEMINE_CONNECTOR_SPEED") {
+        cfg.planner.connector_speed_mps = v;
+    }
+    if let Some(v) = num("DEMINE_TURN_RATE") {
+        cfg.planner.turn_rate_rad_s = v;
+    }
+    if let Some(v) = num("DEMINE_LANE_MAX") {
+        cfg.planner.max_lane_spacing_m = v;
     }
     if let Some(v) = num("DEMINE_FILL_GAPS") {
         cfg.fill_gaps = v != 0.0;

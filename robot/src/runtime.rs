@@ -224,6 +224,8 @@ pub async fn run<H: Hardware>(
         .load_mission()?
         .filter(|m| m.robot_id == id && m.agent.unfinished());
     let mut telemetry_seq = 0u64;
+    // The mission last accepted (telemetry reports it; unknown after a restart).
+    let mut mission_id: Option<u64> = None;
     let mut paused_by_stop = false;
     let mut agent = match saved {
         Some(m) => {
@@ -367,15 +369,29 @@ pub async fn run<H: Hardware>(
             agent.set_head_contacts(hw.head_contacts());
             if let Some(truth) = hw.truth() {
                 let wheels = wheel_points(&truth.pose, &cfg.geometry);
-                for a in agent.alarms().iter().filter(|a| a.is_hazard()) {
+                // This robot's unresolved and avoided alarms, and other robots' hazards
+                // it was given (keyed from the top of the id range).
+                let foreign = agent.foreign_hazards();
+                let hazards = agent
+                    .alarms()
+                    .iter()
+                    .filter(|a| a.is_hazard())
+                    .map(|a| (a.id, a.x_m, a.y_m))
+                    .chain(
+                        foreign
+                            .iter()
+                            .enumerate()
+                            .map(|(i, h)| (u64::MAX - i as u64, h[0], h[1])),
+                    );
+                for (key, hx, hy) in hazards {
                     let near = wheels
                         .iter()
-                        .any(|(x, y)| (x - a.x_m).hypot(y - a.y_m) < WHEEL_SAFETY_RADIUS_M);
-                    if near && inside.insert(a.id) {
+                        .any(|(x, y)| (x - hx).hypot(y - hy) < WHEEL_SAFETY_RADIUS_M);
+                    if near && inside.insert(key) {
                         incursions += 1;
-                        tracing::error!(robot = %id, alarm = a.id, "a wheel entered the 0.3 m radius of an unresolved alarm");
+                        tracing::error!(robot = %id, x = hx, y = hy, "a wheel entered the 0.3 m radius of an unresolved alarm");
                     } else if !near {
-                        inside.remove(&a.id);
+                        inside.remove(&key);
                     }
                 }
                 if matches!(agent.mode(), Mode::Search | Mode::ShapeScan) {
@@ -534,7 +550,7 @@ pub async fn run<H: Hardware>(
                 speed_mps: last_frame.speed_mps,
                 mode: wire_mode(agent.mode()),
                 mission: MissionProgress {
-                    mission_id: None,
+                    mission_id,
                     progress: agent.progress(),
                     coverage_fraction: m.coverage_fraction,
                     area_covered_m2: m.area_covered_m2,
@@ -565,6 +581,11 @@ pub async fn run<H: Hardware>(
                     paused_by_stop = false;
                     let (accepted, detail) = apply(&mut agent, &c.action, now);
                     tracing::info!(robot = %id, cmd = c.cmd_id, accepted, detail, "command");
+                    if let (true, CommandAction::StartMission { mission_id: m, .. }) =
+                        (accepted, &c.action)
+                    {
+                        mission_id = Some(*m);
+                    }
                     if accepted {
                         // Saved before it is acknowledged: an accepted decision survives a restart.
                         save_mission(
@@ -742,12 +763,17 @@ impl BaseWatch {
 
 fn apply(agent: &mut Agent, action: &CommandAction, now: f64) -> (bool, String) {
     match action {
-        CommandAction::StartMission { mission_id, field } => {
-            match agent.start_mission(field.clone(), now) {
-                Ok(()) => (true, format!("mission {mission_id} started")),
-                Err(e) => (false, e.to_string()),
+        CommandAction::StartMission {
+            mission_id,
+            field,
+            hazards,
+        } => match agent.start_mission(field.clone(), now) {
+            Ok(()) => {
+                agent.set_foreign_hazards(hazards);
+                (true, format!("mission {mission_id} started"))
             }
-        }
+            Err(e) => (false, e.to_string()),
+        },
         CommandAction::Pause => {
             agent.pause();
             (true, "paused".into())

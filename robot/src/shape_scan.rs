@@ -269,14 +269,16 @@ mod tests {
         }
     }
 
-    /// More than 1,500 samples within 20 cm of the target, from each of the three coils.
+    /// More samples within 20 cm of the target than the disc has square centimetres
+    /// (the reconstruction's 1 cm grid: 1,257 cells), from each of the three coils.
     fn assert_dense_over(scan: &AgentScan, t: &demine_sim::TargetSpec) {
         let near: Vec<_> = scan
             .samples
             .iter()
             .filter(|s| (s.x - t.x_m).hypot(s.y - t.y_m) < 0.2)
             .collect();
-        assert!(near.len() > 1500, "{} samples near the target", near.len());
+        let cells = (std::f64::consts::PI * 20.0 * 20.0).ceil() as usize;
+        assert!(near.len() > cells, "{} samples near the target", near.len());
         for coil in 0..3u8 {
             assert!(near.iter().any(|s| s.coil == coil), "coil {coil} missing");
         }

@@ -64,6 +64,14 @@ pub struct AgentConfig {
     /// A scan goes on past its window while a sweep sees this share of the scan's peak
     /// (and at least the alarm's release level).
     pub shape_extend_share: f64,
+    /// A scan ends before its window's far end once this many sweeps in a row,
+    /// past the alarm, saw less than `shape_quiet_share` of the scan's peak (and
+    /// less than the alarm's release level): a small object's response has died
+    /// away and the rest of the window would be empty ground. 0: every scan
+    /// covers its whole window.
+    pub shape_quiet_steps: u32,
+    /// Share of the scan's peak below which a sweep counts as quiet.
+    pub shape_quiet_share: f64,
     /// Side of the square window around an alarm the middle coil must cover (m).
     pub shape_window_m: f64,
     /// Farthest to the side of the robot's line the window's centre goes (m):
@@ -145,11 +153,13 @@ impl Default for AgentConfig {
             sweep_accel_rad_s2: 1.0,
             detour_sweep_half_rad: 1.3,
             shape_sweep_arc_rad: 80f64.to_radians(),
-            shape_sweep_speed_rad_s: 0.3,
+            shape_sweep_speed_rad_s: 0.5,
             shape_step_m: 0.02,
             shape_window_behind_m: 0.15,
             shape_max_extra_steps: 30,
             shape_extend_share: 0.2,
+            shape_quiet_steps: 5,
+            shape_quiet_share: 0.1,
             shape_window_m: 0.6,
             shape_cross_max_m: 1.0,
             shape_face_alarm: true,
@@ -188,6 +198,8 @@ impl Default for AgentConfig {
     }
 }
 
+/// Keep-out zones with this alarm id are hazards another robot found.
+pub const FOREIGN_ALARM_ID: u64 = 0;
 /// Spacing of the trail of body positions kept for backtracking (m).
 const TRAIL_STEP_M: f64 = 0.05;
 /// Trail length kept (points): 10 m at `TRAIL_STEP_M`.
@@ -446,6 +458,10 @@ struct ShapeScan {
     steps_done: u32,
     /// Steps added past the planned window because the far edge still responded.
     steps_extra: u32,
+    /// Steps of the planned window left out because the object's response had died away.
+    steps_cut: u32,
+    /// Sweeps in a row, past the alarm, that saw next to nothing.
+    quiet_run: u32,
     /// Largest channel residual in the current sweep and in the whole scan (counts).
     sweep_peak: f64,
     scan_peak: f64,
@@ -539,6 +555,8 @@ pub struct Agent {
     gap_from: Option<usize>,
     /// The windows the coils swept densely in this mission's finished shape scans.
     scanned: Vec<ScanArea>,
+    /// Field and covered area (m^2) of the missions before this one.
+    earlier_m2: [f64; 2],
     /// An alarm held inside one of those windows, and when it gets its own scan if
     /// still undecided (s).
     reuse_until: Option<(u64, f64)>,
@@ -645,6 +663,7 @@ impl Agent {
             gap_rounds: 0,
             gap_from: None,
             scanned: Vec::new(),
+            earlier_m2: [0.0; 2],
             reuse_until: None,
             trail: VecDeque::new(),
             retreat: VecDeque::new(),
@@ -730,7 +749,58 @@ impl Agent {
         Ok(())
     }
 
+    /// Hazards another robot found, from the base station: kept clear of by the
+    /// wheels and detoured round like this robot's own avoided alarms (as keep-out
+    /// zones with alarm id 0). Replaces the last set given; call it after
+    /// [`Agent::start_mission`] and before the next tick, when the plan is made.
+    pub fn set_foreign_hazards(&mut self, hazards: &[[f64; 2]]) {
+        self.keep_outs.retain(|k| k.alarm_id != FOREIGN_ALARM_ID);
+        for h in hazards {
+            if h.iter().all(|v| v.is_finite())
+                && !self
+                    .book
+                    .hazards()
+                    .any(|a| (a.x_m - h[0]).hypot(a.y_m - h[1]) < 0.05)
+            {
+                self.keep_outs.push(KeepOut {
+                    alarm_id: FOREIGN_ALARM_ID,
+                    x_m: h[0],
+                    y_m: h[1],
+                });
+            }
+        }
+        self.replan_detours();
+    }
+
+    /// The hazards other robots found that this robot was given.
+    pub fn foreign_hazards(&self) -> Vec<[f64; 2]> {
+        self.keep_outs
+            .iter()
+            .filter(|k| k.alarm_id == FOREIGN_ALARM_ID)
+            .map(|k| [k.x_m, k.y_m])
+            .collect()
+    }
+
+    /// Every point the wheels must keep clear of: this robot's unresolved and
+    /// avoided alarms and the hazards other robots found.
+    fn wheel_hazards(&self) -> Vec<[f64; 2]> {
+        self.book
+            .hazards()
+            .map(|a| [a.x_m, a.y_m])
+            .chain(self.foreign_hazards())
+            .collect()
+    }
+
+    /// Starts a mission. A robot that has run one before keeps what it learnt
+    /// there: its alarms with their decisions (its wheels keep clear of them on
+    /// the new field and on the way to it), its keep-out zones, the windows it
+    /// has scanned, and the mission totals (time per mode, head height, area
+    /// covered), which go on adding up over the fields it is given.
     fn begin(&mut self, poly: Vec<[f64; 2]>, plan: Option<CoveragePlan>, t_s: f64) {
+        if let Some(c) = &self.coverage {
+            self.earlier_m2[0] += c.field_area_m2();
+            self.earlier_m2[1] += c.covered_area_m2();
+        }
         self.coverage = Some(CoverageGrid::new(&poly, self.cfg.coverage_cell_m));
         self.field = poly;
         self.plan = plan;
@@ -739,10 +809,6 @@ impl Agent {
         self.activity = Activity::Follow;
         self.resume = None;
         self.pending.clear();
-        self.book = AlarmBook::default();
-        self.keep_outs.clear();
-        self.head_height = Stats::default();
-        self.metrics = MissionMetrics::default();
         self.last_tick_s = Some(t_s);
         self.trail.clear();
         self.backtrack.clear();
@@ -751,7 +817,7 @@ impl Agent {
         self.retreating = false;
         self.gap_rounds = 0;
         self.gap_from = None;
-        self.scanned.clear();
+        // Scanned windows stay: an alarm on the new field inside one reuses its scan.
         self.reuse_until = None;
         self.set_mode(Mode::Search);
     }
@@ -1033,7 +1099,7 @@ impl Agent {
         self.head_raised = reference >= safe - 1e-9;
         // Hard wheel safety check on the commanded base motion.
         let (mut v, mut w) = (intent.v_mps, intent.omega_rad_s);
-        let hazards: Vec<[f64; 2]> = self.book.hazards().map(|a| [a.x_m, a.y_m]).collect();
+        let hazards = self.wheel_hazards();
         if check_motion(
             &self.geometry,
             &p,
@@ -1105,9 +1171,13 @@ impl Agent {
     pub fn metrics(&self) -> MissionMetrics {
         let mut m = self.metrics.clone();
         if let Some(c) = &self.coverage {
-            m.coverage_fraction = c.fraction();
-            m.field_area_m2 = c.field_area_m2();
-            m.area_covered_m2 = c.covered_area_m2();
+            m.field_area_m2 = self.earlier_m2[0] + c.field_area_m2();
+            m.area_covered_m2 = self.earlier_m2[1] + c.covered_area_m2();
+            m.coverage_fraction = if self.earlier_m2[0] > 0.0 {
+                m.area_covered_m2 / m.field_area_m2.max(1e-9)
+            } else {
+                c.fraction()
+            };
         }
         m.head_height_mean_m = self.head_height.mean();
         m.head_height_min_m = self.head_height.min;
@@ -1428,6 +1498,8 @@ impl Agent {
             steps_total,
             steps_done: 0,
             steps_extra: 0,
+            steps_cut: 0,
+            quiet_run: 0,
             sweep_peak: 0.0,
             scan_peak: 0.0,
             base0: [f64::NAN; 3],
@@ -1443,7 +1515,7 @@ impl Agent {
         let Some(cov) = self.coverage.as_ref() else {
             return false;
         };
-        let hazards: Vec<[f64; 2]> = self.book.hazards().map(|a| [a.x_m, a.y_m]).collect();
+        let hazards = self.wheel_hazards();
         // Room beyond the wheel check's own margin (0.02 m), for the pose estimate's
         // wander while it looks ahead.
         let clear = self.cfg.wheel_safety_radius_m + 0.08;
@@ -1527,7 +1599,7 @@ impl Agent {
         let Some(body) = inset_convex(&self.field, self.cfg.planner.perimeter_inset_m) else {
             return vec![];
         };
-        let hazards: Vec<[f64; 2]> = self.book.hazards().map(|a| [a.x_m, a.y_m]).collect();
+        let hazards = self.wheel_hazards();
         let lift = self.geometry.lift_for_height(self.cfg.set_height_m);
         let reach = self.geometry.arm_base_x_m + self.geometry.arm_length_m * lift.cos();
         let heading = self
@@ -1723,13 +1795,42 @@ impl Agent {
         true
     }
 
+    /// Counts a finished sweep toward ending `scan` early: once the coil is past the
+    /// alarm and `shape_quiet_steps` sweeps in a row saw less than
+    /// `shape_quiet_share` of the scan's peak (and less than the alarm's release),
+    /// the steps still planned are dropped. A scan that never saw the object
+    /// clearly (peak under the alarm threshold) keeps its whole window.
+    fn note_quiet_sweep(&self, scan: &mut ShapeScan) {
+        let need = self.cfg.shape_quiet_steps;
+        let step = self.cfg.shape_step_m.max(0.005);
+        // Pivot travel until the arc's centre is a coil footprint past the alarm.
+        let behind = self.cfg.shape_window_behind_m.max(0.0);
+        let past_alarm = ((behind + self.cfg.coil_coverage_m / 2.0) / step).ceil() as u32;
+        let quiet = scan.sweep_peak
+            < (self.cfg.alarm.release).max(self.cfg.shape_quiet_share * scan.scan_peak);
+        if quiet && scan.steps_done > past_alarm {
+            scan.quiet_run += 1;
+        } else {
+            scan.quiet_run = 0;
+        }
+        if need > 0
+            && scan.quiet_run >= need
+            && scan.scan_peak >= self.cfg.alarm.threshold
+            && scan.steps_done < scan.steps_total
+        {
+            scan.steps_cut += scan.steps_total - scan.steps_done;
+            scan.steps_total = scan.steps_done;
+        }
+    }
+
     /// The field square that holds `scan`'s window: from `shape_window_behind_m`
     /// behind the alarm to the window's far end plus the steps added past it,
     /// `shape_window_m` across, turned to the scan's heading.
     fn scan_area(&self, scan: &ShapeScan) -> ScanArea {
         let half = self.cfg.shape_window_m / 2.0;
         let behind = self.cfg.shape_window_behind_m.clamp(0.0, 2.0 * half);
-        let extra = f64::from(scan.steps_extra) * self.cfg.shape_step_m.max(0.005);
+        let extra = (f64::from(scan.steps_extra) - f64::from(scan.steps_cut))
+            * self.cfg.shape_step_m.max(0.005);
         let half_along = half + extra / 2.0;
         let along = scan.alarm_along_m - behind + half_along;
         let (s, c) = scan.heading_rad.sin_cos();
@@ -2162,6 +2263,7 @@ impl Agent {
                         scan.steps_total += 1;
                         scan.steps_extra += 1;
                     }
+                    self.note_quiet_sweep(&mut scan);
                     scan.sweep_peak = 0.0;
                     let fraction = (scan.steps_done as f64 / scan.steps_total as f64).min(1.0);
                     self.events.push(AgentEvent::ShapeScanProgress {
@@ -2517,6 +2619,40 @@ mod tests {
     }
 
     #[test]
+    fn a_second_field_keeps_the_first_fields_hazards_and_adds_up_its_totals() {
+        let (mut a, _) = agent_on_a_field();
+        let avoided = raise_alarm(&mut a, 2.5);
+        a.decide(avoided, Decision::Avoid).expect("decide");
+        let open = raise_alarm(&mut a, 4.5);
+        a.pending.clear();
+        a.metrics.time_search_s = 100.0;
+        a.set_mode(Mode::Complete);
+        // The next field, east of the first, with a hazard another robot found.
+        let next = vec![[6.0, 0.0], [12.0, 0.0], [12.0, 4.0], [6.0, 4.0]];
+        a.start_mission(next, 500.0).expect("second field");
+        a.set_foreign_hazards(&[[8.0, 2.0], [2.5, 1.0]]);
+        assert_eq!(a.mode(), Mode::Search);
+        let hazards = a.wheel_hazards();
+        for h in [[2.5, 1.0], [4.5, 1.0], [8.0, 2.0]] {
+            assert!(hazards.contains(&h), "{h:?} missing from {hazards:?}");
+        }
+        // The other robot's report of this robot's own alarm is not a second hazard.
+        assert_eq!(hazards.len(), 3, "{hazards:?}");
+        assert!(a.alarms().iter().any(|x| x.id == avoided));
+        assert!(a.alarms().iter().any(|x| x.id == open));
+        let zones: Vec<(u64, f64)> = a.keep_outs.iter().map(|k| (k.alarm_id, k.x_m)).collect();
+        assert!(zones.contains(&(avoided, 2.5)), "{zones:?}");
+        assert!(zones.contains(&(FOREIGN_ALARM_ID, 8.0)), "{zones:?}");
+        // A new set of hazards replaces the last.
+        a.set_foreign_hazards(&[[9.0, 3.0]]);
+        assert_eq!(a.foreign_hazards(), vec![[9.0, 3.0]]);
+        let m = a.metrics();
+        assert_eq!(m.time_search_s, 100.0);
+        assert!((m.field_area_m2 - 48.0).abs() < 1e-6, "{}", m.field_area_m2);
+        assert!(m.coverage_fraction <= 0.5 + 1e-9, "{}", m.coverage_fraction);
+    }
+
+    #[test]
     fn mission_commands_and_errors() {
         let mut a = agent();
         assert_eq!(a.mode(), Mode::Idle);
@@ -2568,6 +2704,8 @@ mod tests {
             steps_total: 10,
             steps_done: 10,
             steps_extra: 0,
+            steps_cut: 0,
+            quiet_run: 0,
             sweep_peak: 0.0,
             scan_peak: 0.0,
             base0: [f64::NAN; 3],

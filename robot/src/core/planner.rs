@@ -50,6 +50,10 @@ pub struct PlannerConfig {
     pub turn_rate_rad_s: f64,
     /// Connector speed (m/s): they run over ground already covered.
     pub connector_speed_mps: f64,
+    /// Lanes run along this field-frame heading (degrees counter-clockwise from
+    /// +x) instead of along the field's longest edge: a fleet sharing a field cut
+    /// into cells keeps one lane direction in all of them.
+    pub lane_heading_deg: Option<f64>,
 }
 
 impl Default for PlannerConfig {
@@ -67,6 +71,7 @@ impl Default for PlannerConfig {
             turn_in_place_rad: 0.2,
             turn_rate_rad_s: 0.4,
             connector_speed_mps: 0.15,
+            lane_heading_deg: None,
         }
     }
 }
@@ -524,7 +529,13 @@ pub fn plan_coverage(
         .unwrap_or(0);
     let (ea, eb) = (poly[e], poly[(e + 1) % m]);
     let el = (eb[0] - ea[0]).hypot(eb[1] - ea[1]);
-    let u = [(eb[0] - ea[0]) / el, (eb[1] - ea[1]) / el];
+    let u = match cfg.lane_heading_deg.filter(|h| h.is_finite()) {
+        Some(h) => {
+            let (s, c) = h.to_radians().sin_cos();
+            [c, s]
+        }
+        None => [(eb[0] - ea[0]) / el, (eb[1] - ea[1]) / el],
+    };
     let nrm = [-u[1], u[0]];
     let cross: Vec<f64> = poly.iter().map(|p| p[0] * nrm[0] + p[1] * nrm[1]).collect();
     let (cmin, cmax) = cross
@@ -756,6 +767,36 @@ mod tests {
             normalise_field(&[[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]),
             Err(PlanError::Degenerate)
         );
+    }
+
+    #[test]
+    fn lanes_follow_a_set_heading_instead_of_the_longest_edge() {
+        let g = RobotGeometry::default();
+        let cfg = PlannerConfig {
+            lane_heading_deg: Some(90.0),
+            ..PlannerConfig::default()
+        };
+        let start = Pose2 {
+            x_m: 0.5,
+            y_m: -1.0,
+            yaw_rad: 0.0,
+        };
+        // 15 m along x: by default the lanes would run east-west.
+        let plan = plan_coverage(&rect(15.0, 10.0), &start, &g, &cfg, 0.8).expect("plan");
+        let lanes: Vec<&Leg> = plan
+            .legs
+            .iter()
+            .filter(|l| l.kind == LegKind::Lane)
+            .collect();
+        assert!(lanes.len() >= 10, "{}", lanes.len());
+        for l in &lanes {
+            let (u, _) = l.axes();
+            assert!(
+                u[0].abs() < 1e-9 && (u[1].abs() - 1.0).abs() < 1e-9,
+                "{u:?}"
+            );
+            assert!(l.length_m() > 8.0, "{}", l.length_m());
+        }
     }
 
     #[test]

@@ -71,6 +71,9 @@ pub struct MissionSnapshot {
     /// dropped).
     #[serde(default)]
     pub gap_from: Option<usize>,
+    /// Field and covered area (m^2) of the missions the robot ran before this one.
+    #[serde(default)]
+    pub earlier_m2: [f64; 2],
 }
 
 impl MissionSnapshot {
@@ -128,6 +131,7 @@ impl Agent {
             backtrack: self.backtrack.iter().copied().collect(),
             gap_rounds: self.gap_rounds,
             gap_from: self.gap_from,
+            earlier_m2: self.earlier_m2,
         }
     }
 
@@ -175,6 +179,7 @@ impl Agent {
         agent.backtrack = snap.backtrack.into_iter().collect();
         agent.gap_rounds = snap.gap_rounds;
         agent.gap_from = snap.gap_from;
+        agent.earlier_m2 = snap.earlier_m2;
         agent.paused_from = snap.paused_from;
         // Set directly: a restore is not a mode change to report.
         agent.mode = snap.mode;
