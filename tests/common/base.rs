@@ -83,6 +83,20 @@ impl Harness {
         .expect("base station starts");
         let http = running.http_addr;
         let robot = super::client(zenoh_port).await;
+        // A client drops a put while it knows of no subscriber for the key, and it
+        // learns of the base station's a moment after it connects: wait for that,
+        // so the first messages a test sends are not lost.
+        let probe = robot
+            .declare_publisher(keys::robot_key("r1", RobotTopic::Telemetry))
+            .await
+            .expect("publisher");
+        super::wait_for(
+            "the base station's subscriber to reach the test client",
+            Duration::from_secs(20),
+            || async { probe.matching_status().await.ok().filter(|m| m.matching()) },
+        )
+        .await;
+        drop(probe);
         Self {
             running,
             http,
