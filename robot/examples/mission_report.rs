@@ -322,29 +322,34 @@ fn print(name: &str, r: &Report) {
 fn config_from_env() -> AgentConfig {
     let num = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
     let mut cfg = AgentConfig::default();
-    if let Some(v) = num("DEMINE_ALARM_THRESHOLD") {
-        cfg.alarm.threshold = v;
-    }
-    if let Some(v) = num("DEMINE_ALARM_RELEASE") {
-        cfg.alarm.release = v;
-    }
-    if let Some(v) = num("DEMINE_SHAPE_WINDOW") {
-        cfg.shape_window_m = v;
-    }
-    if let Some(v) = num("DEMINE_SHAPE_BEHIND") {
-        cfg.shape_window_behind_m = v;
-    }
-    if let Some(v) = num("DEMINE_SHAPE_CROSS_MAX") {
-        cfg.shape_cross_max_m = v;
-    }
-    if let Some(v) = num("DEMINE_SHAPE_EXTEND") {
-        cfg.shape_extend_share = v;
-    }
-    if let Some(v) = num("DEMINE_SHAPE_STEP") {
-        cfg.shape_step_m = v;
-    }
-    if let Some(v) = num("DEMINE_SHAPE_SWEEP_SPEED") {
-        cfg.shape_sweep_speed_rad_s = v;
+    // Knobs that set a number as it is.
+    for (key, field) in [
+        ("DEMINE_ALARM_THRESHOLD", &mut cfg.alarm.threshold),
+        ("DEMINE_ALARM_RELEASE", &mut cfg.alarm.release),
+        ("DEMINE_SHAPE_WINDOW", &mut cfg.shape_window_m),
+        ("DEMINE_SHAPE_BEHIND", &mut cfg.shape_window_behind_m),
+        ("DEMINE_SHAPE_CROSS_MAX", &mut cfg.shape_cross_max_m),
+        ("DEMINE_SHAPE_EXTEND", &mut cfg.shape_extend_share),
+        ("DEMINE_SHAPE_STEP", &mut cfg.shape_step_m),
+        ("DEMINE_SHAPE_SWEEP_SPEED", &mut cfg.shape_sweep_speed_rad_s),
+        ("DEMINE_SHAPE_QUIET_SHARE", &mut cfg.shape_quiet_share),
+        ("DEMINE_SEARCH_SWEEP", &mut cfg.search_sweep_half_rad),
+        (
+            "DEMINE_SEARCH_SWEEP_SPEED",
+            &mut cfg.search_sweep_speed_rad_s,
+        ),
+        (
+            "DEMINE_CONNECTOR_SPEED",
+            &mut cfg.planner.connector_speed_mps,
+        ),
+        ("DEMINE_TURN_RATE", &mut cfg.planner.turn_rate_rad_s),
+        ("DEMINE_LANE_MAX", &mut cfg.planner.max_lane_spacing_m),
+        ("DEMINE_MAP_AGE", &mut cfg.profile.max_cell_age_s),
+        ("DEMINE_MAP_PROCESS_NOISE", &mut cfg.map.process_noise_m2_s),
+    ] {
+        if let Some(v) = num(key) {
+            *field = v;
+        }
     }
     if let Some(v) = num("DEMINE_FACE_ALARM") {
         cfg.shape_face_alarm = v != 0.0;
@@ -352,32 +357,8 @@ fn config_from_env() -> AgentConfig {
     if let Some(v) = num("DEMINE_SHAPE_QUIET") {
         cfg.shape_quiet_steps = v.clamp(0.0, 1000.0) as u32;
     }
-    if let Some(v) = num("DEMINE_SHAPE_QUIET_SHARE") {
-        cfg.shape_quiet_share = v;
-    }
-    if let Some(v) = num("DEMINE_SEARCH_SWEEP") {
-        cfg.search_sweep_half_rad = v;
-    }
-    if let Some(v) = num("DEMINE_SEARCH_SWEEP_SPEED") {
-        cfg.search_sweep_speed_rad_s = v;
-    }
-    if let Some(v) = num("DEMINE_CONNECTOR_SPEED") {
-        cfg.planner.connector_speed_mps = v;
-    }
-    if let Some(v) = num("DEMINE_TURN_RATE") {
-        cfg.planner.turn_rate_rad_s = v;
-    }
-    if let Some(v) = num("DEMINE_LANE_MAX") {
-        cfg.planner.max_lane_spacing_m = v;
-    }
     if let Some(v) = num("DEMINE_FILL_GAPS") {
         cfg.fill_gaps = v != 0.0;
-    }
-    if let Some(v) = num("DEMINE_MAP_AGE") {
-        cfg.profile.max_cell_age_s = v;
-    }
-    if let Some(v) = num("DEMINE_MAP_PROCESS_NOISE") {
-        cfg.map.process_noise_m2_s = v;
     }
     if let Some(v) = num("DEMINE_GAP_MIN_CELLS") {
         cfg.gap_min_cells = v.clamp(1.0, 1e6) as usize;
