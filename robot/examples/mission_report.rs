@@ -28,6 +28,8 @@ struct Report {
     height_mean_m: f64,
     height_min_m: f64,
     height_max_m: f64,
+    /// True middle-coil heights while the search and the shape scans sense, sorted.
+    sensing_heights_m: [Vec<f64>; 2],
     metrics: MissionMetrics,
 }
 
@@ -48,6 +50,7 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
     let mut cov = CoverageGrid::new(&scenario.field, 0.05);
     let (mut incursions, mut near) = (0u64, false);
     let (mut hsum, mut hn, mut hmin, mut hmax) = (0.0, 0u64, f64::INFINITY, 0.0f64);
+    let mut sensing_heights_m = [Vec::new(), Vec::new()];
     // The last minute of the agent's state, printed if it stops itself.
     let mut probe = demine_robot::core::alarm::AlarmDetector::new(cfg.alarm);
     let mut peak = vec![0.0f64; scenario.targets.len()];
@@ -117,6 +120,13 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         });
         incursions += u64::from(close && !near);
         near = close;
+        if agent.sensing() {
+            match agent.mode() {
+                Mode::Search => sensing_heights_m[0].push(truth.coils[1].2),
+                Mode::ShapeScan => sensing_heights_m[1].push(truth.coils[1].2),
+                _ => {}
+            }
+        }
         if matches!(agent.mode(), Mode::Search | Mode::ShapeScan)
             && truth.coils[1].2 < cfg.set_height_m + 0.08
         {
@@ -268,6 +278,10 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         height_mean_m: if hn > 0 { hsum / hn as f64 } else { f64::NAN },
         height_min_m: hmin,
         height_max_m: hmax,
+        sensing_heights_m: sensing_heights_m.map(|mut v| {
+            v.sort_by(f64::total_cmp);
+            v
+        }),
         metrics: agent.metrics(),
     }
 }
@@ -296,6 +310,22 @@ fn print(name: &str, r: &Report) {
         "  head height (truth)   mean {:.3} m, min {:.3} m, max {:.3} m",
         r.height_mean_m, r.height_min_m, r.height_max_m
     );
+    for (label, sh) in ["head in search       ", "head in shape scans  "]
+        .iter()
+        .zip(&r.sensing_heights_m)
+    {
+        if sh.is_empty() {
+            continue;
+        }
+        let q = |p: f64| sh[((sh.len() - 1) as f64 * p).round() as usize];
+        let high = sh.iter().filter(|h| **h > 0.15).count() as f64 / sh.len() as f64;
+        println!(
+            "  {label} median {:.3} m, 90th percentile {:.3} m, {:.1} % above 0.15 m",
+            q(0.5),
+            q(0.9),
+            100.0 * high
+        );
+    }
     let m = &r.metrics;
     println!(
         "  time per mode         search {:.0} s, shape scan {:.0} s, hold {:.0} s, turning {:.0} s; distance {:.1} m; safety refusals {}",
@@ -314,10 +344,11 @@ fn print(name: &str, r: &Report) {
 /// `DEMINE_SHAPE_SWEEP_SPEED` (rad/s), `DEMINE_SHAPE_EXTEND` (share of the peak), `DEMINE_FILL_GAPS` (0/1),
 /// `DEMINE_FACE_ALARM` (0/1), `DEMINE_SHAPE_QUIET` (quiet sweeps that end a scan, 0 = off),
 /// `DEMINE_SHAPE_QUIET_SHARE`, `DEMINE_SEARCH_SWEEP` (search half arc, rad),
-/// `DEMINE_SEARCH_SWEEP_SPEED` (rad/s), `DEMINE_LANE_MAX` (widest lane spacing, m),
+/// `DEMINE_SEARCH_SWEEP_SPEED` (rad/s), `DEMINE_SWEEP_ACCEL` (rad/s^2), `DEMINE_LANE_MAX` (widest lane spacing, m),
 /// `DEMINE_CONNECTOR_SPEED` (m/s), `DEMINE_TURN_RATE` (rad/s),
 /// `DEMINE_GAP_ROUNDS`, `DEMINE_GAP_MIN_CELLS`, `DEMINE_MAP_AGE` (s a map cell stays known),
-/// `DEMINE_MAP_PROCESS_NOISE` (m^2/s). (`DEMINE_DECISION_DELAY` and `DEMINE_FIELD_DEPTH`
+/// `DEMINE_MAP_PROCESS_NOISE` (m^2/s), `DEMINE_SCAN_TILT_MIN`, `DEMINE_SCAN_TILT_MAX`
+/// (the laser's nod in shape scans, rad). (`DEMINE_DECISION_DELAY` and `DEMINE_FIELD_DEPTH`
 /// are read where they are used.)
 fn config_from_env() -> AgentConfig {
     let num = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
@@ -333,6 +364,9 @@ fn config_from_env() -> AgentConfig {
         ("DEMINE_SHAPE_STEP", &mut cfg.shape_step_m),
         ("DEMINE_SHAPE_SWEEP_SPEED", &mut cfg.shape_sweep_speed_rad_s),
         ("DEMINE_SHAPE_QUIET_SHARE", &mut cfg.shape_quiet_share),
+        ("DEMINE_SWEEP_ACCEL", &mut cfg.sweep_accel_rad_s2),
+        ("DEMINE_SCAN_TILT_MIN", &mut cfg.scan_tilt_min_rad),
+        ("DEMINE_SCAN_TILT_MAX", &mut cfg.scan_tilt_max_rad),
         ("DEMINE_SEARCH_SWEEP", &mut cfg.search_sweep_half_rad),
         (
             "DEMINE_SEARCH_SWEEP_SPEED",

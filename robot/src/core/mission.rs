@@ -114,6 +114,16 @@ pub struct AgentConfig {
     pub tilt_min_rad: f64,
     pub tilt_max_rad: f64,
     pub tilt_period_s: f64,
+    /// Laser nod (limits in rad, period in s) during a shape scan; by default the
+    /// search's. The base then creeps 2 cm at a time while the arc swings wide
+    /// beside it, and cells there not seen again within `profile.max_cell_age_s`
+    /// read as unknown, which sends the head to its safe height at the arc's ends.
+    /// A lower nod sees them again, but on grass the result hangs on the far limit
+    /// by hundredths of a radian (`docs/field-guide.md`, "Why the demo's shapes
+    /// fall short"), so it is not the default.
+    pub scan_tilt_min_rad: f64,
+    pub scan_tilt_max_rad: f64,
+    pub scan_tilt_period_s: f64,
     /// HRATC explosion radius around hazards, to wheel contact points (m).
     pub wheel_safety_radius_m: f64,
     /// Look-ahead of the wheel safety check (s).
@@ -179,6 +189,9 @@ impl Default for AgentConfig {
             tilt_min_rad: -0.9,
             tilt_max_rad: -0.5,
             tilt_period_s: 3.0,
+            scan_tilt_min_rad: -0.9,
+            scan_tilt_max_rad: -0.5,
+            scan_tilt_period_s: 3.0,
             wheel_safety_radius_m: 0.3,
             safety_horizon_s: 0.5,
             coverage_cell_m: 0.05,
@@ -1168,6 +1181,12 @@ impl Agent {
         self.mode
     }
 
+    /// Whether the last tick sensed: head down and its readings fed to the alarm
+    /// detector (false while the head is raised).
+    pub fn sensing(&self) -> bool {
+        self.sensing
+    }
+
     pub fn metrics(&self) -> MissionMetrics {
         let mut m = self.metrics.clone();
         if let Some(c) = &self.coverage {
@@ -1380,14 +1399,26 @@ impl Agent {
     }
 
     fn tilt_target(&self, t_s: f64) -> f64 {
-        let period = self.cfg.tilt_period_s.max(0.1);
-        let phase = (t_s / period).rem_euclid(1.0);
+        let (lo, hi, period) = if self.mode == Mode::ShapeScan {
+            (
+                self.cfg.scan_tilt_min_rad,
+                self.cfg.scan_tilt_max_rad,
+                self.cfg.scan_tilt_period_s,
+            )
+        } else {
+            (
+                self.cfg.tilt_min_rad,
+                self.cfg.tilt_max_rad,
+                self.cfg.tilt_period_s,
+            )
+        };
+        let phase = (t_s / period.max(0.1)).rem_euclid(1.0);
         let tri = if phase < 0.5 {
             2.0 * phase
         } else {
             2.0 - 2.0 * phase
         };
-        self.cfg.tilt_min_rad + (self.cfg.tilt_max_rad - self.cfg.tilt_min_rad) * tri
+        lo + (hi - lo) * tri
     }
 
     fn start_next_pending(&mut self, pose: &Pose2, t_s: f64) {
@@ -1736,6 +1767,14 @@ impl Agent {
                 if !self.drop_gap_legs() {
                     self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm))
                 }
+            }
+            // The way back to the plan after an alarm is refused (a wheel would pass
+            // the alarm just found): go on with the plan from here instead, while
+            // this leg has tries left. Every move stays under the wheel check.
+            Activity::Backtrack if self.retreats < RETREATS_PER_LEG => {
+                self.retreats += 1;
+                self.backtrack.clear();
+                self.set_activity(Activity::Follow);
             }
             Activity::Reposition { .. } | Activity::Backtrack => {
                 self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm))
@@ -2613,6 +2652,51 @@ mod tests {
         assert_eq!(a.activity, Activity::Follow);
         assert_eq!(a.mode(), Mode::Search);
         // Out of tries on this leg (or with no way back left): it stops itself.
+        a.retreats = RETREATS_PER_LEG;
+        a.on_refused(&pose, 0.0);
+        assert_eq!(a.mode(), Mode::SafeStop(SafeStopReason::WheelNearAlarm));
+    }
+
+    #[test]
+    fn the_laser_nods_over_its_own_range_during_a_shape_scan() {
+        let (mut a, _) = agent_on_a_field();
+        a.cfg.scan_tilt_min_rad = -1.3;
+        a.cfg.scan_tilt_max_rad = -0.6;
+        a.cfg.scan_tilt_period_s = 8.0;
+        let range = |a: &Agent, period: f64| {
+            (0..=400).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), k| {
+                let t = a.tilt_target(period * f64::from(k) / 400.0);
+                (lo.min(t), hi.max(t))
+            })
+        };
+        let (lo, hi) = range(&a, 3.0);
+        assert!(
+            (lo + 0.9).abs() < 1e-9 && (hi + 0.5).abs() < 1e-9,
+            "search {lo} {hi}"
+        );
+        a.mode = Mode::ShapeScan;
+        let (lo, hi) = range(&a, 8.0);
+        assert!(
+            (lo + 1.3).abs() < 1e-9 && (hi + 0.6).abs() < 1e-9,
+            "scan {lo} {hi}"
+        );
+        // 1.5 s into its 8 s period the scan's nod has come 3/8 of the way up.
+        assert!((a.tilt_target(1.5) - (-1.3 + 0.7 * 1.5 / 4.0)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_refused_way_back_after_an_alarm_goes_on_with_the_plan_until_out_of_tries() {
+        let (mut a, pose) = agent_on_a_field();
+        let way = [[pose.x_m - 0.2, pose.y_m], [pose.x_m - 0.4, pose.y_m]];
+        a.backtrack = way.into_iter().collect();
+        a.activity = Activity::Backtrack;
+        a.on_refused(&pose, 0.0);
+        assert_eq!(a.activity, Activity::Follow);
+        assert_eq!(a.mode(), Mode::Search);
+        assert!(a.backtrack.is_empty());
+        // Refused on every try of this leg: it stops itself and waits.
+        a.backtrack = way.into_iter().collect();
+        a.activity = Activity::Backtrack;
         a.retreats = RETREATS_PER_LEG;
         a.on_refused(&pose, 0.0);
         assert_eq!(a.mode(), Mode::SafeStop(SafeStopReason::WheelNearAlarm));
