@@ -119,8 +119,8 @@ pub struct AgentConfig {
     /// beside it, and cells there not seen again within `profile.max_cell_age_s`
     /// read as unknown, which sends the head to its safe height at the arc's ends.
     /// A lower nod sees them again, but on grass the result hangs on the far limit
-    /// by hundredths of a radian (`docs/field-guide.md`, "Why the demo's shapes
-    /// fall short"), so it is not the default.
+    /// by hundredths of a radian (`docs/field-guide.md`, "2026-12-20, later: why
+    /// the demo's shapes fall short"), so it is not the default.
     pub scan_tilt_min_rad: f64,
     pub scan_tilt_max_rad: f64,
     pub scan_tilt_period_s: f64,
@@ -243,6 +243,10 @@ const SCAN_AREA_MARGIN_M: f64 = 0.3;
 const SCAN_TURN_MIN_RAD: f64 = 0.1;
 /// ... and at most this far (rad, 50 degrees).
 const SCAN_TURN_MAX_RAD: f64 = 0.87;
+/// Where a shape scan may not turn toward its alarm, it tries again this much
+/// further along the lane (m), up to `SCAN_ADVANCE_TRIES` times.
+const SCAN_ADVANCE_STEP_M: f64 = 0.1;
+const SCAN_ADVANCE_TRIES: u32 = 6;
 
 /// Appends `p` to a path of body positions once it is `TRAIL_STEP_M` from the
 /// last, keeping at most `max` points.
@@ -438,6 +442,10 @@ enum ScanPhase {
     Settle {
         until_s: f64,
     },
+    /// Driving on along the lane, head raised, to the scan's origin, where the
+    /// turn toward the alarm is allowed (turned scans that could not turn where
+    /// the alarm came: a wheel would have crossed ground not yet swept).
+    Advancing,
     /// Turning in place to face the alarm (scans turned toward it only).
     Turning,
     Backing,
@@ -538,6 +546,9 @@ pub struct Agent {
     keep_outs: Vec<KeepOut>,
     events: Vec<AgentEvent>,
     coverage: Option<CoverageGrid>,
+    /// Cells the wheels have rolled over on this field: as safe to drive on again
+    /// as swept ground (the coverage grid has pinholes where the head was raised).
+    driven: Option<CoverageGrid>,
     head_height: Stats,
     metrics: MissionMetrics,
     last_tick_s: Option<f64>,
@@ -663,6 +674,7 @@ impl Agent {
             keep_outs: vec![],
             events: vec![],
             coverage: None,
+            driven: None,
             head_height: Stats::default(),
             metrics: MissionMetrics::default(),
             last_tick_s: None,
@@ -815,6 +827,7 @@ impl Agent {
             self.earlier_m2[1] += c.covered_area_m2();
         }
         self.coverage = Some(CoverageGrid::new(&poly, self.cfg.coverage_cell_m));
+        self.driven = Some(CoverageGrid::new(&poly, self.cfg.coverage_cell_m));
         self.field = poly;
         self.plan = plan;
         self.leg = 0;
@@ -909,7 +922,8 @@ impl Agent {
             && decision == Decision::Avoid
             && matches!(
                 scan.phase,
-                ScanPhase::Settle { .. }
+                ScanPhase::Advancing
+                    | ScanPhase::Settle { .. }
                     | ScanPhase::Turning
                     | ScanPhase::Backing
                     | ScanPhase::Lowering { .. }
@@ -917,7 +931,8 @@ impl Agent {
         {
             self.events
                 .push(AgentEvent::ShapeScanCancelled { alarm_id });
-            if scan.turned_from_rad.is_some() {
+            // Still driving on along the lane: nothing to undo.
+            if scan.turned_from_rad.is_some() && scan.phase != ScanPhase::Advancing {
                 scan.phase = ScanPhase::Returning;
                 self.set_activity(Activity::Scan(scan));
             } else {
@@ -1474,15 +1489,55 @@ impl Agent {
         {
             return plain;
         }
-        let mut turned = self.shape_scan_toward(alarm_id, ax, ay, pose, bearing, t_s);
-        let robot_start = turned.pivot_start_m - self.geometry.arm_base_x_m;
-        if turned.steps_total >= plain.steps_total
-            || !self.may_turn_and_back(pose, bearing, robot_start)
-        {
-            return plain;
+        if let Some(mut turned) = self.turned_scan_from(alarm_id, ax, ay, pose, &plain, t_s) {
+            turned.turned_from_rad = Some(pose.yaw_rad);
+            return turned;
         }
-        turned.turned_from_rad = Some(pose.yaw_rad);
-        turned
+        // Refused here (often a wheel would swing over the unswept corner a lane
+        // begins with): drive on along the lane, over ground the head has swept, to
+        // the first point from which the turn is allowed.
+        let (s, c) = pose.yaw_rad.sin_cos();
+        for k in 1..=SCAN_ADVANCE_TRIES {
+            let d = SCAN_ADVANCE_STEP_M * f64::from(k);
+            let ahead = Pose2 {
+                x_m: pose.x_m + d * c,
+                y_m: pose.y_m + d * s,
+                yaw_rad: pose.yaw_rad,
+            };
+            if !self.may_drive_straight(pose, d) {
+                break;
+            }
+            if let Some(mut turned) = self.turned_scan_from(alarm_id, ax, ay, &ahead, &plain, t_s) {
+                turned.turned_from_rad = Some(pose.yaw_rad);
+                turned.phase = ScanPhase::Advancing;
+                return turned;
+            }
+        }
+        plain
+    }
+
+    /// The scan of the alarm at (`ax`, `ay`) facing it from `from`, if the turn there
+    /// is in range, the scan takes fewer steps than `plain` and the wheels may turn
+    /// and move to its start.
+    fn turned_scan_from(
+        &self,
+        alarm_id: u64,
+        ax: f64,
+        ay: f64,
+        from: &Pose2,
+        plain: &ShapeScan,
+        t_s: f64,
+    ) -> Option<ShapeScan> {
+        let bearing = (ay - from.y_m).atan2(ax - from.x_m);
+        let turn = wrap_angle(bearing - from.yaw_rad);
+        if !(SCAN_TURN_MIN_RAD..=SCAN_TURN_MAX_RAD).contains(&turn.abs()) {
+            return None;
+        }
+        let turned = self.shape_scan_toward(alarm_id, ax, ay, from, bearing, t_s);
+        let robot_start = turned.pivot_start_m - self.geometry.arm_base_x_m;
+        (turned.steps_total < plain.steps_total
+            && self.may_turn_and_back(from, bearing, robot_start))
+        .then_some(turned)
     }
 
     /// The shape scan of the alarm at (`ax`, `ay`) with its steps along `heading_rad`.
@@ -1543,44 +1598,65 @@ impl Agent {
     /// straight along it to `along_m` (either way): every wheel, through the turn and
     /// the move, on ground the head has swept and clear of every hazard.
     fn may_turn_and_back(&self, pose: &Pose2, heading: f64, along_m: f64) -> bool {
-        let Some(cov) = self.coverage.as_ref() else {
-            return false;
-        };
-        let hazards = self.wheel_hazards();
-        // Room beyond the wheel check's own margin (0.02 m), for the pose estimate's
-        // wander while it looks ahead.
-        let clear = self.cfg.wheel_safety_radius_m + 0.08;
-        let ok = |p: &Pose2| {
-            super::safety::wheel_points(&self.geometry, p)
-                .iter()
-                .all(|w| {
-                    cov.is_covered(w[0], w[1]) == Some(true)
-                        && hazards
-                            .iter()
-                            .all(|h| (w[0] - h[0]).hypot(w[1] - h[1]) >= clear)
-                })
-        };
-        // The turn checked 0.2 rad past its end, the move 0.05 m past its end: the
-        // wheel check looks ahead of every command.
+        // The turn checked 0.2 rad past its end: the wheel check looks ahead of
+        // every command.
         let turn = wrap_angle(heading - pose.yaw_rad);
         let past = turn + 0.2 * turn.signum();
         let turning = (0..=10).all(|k| {
-            ok(&Pose2 {
+            self.wheels_on_swept_ground(&Pose2 {
                 yaw_rad: pose.yaw_rad + past * f64::from(k) / 10.0,
                 ..*pose
             })
         });
+        turning
+            && self.may_drive_straight(
+                &Pose2 {
+                    yaw_rad: heading,
+                    ..*pose
+                },
+                along_m,
+            )
+    }
+
+    /// Whether the robot at `pose` may drive straight along its heading to `along_m`
+    /// (either way), checked 0.05 m past the end, every wheel on swept ground clear
+    /// of every hazard.
+    fn may_drive_straight(&self, pose: &Pose2, along_m: f64) -> bool {
         let to = along_m + 0.05 * along_m.signum();
         let n = (to.abs() / 0.05).ceil() as i32;
-        let moving = (0..=n).all(|k| {
+        let (s, c) = pose.yaw_rad.sin_cos();
+        (0..=n).all(|k| {
             let a = to * f64::from(k) / f64::from(n.max(1));
-            ok(&Pose2 {
-                x_m: pose.x_m + a * heading.cos(),
-                y_m: pose.y_m + a * heading.sin(),
-                yaw_rad: heading,
+            self.wheels_on_swept_ground(&Pose2 {
+                x_m: pose.x_m + a * c,
+                y_m: pose.y_m + a * s,
+                yaw_rad: pose.yaw_rad,
             })
-        });
-        turning && moving
+        })
+    }
+
+    /// Every wheel of the robot at `p` on ground the head has swept (or a wheel has
+    /// rolled over), with room beyond the wheel check's own margin (0.02 m) from
+    /// every hazard, for the pose estimate's wander while it looks ahead.
+    fn wheels_on_swept_ground(&self, p: &Pose2) -> bool {
+        let Some(cov) = self.coverage.as_ref() else {
+            return false;
+        };
+        let driven = |w: &[f64; 2]| {
+            self.driven
+                .as_ref()
+                .is_some_and(|d| d.is_covered(w[0], w[1]) == Some(true))
+        };
+        let hazards = self.wheel_hazards();
+        let clear = self.cfg.wheel_safety_radius_m + 0.08;
+        super::safety::wheel_points(&self.geometry, p)
+            .iter()
+            .all(|w| {
+                (cov.is_covered(w[0], w[1]) == Some(true) || driven(w))
+                    && hazards
+                        .iter()
+                        .all(|h| (w[0] - h[0]).hypot(w[1] - h[1]) >= clear)
+            })
     }
 
     /// After the last pending alarm is settled: back to the resume point, then follow.
@@ -1713,6 +1789,25 @@ impl Agent {
             // toward its alarm goes back along its own line and turns back first.
             Activity::Scan(mut scan) => match (scan.turned_from_rad, scan.phase) {
                 (Some(_), ScanPhase::Returning | ScanPhase::TurningBack) => self.settle_scan(&scan),
+                // The drive on along the lane refused: scan from here along the lane.
+                (Some(from), ScanPhase::Advancing) => match self.book.get(scan.alarm_id).copied() {
+                    Some(alarm) => {
+                        let here = Pose2 {
+                            yaw_rad: from,
+                            ..*pose
+                        };
+                        let plain = self.shape_scan_toward(
+                            scan.alarm_id,
+                            alarm.x_m,
+                            alarm.y_m,
+                            &here,
+                            from,
+                            t_s,
+                        );
+                        self.set_activity(Activity::Scan(plain));
+                    }
+                    None => self.finish_scan(&scan),
+                },
                 // Refused before a single sweep: scan along the old heading instead
                 // (the turn back is away from whatever refused the move).
                 (
@@ -2240,6 +2335,21 @@ impl Agent {
                 }
                 Intent::still(true)
             }
+            ScanPhase::Advancing => {
+                let from = scan.turned_from_rad.unwrap_or(pose.yaw_rad);
+                let (v, w, err) =
+                    self.straight_to(pose, scan.origin, from, 0.0, self.cfg.reposition_speed_mps);
+                if err.abs() < 0.01 {
+                    scan.phase = ScanPhase::Settle { until_s: t_s + 0.3 };
+                    Intent::still(true)
+                } else {
+                    Intent {
+                        v_mps: v,
+                        omega_rad_s: w,
+                        ..Intent::still(true)
+                    }
+                }
+            }
             ScanPhase::Turning | ScanPhase::TurningBack => {
                 let to = match scan.phase {
                     ScanPhase::TurningBack => scan.turned_from_rad.unwrap_or(scan.heading_rad),
@@ -2399,6 +2509,13 @@ impl Agent {
             let here = [pose.x_m, pose.y_m];
             push_spaced(&mut self.trail, here, TRAIL_MAX_POINTS);
             push_spaced(&mut self.retreat, here, RETREAT_MAX_POINTS);
+        }
+        if let Some(driven) = self.driven.as_mut()
+            && v != 0.0
+        {
+            for w in super::safety::wheel_points(&self.geometry, pose) {
+                driven.mark_disk(w[0], w[1], self.cfg.coverage_cell_m);
+            }
         }
         if !self.sensing {
             return;
@@ -2682,6 +2799,66 @@ mod tests {
         );
         // 1.5 s into its 8 s period the scan's nod has come 3/8 of the way up.
         assert!((a.tilt_target(1.5) - (-1.3 + 0.7 * 1.5 / 4.0)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_scan_that_may_not_turn_where_its_alarm_came_drives_on_and_turns_there() {
+        let (mut a, pose) = agent_on_a_field();
+        let (ax, ay) = (2.3, 1.7);
+        let d = crate::core::alarm::Detection {
+            x_m: ax,
+            y_m: ay,
+            strength: 900.0,
+            t_s: 0.0,
+            coil: 1,
+        };
+        let BookEntry::Raised(alarm) = a.book.add(&d, 0.2) else {
+            panic!("not raised");
+        };
+        // Swept everywhere but a patch the right rear wheel would swing over as the
+        // robot turns left toward the alarm where it stands.
+        let hole = [pose.x_m - 0.14, pose.y_m - 0.35];
+        let cov = a.coverage.as_mut().expect("coverage");
+        for i in 0..120 {
+            for j in 0..80 {
+                let (x, y) = (0.025 + 0.05 * f64::from(i), 0.025 + 0.05 * f64::from(j));
+                if (x - hole[0]).hypot(y - hole[1]) > 0.06 {
+                    cov.mark_disk(x, y, 0.01);
+                }
+            }
+        }
+        let plain = a.shape_scan_toward(alarm.id, ax, ay, &pose, pose.yaw_rad, 0.0);
+        let scan = a.plan_shape_scan(alarm.id, ax, ay, &pose, 0.0);
+        assert_eq!(scan.phase, ScanPhase::Advancing, "{scan:?}");
+        assert_eq!(scan.turned_from_rad, Some(pose.yaw_rad));
+        let ahead = scan.origin[0] - pose.x_m;
+        assert!(ahead > 0.05 && ahead < 0.65, "{ahead}");
+        assert!((scan.origin[1] - pose.y_m).abs() < 1e-9);
+        assert!(scan.steps_total < plain.steps_total);
+        // It drives on along the lane with the head raised, then settles to turn.
+        let joints = JointReadings::default();
+        a.set_activity(Activity::Scan(scan));
+        let go = a.run_scan(scan, 1.0, &pose, &joints);
+        assert!(go.v_mps > 0.0 && go.raise_head, "{go:?}");
+        let there = Pose2 {
+            x_m: scan.origin[0],
+            ..pose
+        };
+        let stop = a.run_scan(scan, 2.0, &there, &joints);
+        assert_eq!(stop.v_mps, 0.0);
+        assert!(
+            matches!(a.activity, Activity::Scan(s) if matches!(s.phase, ScanPhase::Settle { .. })),
+            "{:?}",
+            a.activity
+        );
+        // Once a wheel has rolled over the patch, the robot turns where it stands.
+        if let Some(driven) = a.driven.as_mut() {
+            driven.mark_disk(hole[0], hole[1], 0.1);
+        }
+        let scan = a.plan_shape_scan(alarm.id, ax, ay, &pose, 0.0);
+        assert!(matches!(scan.phase, ScanPhase::Settle { .. }), "{scan:?}");
+        assert_eq!(scan.origin, [pose.x_m, pose.y_m]);
+        assert_eq!(scan.turned_from_rad, Some(pose.yaw_rad));
     }
 
     #[test]
