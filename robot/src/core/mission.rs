@@ -1789,38 +1789,26 @@ impl Agent {
             // toward its alarm goes back along its own line and turns back first.
             Activity::Scan(mut scan) => match (scan.turned_from_rad, scan.phase) {
                 (Some(_), ScanPhase::Returning | ScanPhase::TurningBack) => self.settle_scan(&scan),
-                // The drive on along the lane refused: scan from here along the lane.
-                (Some(from), ScanPhase::Advancing) => match self.book.get(scan.alarm_id).copied() {
-                    Some(alarm) => {
-                        let here = Pose2 {
-                            yaw_rad: from,
-                            ..*pose
-                        };
-                        let plain = self.shape_scan_toward(
-                            scan.alarm_id,
-                            alarm.x_m,
-                            alarm.y_m,
-                            &here,
-                            from,
-                            t_s,
-                        );
-                        self.set_activity(Activity::Scan(plain));
-                    }
-                    None => self.finish_scan(&scan),
-                },
                 // Refused before a single sweep: scan along the old heading instead
-                // (the turn back is away from whatever refused the move).
+                // (the turn back is away from whatever refused the move), from where
+                // the robot stands if the drive on along the lane was refused.
                 (
                     Some(from),
-                    ScanPhase::Settle { .. }
+                    ScanPhase::Advancing
+                    | ScanPhase::Settle { .. }
                     | ScanPhase::Turning
                     | ScanPhase::Backing
                     | ScanPhase::Lowering { .. },
                 ) => match self.book.get(scan.alarm_id).copied() {
                     Some(alarm) => {
+                        let at = if scan.phase == ScanPhase::Advancing {
+                            [pose.x_m, pose.y_m]
+                        } else {
+                            scan.origin
+                        };
                         let start = Pose2 {
-                            x_m: scan.origin[0],
-                            y_m: scan.origin[1],
+                            x_m: at[0],
+                            y_m: at[1],
                             yaw_rad: from,
                         };
                         let plain = self.shape_scan_toward(
@@ -2851,6 +2839,20 @@ mod tests {
             "{:?}",
             a.activity
         );
+        // The drive on refused halfway: a scan along the lane from where it stands.
+        let halfway = Pose2 {
+            x_m: pose.x_m + ahead / 2.0,
+            ..pose
+        };
+        a.set_activity(Activity::Scan(scan));
+        a.on_refused(&halfway, 3.0);
+        match a.activity {
+            Activity::Scan(s) => {
+                assert_eq!(s.turned_from_rad, None);
+                assert_eq!(s.origin, [halfway.x_m, halfway.y_m]);
+            }
+            other => panic!("{other:?}"),
+        }
         // Once a wheel has rolled over the patch, the robot turns where it stands.
         if let Some(driven) = a.driven.as_mut() {
             driven.mark_disk(hole[0], hole[1], 0.1);
