@@ -1602,11 +1602,15 @@ impl Agent {
         // every command.
         let turn = wrap_angle(heading - pose.yaw_rad);
         let past = turn + 0.2 * turn.signum();
+        let hazards = self.wheel_hazards();
         let turning = (0..=10).all(|k| {
-            self.wheels_on_swept_ground(&Pose2 {
-                yaw_rad: pose.yaw_rad + past * f64::from(k) / 10.0,
-                ..*pose
-            })
+            self.wheels_on_swept_ground(
+                &Pose2 {
+                    yaw_rad: pose.yaw_rad + past * f64::from(k) / 10.0,
+                    ..*pose
+                },
+                &hazards,
+            )
         });
         turning
             && self.may_drive_straight(
@@ -1625,20 +1629,24 @@ impl Agent {
         let to = along_m + 0.05 * along_m.signum();
         let n = (to.abs() / 0.05).ceil() as i32;
         let (s, c) = pose.yaw_rad.sin_cos();
+        let hazards = self.wheel_hazards();
         (0..=n).all(|k| {
             let a = to * f64::from(k) / f64::from(n.max(1));
-            self.wheels_on_swept_ground(&Pose2 {
-                x_m: pose.x_m + a * c,
-                y_m: pose.y_m + a * s,
-                yaw_rad: pose.yaw_rad,
-            })
+            self.wheels_on_swept_ground(
+                &Pose2 {
+                    x_m: pose.x_m + a * c,
+                    y_m: pose.y_m + a * s,
+                    yaw_rad: pose.yaw_rad,
+                },
+                &hazards,
+            )
         })
     }
 
     /// Every wheel of the robot at `p` on ground the head has swept (or a wheel has
     /// rolled over), with room beyond the wheel check's own margin (0.02 m) from
     /// every hazard, for the pose estimate's wander while it looks ahead.
-    fn wheels_on_swept_ground(&self, p: &Pose2) -> bool {
+    fn wheels_on_swept_ground(&self, p: &Pose2, hazards: &[[f64; 2]]) -> bool {
         let Some(cov) = self.coverage.as_ref() else {
             return false;
         };
@@ -1647,7 +1655,6 @@ impl Agent {
                 .as_ref()
                 .is_some_and(|d| d.is_covered(w[0], w[1]) == Some(true))
         };
-        let hazards = self.wheel_hazards();
         let clear = self.cfg.wheel_safety_radius_m + 0.08;
         super::safety::wheel_points(&self.geometry, p)
             .iter()
