@@ -66,7 +66,39 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         .unwrap_or(0.0)
         .max(0.0);
     let mut due: Vec<(f64, u64)> = Vec::new();
+    // When the field's truth coverage first reached each milestone, and when the
+    // plan grew its gap legs (the lanes and perimeter done).
+    let mut milestones: Vec<(f64, Option<f64>)> =
+        [0.9, 0.95, 0.98, 0.99].iter().map(|&m| (m, None)).collect();
+    let (mut gaps_from_s, mut next_cov_s) = (None, 0.0);
+    let (mut track, mut next_track_s) = (String::new(), 0.0);
+    let mut at_gaps: Option<demine_robot::core::metrics::MissionMetrics> = None;
     while hw.sim().time_s() < max_s {
+        if hw.sim().time_s() >= next_cov_s {
+            next_cov_s += 1.0;
+            let f = cov.fraction();
+            for m in milestones.iter_mut().filter(|m| m.1.is_none() && f >= m.0) {
+                m.1 = Some(hw.sim().time_s());
+            }
+            if gaps_from_s.is_none()
+                && first_plan_legs.is_some_and(|n| agent.plan().is_some_and(|p| p.legs.len() > n))
+            {
+                gaps_from_s = Some(hw.sim().time_s());
+                at_gaps = Some(agent.metrics());
+                // `DEMINE_GAP_HOLES=FILE`: the agent's uncovered cells then, one `x,y`
+                // a line (and the robot's track, `x,y,mode` every 0.5 s, in FILE.track).
+                if let Some(path) = std::env::var_os("DEMINE_GAP_HOLES") {
+                    let cells: String = agent
+                        .uncovered_cells()
+                        .iter()
+                        .map(|c| format!("{:.3},{:.3}\n", c[0], c[1]))
+                        .collect();
+                    if let Err(e) = std::fs::write(&path, cells) {
+                        eprintln!("writing {}: {e}", path.to_string_lossy());
+                    }
+                }
+            }
+        }
         if first_plan_legs.is_none() {
             first_plan_legs = agent.plan().map(|p| p.legs.len());
         }
@@ -90,6 +122,17 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         let act = agent.tick(frame.t_s, &f, &j);
         hw.actuate(&act);
         hw.advance(0.01);
+        if hw.sim().time_s() >= next_track_s {
+            next_track_s += 0.5;
+            let p = hw.sim().truth().pose;
+            track.push_str(&format!(
+                "{:.3},{:.3},{:?},{}\n",
+                p.x_m,
+                p.y_m,
+                agent.mode(),
+                u8::from(gaps_from_s.is_some())
+            ));
+        }
         if hw.sim().time_s() >= next_trail_s {
             next_trail_s += 1.0;
             trail.push_back(format!("t={:.0} {}", hw.sim().time_s(), agent.describe()));
@@ -246,6 +289,37 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         cfg.alarm.threshold,
         answers.join(" ")
     );
+    let reached: Vec<String> = milestones
+        .iter()
+        .map(|(m, t)| match t {
+            Some(t) => format!("{:.0} % at {t:.0} s", m * 100.0),
+            None => format!("{:.0} % not reached", m * 100.0),
+        })
+        .collect();
+    eprintln!(
+        "coverage (truth) reached {}; gap lanes planned at {}",
+        reached.join(", "),
+        gaps_from_s.map_or("never".into(), |t| format!("{t:.0} s"))
+    );
+    if let Some(path) = std::env::var_os("DEMINE_GAP_HOLES") {
+        let mut path = path;
+        path.push(".track");
+        if let Err(e) = std::fs::write(&path, &track) {
+            eprintln!("writing {}: {e}", path.to_string_lossy());
+        }
+    }
+    if let Some(g) = &at_gaps {
+        let m = agent.metrics();
+        eprintln!(
+            "gap lanes: search {:.0} s, shape scan {:.0} s, turning {:.0} s, distance {:.1} m, agent's coverage {:.2} % -> {:.2} %",
+            m.time_search_s - g.time_search_s,
+            m.time_shape_scan_s - g.time_shape_scan_s,
+            m.time_turning_s - g.time_turning_s,
+            m.distance_m - g.distance_m,
+            100.0 * g.coverage_fraction,
+            100.0 * m.coverage_fraction
+        );
+    }
     // Where the holes are: uncovered 5 cm cells per 0.5 m block, the worst first.
     let mut blocks: std::collections::BTreeMap<(i64, i64), usize> = Default::default();
     for c in cov.uncovered() {
@@ -345,11 +419,11 @@ fn print(name: &str, r: &Report) {
 /// `DEMINE_FACE_ALARM` (0/1), `DEMINE_SHAPE_QUIET` (quiet sweeps that end a scan, 0 = off),
 /// `DEMINE_SHAPE_QUIET_SHARE`, `DEMINE_SEARCH_SWEEP` (search half arc, rad),
 /// `DEMINE_SEARCH_SWEEP_SPEED` (rad/s), `DEMINE_SWEEP_ACCEL` (rad/s^2), `DEMINE_LANE_MAX` (widest lane spacing, m),
-/// `DEMINE_CONNECTOR_SPEED` (m/s), `DEMINE_TURN_RATE` (rad/s),
+/// `DEMINE_CONNECTOR_SPEED` (m/s), `DEMINE_GAP_CONNECTOR_SPEED` (m/s), `DEMINE_GAP_TURN_RATE` (rad/s), `DEMINE_TURN_RATE` (rad/s),
 /// `DEMINE_GAP_ROUNDS`, `DEMINE_GAP_MIN_CELLS`, `DEMINE_MAP_AGE` (s a map cell stays known),
 /// `DEMINE_MAP_PROCESS_NOISE` (m^2/s), `DEMINE_SCAN_TILT_MIN`, `DEMINE_SCAN_TILT_MAX`
-/// (the laser's nod in shape scans, rad). (`DEMINE_DECISION_DELAY` and `DEMINE_FIELD_DEPTH`
-/// are read where they are used.)
+/// (the laser's nod in shape scans, rad). (`DEMINE_DECISION_DELAY`, `DEMINE_FIELD_DEPTH` and
+/// `DEMINE_GAP_HOLES` are read where they are used.)
 fn config_from_env() -> AgentConfig {
     let num = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
     let mut cfg = AgentConfig::default();
@@ -377,6 +451,11 @@ fn config_from_env() -> AgentConfig {
             &mut cfg.planner.connector_speed_mps,
         ),
         ("DEMINE_TURN_RATE", &mut cfg.planner.turn_rate_rad_s),
+        (
+            "DEMINE_GAP_CONNECTOR_SPEED",
+            &mut cfg.gap_connector_speed_mps,
+        ),
+        ("DEMINE_GAP_TURN_RATE", &mut cfg.gap_turn_rate_rad_s),
         ("DEMINE_LANE_MAX", &mut cfg.planner.max_lane_spacing_m),
         ("DEMINE_MAP_AGE", &mut cfg.profile.max_cell_age_s),
         ("DEMINE_MAP_PROCESS_NOISE", &mut cfg.map.process_noise_m2_s),

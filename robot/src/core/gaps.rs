@@ -18,7 +18,7 @@ use std::f64::consts::PI;
 use demine_common::geometry::{Pose2, RobotGeometry};
 
 use super::metrics::CoverageGrid;
-use super::planner::{Leg, LegKind, clip_line, contains};
+use super::planner::{Leg, LegKind, SWEPT_BAND_MARGIN_M, clip_line, contains};
 use super::safety::wheel_points;
 
 /// Inputs of the gap planner.
@@ -77,7 +77,9 @@ pub fn plan_gap_legs(cov: &CoverageGrid, start: [f64; 2], p: &GapParams) -> Vec<
                     from = q;
                 }
             }
-            let lane = Leg::new(LegKind::Lane, b0, b1, 1.0);
+            let plain = Leg::new(LegKind::Lane, b0, b1, 1.0);
+            let (lo, hi) = band_for(&plain, &patch, p);
+            let lane = plain.with_sweep_band(lo, hi);
             // Later connectors may cross what this lane will have swept by then.
             mark_swept_by(&mut filled, &lane, p);
             ground = StandMap::new(&filled, p);
@@ -100,26 +102,58 @@ pub fn plan_gap_legs(cov: &CoverageGrid, start: [f64; 2], p: &GapParams) -> Vec<
     legs
 }
 
-/// Whether the head, sweeping as it searches, passes over `w` on `lane`: the band
-/// either side of the body's line, from where the head begins to where, at any sweep
+/// The band across `lane` (m, left positive) its head must sweep for `patch`: the
+/// patch's cells to their edges, with a margin, and the wheels' tracks, which the head
+/// sweeps ahead of them; never wider than the search arc sweeps surely. A narrower
+/// arc lets the base go faster (`search_speeds`).
+fn band_for(lane: &Leg, patch: &Patch, p: &GapParams) -> (f64, f64) {
+    let full = p.swept_half_m - SWEPT_BAND_MARGIN_M;
+    let wheels = wheel_band_m(p);
+    let (mut lo, mut hi) = (-wheels, wheels);
+    for q in &patch.cells {
+        let (_, c) = lane.to_leg(q[0], q[1]);
+        lo = lo.min(c - 0.05);
+        hi = hi.max(c + 0.05);
+    }
+    (lo.max(-full), hi.min(full))
+}
+
+/// Half the least band a gap lane sweeps (m): the wheels' tracks, with room to
+/// spare. (Where the robot turns at the lane's end, the wheels' circle reaches
+/// wider; that ground must have been swept before.)
+fn wheel_band_m(p: &GapParams) -> f64 {
+    p.geometry.track_width_m / 2.0 + 0.05
+}
+
+/// The band across `lane` the head surely sweeps: its own, or the full arc's.
+fn band_of(lane: &Leg, p: &GapParams) -> (f64, f64) {
+    let full = p.swept_half_m - SWEPT_BAND_MARGIN_M;
+    lane.sweep_band_m()
+        .map_or((-full, full), |(lo, hi)| (lo.max(-full), hi.min(full)))
+}
+
+/// Whether the head, sweeping as it searches, passes over `w` on `lane`: its band
+/// across the body's line, from where the head begins to where, at any sweep
 /// angle, it still reaches ahead of the body at the lane's end.
 fn swept_by(lane: &Leg, p: &GapParams, w: [f64; 2]) -> bool {
     let (a, c) = lane.to_leg(w[0], w[1]);
-    c.abs() <= p.swept_half_m - 0.15 && a >= p.reach_m && a <= lane.length_m() + 0.6 * p.reach_m
+    let (lo, hi) = band_of(lane, p);
+    c >= lo && c <= hi && a >= p.reach_m && a <= lane.length_m() + 0.6 * p.reach_m
 }
 
 /// Marks in `cov` the ground `lane` sweeps (see [`swept_by`]).
 fn mark_swept_by(cov: &mut CoverageGrid, lane: &Leg, p: &GapParams) {
     let (u, n) = lane.axes();
     let (a0, a1) = (p.reach_m, lane.length_m() + 0.6 * p.reach_m);
-    let half = p.swept_half_m - 0.15;
-    let (na, nc) = (
+    let (lo, hi) = band_of(lane, p);
+    let (na, nlo, nhi) = (
         ((a1 - a0) / 0.025).ceil() as i32,
-        (half / 0.025).floor() as i32,
+        (lo / 0.025).ceil() as i32,
+        (hi / 0.025).floor() as i32,
     );
     for i in 0..=na.max(0) {
         let a = (a0 + 0.025 * f64::from(i)).min(a1);
-        for j in -nc..=nc {
+        for j in nlo..=nhi {
             let c = 0.025 * f64::from(j);
             let q = [
                 lane.start[0] + a * u[0] + c * n[0],
@@ -267,7 +301,8 @@ fn safe_lane(
     // At the lane's end, the ground its head swept on the way counts as swept: the
     // band either side of the line, from where the head began to where, at any
     // sweep angle, it still reaches ahead of the body at the end.
-    let lane = Leg::new(LegKind::Lane, b0, b1, 1.0);
+    let w = wheel_band_m(p);
+    let lane = Leg::new(LegKind::Lane, b0, b1, 1.0).with_sweep_band(-w, w);
     if !(can_turn_at(cov, b0, p) && can_turn_at_or(cov, b1, p, |w| swept_by(&lane, p, w))) {
         return None;
     }
@@ -592,6 +627,48 @@ mod tests {
             a0 > 0.0 && a0 < lane.length_m(),
             "hole not between the head's ends"
         );
+    }
+
+    #[test]
+    fn a_small_holes_lane_sweeps_the_hole_and_its_wheel_tracks_and_no_more() {
+        let g = RobotGeometry::default();
+        // Everything swept but a 30 cm hole at (1, 1).
+        let cov = swept_where(3.0, |x, y| (x - 1.0).hypot(y - 1.0) > 0.15);
+        let body = square(2.5);
+        let p = test_params(&g, &body, &[], 0.0);
+        let legs = plan_gap_legs(&cov, [-2.0, -2.0], &p);
+        let lane = legs
+            .iter()
+            .find(|l| l.kind == LegKind::Lane)
+            .expect("a lane over the hole");
+        let (lo, hi) = lane.sweep_band_m().expect("a band");
+        // The band holds the hole and the wheels' tracks, and is narrower than the
+        // full arc's 0.68 m to either side.
+        let (_, c) = lane.to_leg(1.0, 1.0);
+        assert!(
+            lo <= c - 0.15 && hi >= c + 0.15,
+            "hole at {c:.2}, band {lo:.2}..{hi:.2}"
+        );
+        let wheels = g.track_width_m / 2.0;
+        assert!(lo <= -wheels && hi >= wheels, "band {lo:.2}..{hi:.2}");
+        assert!(hi - lo < 2.0 * 0.68 - 0.4, "band {lo:.2}..{hi:.2}");
+        // What later connectors may count as swept by it is its band, no wider.
+        let mut by_then = CoverageGrid::new(&square(3.0), 0.05);
+        mark_swept_by(&mut by_then, lane, &p);
+        let a = 0.5 * (p.reach_m + lane.length_m() + 0.6 * p.reach_m);
+        for (cross, swept) in [
+            (0.0, true),
+            (0.5 * (lo + hi), true),
+            (hi + 0.1, false),
+            (lo - 0.1, false),
+        ] {
+            let q = lane.to_field(a, cross);
+            assert_eq!(
+                by_then.is_covered(q[0], q[1]),
+                Some(swept),
+                "at {cross:.2} across"
+            );
+        }
     }
 
     #[test]

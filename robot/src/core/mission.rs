@@ -26,7 +26,7 @@ use super::heightmap::{HeightMap, HeightMapConfig};
 use super::metrics::{CoverageGrid, MissionMetrics, Stats};
 use super::planner::{
     CoveragePlan, KeepOut, Leg, LegKind, PlanError, PlannerConfig, follow_leg, inset_convex,
-    normalise_field, plan_coverage, swept_half_width_m, wrap_angle,
+    normalise_field, plan_coverage, sweep_for_half_width_rad, swept_half_width_m, wrap_angle,
 };
 use super::profile::{ProfileConfig, ProfileRequest, SweepProfile, fuse_scan, map_profile};
 use super::safety::check_motion;
@@ -141,6 +141,12 @@ pub struct AgentConfig {
     pub gap_max_patches: usize,
     /// Rounds of gap lanes: each round plans over what the last one left.
     pub gap_rounds: u32,
+    /// Speed of the connectors between gap lanes (m/s). They run on swept ground
+    /// only, so the head rides raised and the detector's readings are not used:
+    /// the ground under them has been searched already.
+    pub gap_connector_speed_mps: f64,
+    /// Turn rate on those connectors, head raised (rad/s).
+    pub gap_turn_rate_rad_s: f64,
     /// Detector samples taken while the base is commanded still are placed
     /// with the GNSS fixes averaged, up to this many (then a running average
     /// of that length): a 1 cm fix noise falls to a few millimetres over a
@@ -201,6 +207,8 @@ impl Default for AgentConfig {
             gap_min_cells: 6,
             gap_max_patches: 60,
             gap_rounds: 3,
+            gap_connector_speed_mps: 0.3,
+            gap_turn_rate_rad_s: 0.8,
             pose_average_fixes: 50,
             alarm: AlarmConfig::default(),
             map: HeightMapConfig::default(),
@@ -243,6 +251,9 @@ const SCAN_AREA_MARGIN_M: f64 = 0.3;
 const SCAN_TURN_MIN_RAD: f64 = 0.1;
 /// ... and at most this far (rad, 50 degrees).
 const SCAN_TURN_MAX_RAD: f64 = 0.87;
+/// A gap connector ends once the robot faces the next lane within this (rad).
+const LANE_FACING_RAD: f64 = 0.05;
+
 /// Where a shape scan may not turn toward its alarm, it tries again this much
 /// further along the lane (m), up to `SCAN_ADVANCE_TRIES` times.
 const SCAN_ADVANCE_STEP_M: f64 = 0.1;
@@ -577,6 +588,9 @@ pub struct Agent {
     gap_rounds: u32,
     /// Index of the first gap leg in the plan, once any were added.
     gap_from: Option<usize>,
+    /// The gap connector at whose end the robot is turning to face the next lane
+    /// (head up).
+    facing_lane: Option<usize>,
     /// The windows the coils swept densely in this mission's finished shape scans.
     scanned: Vec<ScanArea>,
     /// Field and covered area (m^2) of the missions before this one.
@@ -687,6 +701,7 @@ impl Agent {
             refused_cmd: None,
             gap_rounds: 0,
             gap_from: None,
+            facing_lane: None,
             scanned: Vec::new(),
             earlier_m2: [0.0; 2],
             reuse_until: None,
@@ -2113,6 +2128,17 @@ impl Agent {
                 return self.clamp_limits(-wide - heading_err, h);
             }
         }
+        // A gap lane over a small patch sweeps only the band it needs, and goes faster.
+        if let Some((lo, hi)) = leg.sweep_band_m() {
+            let f = self.cfg.planner.coil_footprint_radius_m;
+            let m = super::planner::SWEPT_BAND_MARGIN_M;
+            let g = &self.geometry;
+            let (a_lo, a_hi) = (
+                sweep_for_half_width_rad(g, -lo + m, f).min(h),
+                sweep_for_half_width_rad(g, hi + m, f).min(h),
+            );
+            return self.clamp_limits(-a_lo, a_hi);
+        }
         self.clamp_limits(-h, h)
     }
 
@@ -2153,7 +2179,11 @@ impl Agent {
             self.search_limits_width(pose) / 2.0,
             self.cfg.search_sweep_speed_rad_s,
         );
+        // Between gap lanes the robot drives over searched ground only: head up, faster.
+        let gap_connector =
+            leg.kind == LegKind::Connector && self.gap_from.is_some_and(|g| self.leg >= g);
         let cruise = match leg.kind {
+            LegKind::Connector if gap_connector => self.cfg.gap_connector_speed_mps,
             LegKind::Connector => self.cfg.planner.connector_speed_mps,
             _ => fast.base_mps,
         };
@@ -2161,8 +2191,33 @@ impl Agent {
         if self.cfg.slow_only {
             return self.run_slow(&leg, pose, joints, limits);
         }
-        let cmd = follow_leg(&leg, pose, cruise, &self.geometry, &self.cfg.planner);
-        if cmd.done {
+        let mut planner = self.cfg.planner;
+        if gap_connector {
+            planner.turn_rate_rad_s = self.cfg.gap_turn_rate_rad_s;
+        }
+        let cmd = follow_leg(&leg, pose, cruise, &self.geometry, &planner);
+        let mut aligned = false;
+        if (cmd.done || self.facing_lane == Some(self.leg)) && gap_connector {
+            // Face the next lane before it begins, while the head is still up: the
+            // planner checked that the robot may turn where the lane starts.
+            let next = plan.legs.get(self.leg + 1).map(Leg::heading_rad);
+            let alpha = next.map_or(0.0, |h| wrap_angle(h - pose.yaw_rad));
+            aligned = alpha.abs() <= LANE_FACING_RAD;
+            self.facing_lane = (!aligned).then_some(self.leg);
+            if !aligned {
+                let w = (2.0 * alpha).clamp(-planner.turn_rate_rad_s, planner.turn_rate_rad_s);
+                return Intent {
+                    omega_rad_s: w,
+                    sweep: SweepIntent::Sweep {
+                        limits,
+                        speed_rad_s: fast.sweep_rad_s,
+                    },
+                    turning: true,
+                    ..Intent::still(true)
+                };
+            }
+        }
+        if cmd.done || aligned {
             self.done_length_m += leg.length_m();
             self.leg += 1;
             self.restart_trail();
@@ -2182,9 +2237,9 @@ impl Agent {
                 limits,
                 speed_rad_s: fast.sweep_rad_s,
             },
-            raise_head: false,
+            raise_head: gap_connector,
             scale_with_sweep: !cmd.turning && leg.kind != LegKind::Connector,
-            sensing: true,
+            sensing: !gap_connector,
             turning: cmd.turning,
         }
     }
@@ -2767,6 +2822,71 @@ mod tests {
         a.retreats = RETREATS_PER_LEG;
         a.on_refused(&pose, 0.0);
         assert_eq!(a.mode(), Mode::SafeStop(SafeStopReason::WheelNearAlarm));
+    }
+
+    #[test]
+    fn gap_lanes_sweep_only_their_band_and_their_connectors_run_head_up_facing_the_next_lane() {
+        let (mut a, start) = agent_on_a_field();
+        a.make_plan(&start);
+        let joints = JointReadings {
+            sweep_rad: 0.0,
+            lift_rad: 0.0,
+            tilt_rad: -0.7,
+        };
+        // After the plan's legs: a gap connector east from (1, 1) to (2, 1), then a
+        // gap lane north from there whose head need only sweep 0.33 m to either side.
+        let first_gap = {
+            let plan = a.plan.as_mut().expect("plan");
+            plan.legs
+                .push(Leg::new(LegKind::Connector, [1.0, 1.0], [2.0, 1.0], 1.0));
+            plan.legs.push(
+                Leg::new(LegKind::Lane, [2.0, 1.0], [2.0, 2.0], 1.0).with_sweep_band(-0.33, 0.33),
+            );
+            plan.legs.len() - 2
+        };
+        a.gap_from = Some(first_gap);
+        a.leg = first_gap;
+        let at = |x_m: f64, y_m: f64, yaw_rad: f64| Pose2 { x_m, y_m, yaw_rad };
+        // On the connector: head up, readings unused, faster than a plan's connector.
+        let go = a.run_follow(&at(1.0, 1.0, 0.0), &joints);
+        assert!(go.raise_head && !go.sensing, "{go:?}");
+        assert!(go.v_mps > a.cfg.planner.connector_speed_mps + 0.1, "{go:?}");
+        // At its end, facing east: it turns north in place, head still up, before
+        // the lane begins.
+        let turn = a.run_follow(&at(2.0, 1.0, 0.0), &joints);
+        assert!(
+            turn.v_mps == 0.0 && turn.omega_rad_s > 0.0 && turn.raise_head,
+            "{turn:?}"
+        );
+        assert!(turn.turning && a.leg == first_gap);
+        // Still turning a little short of the end (the turn moved the body): no
+        // going back to driving the connector.
+        let still = a.run_follow(&at(1.98, 1.0, 0.8), &joints);
+        assert!(still.v_mps == 0.0 && still.omega_rad_s > 0.0, "{still:?}");
+        // Facing the lane: the lane begins.
+        a.run_follow(&at(1.99, 1.0, std::f64::consts::FRAC_PI_2), &joints);
+        assert_eq!(a.leg, first_gap + 1);
+        // On the lane: head down and sensing, the sweep held to the band, and the
+        // base faster than with the full arc.
+        let lane = a.run_follow(&at(2.0, 1.05, std::f64::consts::FRAC_PI_2), &joints);
+        let SweepIntent::Sweep { limits, .. } = lane.sweep else {
+            panic!("{lane:?}")
+        };
+        let full = a.cfg.search_sweep_half_rad;
+        assert!(
+            limits.0 > -full + 0.3 && limits.1 < full - 0.3,
+            "{limits:?}"
+        );
+        let g = a.geometry;
+        let f = a.cfg.planner.coil_footprint_radius_m;
+        for edge in [limits.0, limits.1] {
+            let reach =
+                swept_half_width_m(&g, edge, f) - super::super::planner::SWEPT_BAND_MARGIN_M;
+            assert!(reach >= 0.33 - 1e-6, "{edge} reaches {reach}");
+        }
+        assert!(!lane.raise_head && lane.sensing, "{lane:?}");
+        let plain = search_speeds(&g, &a.cfg, full, a.cfg.search_sweep_speed_rad_s).base_mps;
+        assert!(lane.v_mps > 1.5 * plain, "{} vs {plain}", lane.v_mps);
     }
 
     #[test]

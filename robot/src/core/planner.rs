@@ -128,6 +128,9 @@ pub struct Leg {
     /// Sign of the side of the next lane in the leg's frame (+1 left of travel).
     pub next_side: f64,
     detours: Vec<Detour>,
+    /// The band across the leg (m, left of travel positive) its head must sweep,
+    /// where that is less than the full search arc: a gap lane over a small patch.
+    sweep_band_m: Option<(f64, f64)>,
 }
 
 impl Leg {
@@ -138,7 +141,20 @@ impl Leg {
             end,
             next_side,
             detours: vec![],
+            sweep_band_m: None,
         }
+    }
+
+    /// The leg with its head's sweep held to the band from `lo` to `hi` across it
+    /// (m, left of travel positive; `lo` < 0 < `hi`).
+    pub fn with_sweep_band(mut self, lo: f64, hi: f64) -> Self {
+        self.sweep_band_m = Some((lo.min(0.0), hi.max(0.0)));
+        self
+    }
+
+    /// The band across the leg its head must sweep, if held to less than the arc.
+    pub fn sweep_band_m(&self) -> Option<(f64, f64)> {
+        self.sweep_band_m
     }
 
     pub fn length_m(&self) -> f64 {
@@ -318,10 +334,37 @@ impl Leg {
     }
 }
 
+/// How far inside the band the coils sweep at a sweep limit ([`swept_half_width_m`])
+/// the ground counts as surely swept (m): the sweep slows into its ends, and the
+/// outer coils' footprints only graze the band's edge.
+pub const SWEPT_BAND_MARGIN_M: f64 = 0.15;
+
 /// Half width of the band the coils sweep at sweep limit `sweep_half_rad` (m).
 pub fn swept_half_width_m(geometry: &RobotGeometry, sweep_half_rad: f64, footprint_m: f64) -> f64 {
     let t = sweep_half_rad.abs().min(PI / 2.0);
     geometry.arm_length_m * t.sin() + geometry.coil_spacing_m * t.cos() + footprint_m
+}
+
+/// The least sweep limit (rad, 0 to pi/2) whose swept band reaches `half_m` to one
+/// side: the inverse of [`swept_half_width_m`] (which grows with the angle up to
+/// well past any search arc).
+pub fn sweep_for_half_width_rad(geometry: &RobotGeometry, half_m: f64, footprint_m: f64) -> f64 {
+    let (mut lo, mut hi) = (0.0, 1.2f64);
+    if swept_half_width_m(geometry, lo, footprint_m) >= half_m {
+        return 0.0;
+    }
+    if swept_half_width_m(geometry, hi, footprint_m) < half_m {
+        return hi;
+    }
+    for _ in 0..40 {
+        let mid = 0.5 * (lo + hi);
+        if swept_half_width_m(geometry, mid, footprint_m) < half_m {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    hi
 }
 
 /// Lane spacing for a sweep limit (m).
