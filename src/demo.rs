@@ -35,6 +35,8 @@ pub struct DemoOptions {
     pub slow_only: bool,
     pub scenario: String,
     pub seed: u64,
+    /// Cells each robot's strip is cut into across y (at least 1).
+    pub cells_per_strip: usize,
 }
 
 impl Default for DemoOptions {
@@ -52,6 +54,7 @@ impl Default for DemoOptions {
             slow_only: false,
             scenario: "demo-minefield".into(),
             seed: 1,
+            cells_per_strip: 1,
         }
     }
 }
@@ -119,12 +122,14 @@ pub async fn run(
         println!("demine demo: recording to {}", path.display());
     }
 
-    // The field is cut into a strip per robot and each strip into a southern and
-    // a northern half. Each robot starts on the southern half of its strip and,
-    // whenever it completes a cell, is given the free cell next to it nearest
-    // where it stands, so a robot whose cells held few objects helps its
-    // neighbour with the other half of a busy strip.
-    let rows = grid_rows(opts.robots);
+    // The field is cut into a strip per robot, and each strip into
+    // `cells_per_strip` cells from south to north. Each robot starts on the
+    // southern cell of its strip and, whenever it completes a cell, is given the
+    // free cell next to it nearest where it stands, so a robot whose cells held
+    // few objects helps its neighbour with a busy strip. One cell a strip is the
+    // default: every cell adds a perimeter lap and its own gap lanes, which cost
+    // more than the sharing wins (`docs/field-guide.md`).
+    let rows = opts.cells_per_strip.max(1);
     let cells = demine_common::geometry::split_grid(&scenario.field, opts.robots, rows);
     let mut queue = WorkQueue::new(cells.len(), rows);
     let (stop_tx, stop_rx) = watch::channel(false);
@@ -266,11 +271,6 @@ struct DemoRobot {
     /// It has completed its strip; those left lie beyond strips not yet done.
     waiting: bool,
     handle: tokio::task::JoinHandle<Result<RunOutcome, demine_robot::runtime::RuntimeError>>,
-}
-
-/// How many cells each robot's strip is cut into across y.
-fn grid_rows(robots: usize) -> usize {
-    if robots > 1 { 2 } else { 1 }
 }
 
 /// Which cells of the grid (`split_grid`'s order: column by column, `rows` per
@@ -419,9 +419,9 @@ mod tests {
     #[test]
     fn a_robot_that_completes_its_cell_gets_the_free_cell_next_to_it() {
         let field = [[-7.5, -5.0], [7.5, -5.0], [7.5, 5.0], [-7.5, 5.0]];
-        let rows = grid_rows(3);
+        let rows = 2;
         let cells = demine_common::geometry::split_grid(&field, 3, rows);
-        assert_eq!((cells.len(), grid_rows(1)), (6, 1));
+        assert_eq!(cells.len(), 6);
         let mut q = WorkQueue::new(cells.len(), rows);
         // Each robot on the southern half of its strip.
         for c in [0, 2, 4] {

@@ -69,6 +69,11 @@ enum Cmd {
         /// Simulator seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Cut each robot's strip into this many cells across y; a robot that
+        /// completes its cells is given the free cell next to it. Every cell adds
+        /// a perimeter lap and its own gap lanes.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=20))]
+        cells_per_strip: u16,
     },
     /// Print the built-in scenario names.
     Scenarios,
@@ -151,6 +156,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             slow_only,
             scenario,
             seed,
+            cells_per_strip,
         } => {
             let opts = DemoOptions {
                 robots,
@@ -165,6 +171,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 slow_only,
                 scenario,
                 seed,
+                cells_per_strip: usize::from(cells_per_strip),
             };
             let rt = tokio::runtime::Runtime::new()?;
             rt.block_on(demo::run(opts, async {
