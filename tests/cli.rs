@@ -1,5 +1,6 @@
 //! The CLI contracts of `demine scenarios`, `demine simulate` and
-//! `demine reconstruct`, run as a user would run them.
+//! `demine reconstruct` (and `demine demo`'s refusal of bad options), run as a
+//! user would run them.
 
 mod common;
 
@@ -223,6 +224,14 @@ fn bad_input_gives_a_one_line_reason_and_a_failure_exit() {
         "/tmp/a.json",
     ]);
     assert!(!unknown.status.success());
+    // A strip cut into no cells is refused before anything starts.
+    let no_cells = demine(&["demo", "--headless", "--cells-per-strip", "0"]);
+    assert!(!no_cells.status.success());
+    assert!(
+        String::from_utf8_lossy(&no_cells.stderr).contains("cells-per-strip"),
+        "{}",
+        String::from_utf8_lossy(&no_cells.stderr)
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
