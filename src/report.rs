@@ -23,6 +23,10 @@ pub struct TargetLine {
     pub class: Option<String>,
     pub decision: Option<String>,
     pub iou: Option<f64>,
+    /// IoU that forgives the outline's placement by 2 cm (the quality harness's
+    /// IoU±2): for a wire, whose 5 mm footprint plain IoU barely meets, the score
+    /// that says whether its course was found.
+    pub iou_pm2: Option<f64>,
 }
 
 /// The report `demine demo --report` writes.
@@ -89,13 +93,13 @@ pub async fn build(
             .map(|(bt, r)| ((bt.x_m - t.x_m).hypot(bt.y_m - t.y_m), bt, r))
             .filter(|(d, _, _)| *d <= FOUND_RADIUS_M)
             .min_by(|a, b| a.0.total_cmp(&b.0));
-        let iou = nearest
+        let scores = nearest
             .and_then(|(_, _, r)| r.as_ref())
             .and_then(|r| r.get("shape"))
             .map(|shape| {
                 let mut one = scenario.clone();
                 one.targets = vec![t.clone()];
-                footprint_iou(shape, &demine_sim::truth_geojson(&one))
+                footprint_scores(shape, &demine_sim::truth_geojson(&one))
             });
         lines.push(TargetLine {
             id: t.id.clone(),
@@ -106,7 +110,8 @@ pub async fn build(
             found: is_found,
             class: nearest.and_then(|(_, bt, _)| bt.class.clone()),
             decision: nearest.and_then(|(_, bt, _)| bt.decision.clone()),
-            iou,
+            iou: scores.map(|s| s.0),
+            iou_pm2: scores.map(|s| s.1),
         });
     }
     let mut false_alarms = 0;
@@ -124,6 +129,7 @@ pub async fn build(
                 class: None,
                 decision: None,
                 iou: None,
+                iou_pm2: None,
             });
         }
     }
@@ -165,17 +171,18 @@ pub async fn build(
     })
 }
 
-/// IoU of two GeoJSON areas on a 5 mm raster over their joint bounding box.
-pub fn footprint_iou(estimate: &Value, truth: &Value) -> f64 {
-    use demine_recon::metrics::{Raster, bbox, iou};
+/// IoU of two GeoJSON areas on a 5 mm raster over their joint bounding box, plain
+/// and forgiving the estimate's outline by 2 cm (`tolerant_iou`).
+pub fn footprint_scores(estimate: &Value, truth: &Value) -> (f64, f64) {
+    use demine_recon::metrics::{Raster, bbox, iou, tolerant_iou};
     let Some((x0, y0, x1, y1)) = bbox(&[estimate, truth]) else {
-        return 0.0;
+        return (0.0, 0.0);
     };
     let mut a = Raster::empty(x0 - 0.05, y0 - 0.05, x1 + 0.05, y1 + 0.05, 0.005);
     let mut b = a.clone();
     a.fill_geojson(estimate);
     b.fill_geojson(truth);
-    iou(&a, &b)
+    (iou(&a, &b), tolerant_iou(&a, &b, 0.02))
 }
 
 impl Report {
@@ -237,20 +244,45 @@ impl Report {
             ),
         );
         s.push_str(&format!(
-            "  {:<14} {:<8} {:<6} {:<14} {:<8} {}\n",
-            "target", "truth", "found", "class", "decision", "IoU"
+            "  {:<14} {:<8} {:<6} {:<14} {:<8} {:<5} {}\n",
+            "target", "truth", "found", "class", "decision", "IoU", "IoU±2"
         ));
         for t in &self.targets {
             s.push_str(&format!(
-                "  {:<14} {:<8} {:<6} {:<14} {:<8} {}\n",
+                "  {:<14} {:<8} {:<6} {:<14} {:<8} {:<5} {}\n",
                 t.id,
                 t.truth_kind,
                 t.found,
                 t.class.as_deref().unwrap_or("-"),
                 t.decision.as_deref().unwrap_or("-"),
-                t.iou.map_or("-".to_string(), |v| format!("{v:.2}"))
+                t.iou.map_or("-".to_string(), |v| format!("{v:.2}")),
+                t.iou_pm2.map_or("-".to_string(), |v| format!("{v:.2}"))
             ));
         }
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rect(x0: f64, y0: f64, x1: f64, y1: f64) -> Value {
+        json!({"type": "Polygon", "coordinates": [[[x0, y0], [x1, y0], [x1, y1], [x0, y1], [x0, y0]]]})
+    }
+
+    #[test]
+    fn a_thin_outline_a_little_off_scores_low_plain_and_high_forgiven() {
+        // A 5 mm wide, 30 cm long wire, and its estimate 1.5 cm to the side.
+        let truth = rect(0.0, 0.0, 0.3, 0.005);
+        let off = rect(0.0, 0.015, 0.3, 0.02);
+        let (plain, forgiven) = footprint_scores(&off, &truth);
+        assert!(plain < 0.05, "{plain}");
+        assert!(forgiven > 0.9, "{forgiven}");
+        // The same outline scores 1 either way; one 10 cm off scores 0 either way.
+        let (a, b) = footprint_scores(&truth, &truth);
+        assert!((a - 1.0).abs() < 1e-9 && (b - 1.0).abs() < 1e-9, "{a} {b}");
+        let (a, b) = footprint_scores(&rect(0.0, 0.1, 0.3, 0.105), &truth);
+        assert!(a == 0.0 && b == 0.0, "{a} {b}");
     }
 }

@@ -141,7 +141,15 @@ async fn demo_publishes_every_kind_on_the_key_space() {
     let fraction = json["coverage_fraction"].as_f64().expect("a number");
     assert!((0.0..=1.0).contains(&fraction), "coverage {fraction}");
     let first = &json["targets"][0];
-    for key in ["id", "truth_kind", "found", "class", "decision", "iou"] {
+    for key in [
+        "id",
+        "truth_kind",
+        "found",
+        "class",
+        "decision",
+        "iou",
+        "iou_pm2",
+    ] {
         assert!(
             first.get(key).is_some(),
             "a target line lacks {key}: {first}"
