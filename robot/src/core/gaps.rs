@@ -602,18 +602,20 @@ mod tests {
         cov
     }
 
+    /// Everything swept but a 30 cm hole at (1, 1): the gap lane planned over it.
+    fn lane_over_a_small_hole(p: &GapParams) -> Leg {
+        let cov = swept_where(3.0, |x, y| (x - 1.0).hypot(y - 1.0) > 0.15);
+        plan_gap_legs(&cov, [-2.0, -2.0], p)
+            .into_iter()
+            .find(|l| l.kind == LegKind::Lane)
+            .expect("a lane over the hole")
+    }
+
     #[test]
     fn a_hole_in_swept_ground_gets_a_lane_whose_head_crosses_it() {
         let g = RobotGeometry::default();
-        // Everything swept but a 30 cm hole at (1, 1).
-        let cov = swept_where(3.0, |x, y| (x - 1.0).hypot(y - 1.0) > 0.15);
         let body = square(2.5);
-        let p = test_params(&g, &body, &[], 0.0);
-        let legs = plan_gap_legs(&cov, [-2.0, -2.0], &p);
-        let lane = legs
-            .iter()
-            .find(|l| l.kind == LegKind::Lane)
-            .expect("a lane over the hole");
+        let lane = lane_over_a_small_hole(&test_params(&g, &body, &[], 0.0));
         // The head (reach ahead of the body) passes over the hole's centre.
         let (u, _) = lane.axes();
         let head_end = [lane.end[0] + 1.1 * u[0], lane.end[1] + 1.1 * u[1]];
@@ -632,15 +634,9 @@ mod tests {
     #[test]
     fn a_small_holes_lane_sweeps_the_hole_and_its_wheel_tracks_and_no_more() {
         let g = RobotGeometry::default();
-        // Everything swept but a 30 cm hole at (1, 1).
-        let cov = swept_where(3.0, |x, y| (x - 1.0).hypot(y - 1.0) > 0.15);
         let body = square(2.5);
         let p = test_params(&g, &body, &[], 0.0);
-        let legs = plan_gap_legs(&cov, [-2.0, -2.0], &p);
-        let lane = legs
-            .iter()
-            .find(|l| l.kind == LegKind::Lane)
-            .expect("a lane over the hole");
+        let lane = &lane_over_a_small_hole(&p);
         let (lo, hi) = lane.sweep_band_m().expect("a band");
         // The band holds the hole and the wheels' tracks, and is narrower than the
         // full arc's 0.68 m to either side.
