@@ -104,18 +104,14 @@ pub fn plan_gap_legs(cov: &CoverageGrid, start: [f64; 2], p: &GapParams) -> Vec<
 
 /// The band across `lane` (m, left positive) its head must sweep for `patch`: the
 /// patch's cells to their edges, with a margin, and the wheels' tracks, which the head
-/// sweeps ahead of them; never wider than the search arc sweeps surely. A narrower
-/// arc lets the base go faster (`search_speeds`).
+/// sweeps ahead of them (held to what the search arc sweeps surely where it is
+/// used, [`band_of`]). A narrower arc lets the base go faster (`search_speeds`).
 fn band_for(lane: &Leg, patch: &Patch, p: &GapParams) -> (f64, f64) {
-    let full = p.swept_half_m - SWEPT_BAND_MARGIN_M;
     let wheels = wheel_band_m(p);
-    let (mut lo, mut hi) = (-wheels, wheels);
-    for q in &patch.cells {
+    patch.cells.iter().fold((-wheels, wheels), |(lo, hi), q| {
         let (_, c) = lane.to_leg(q[0], q[1]);
-        lo = lo.min(c - 0.05);
-        hi = hi.max(c + 0.05);
-    }
-    (lo.max(-full), hi.min(full))
+        (lo.min(c - 0.05), hi.max(c + 0.05))
+    })
 }
 
 /// Half the least band a gap lane sweeps (m): the wheels' tracks, with room to
