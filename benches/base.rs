@@ -289,6 +289,7 @@ async fn api_latency(duration: Duration) -> (Vec<f64>, usize) {
             y_m: (a / 8) as f64 * 2.0,
             strength: 700.0,
             t_s: a as f64,
+            part_of: None,
         });
         demine_link::put(
             &client,

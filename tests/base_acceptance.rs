@@ -4,7 +4,9 @@
 //! alarms into one target, the reconstruction published on
 //! `demine/base/{base_id}/target`, a decision reaching the robot and its ack
 //! being recorded, "avoid" passed at once to a robot alarming on another robot's
-//! target and to a later alarm on an avoided target, login and roles, the GeoJSON
+//! target, to a later alarm on an avoided target, to one raised inside that
+//! target's scan and to one near its reconstructed outline (however far from its
+//! alarms), login and roles, the GeoJSON
 //! export, and JSON errors.
 
 mod common;
@@ -46,7 +48,10 @@ fn json(body: &str) -> Value {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn ingest_merge_reconstruct_decide_and_ack() {
-    let cfg = test_config("accept-flow");
+    let mut cfg = test_config("accept-flow");
+    // Smaller than the L is long, so an alarm can lie beyond it and near the outline.
+    cfg.merge_radius_m = 0.4;
+    let merge_radius_m = cfg.merge_radius_m;
     let base_id = cfg.base_id.clone();
     let origin = cfg.origin;
     let h = Harness::start(cfg).await;
@@ -184,6 +189,78 @@ async fn ingest_merge_reconstruct_decide_and_ack() {
     let (_, d7, by7) = next_matching(&cmd_r1, "the standing decision", decision_of(7)).await;
     assert_eq!((d7, by7.as_str()), (Decision::Avoid, "standing decision"));
     assert_eq!(reader.decisions(target_id).expect("decisions").len(), 1);
+
+    // r2 alarms 0.25 m out from the reconstructed L's corner farthest from the
+    // target's position, more than the merge radius from it: within the outline's
+    // reach, so the same target, and the standing "avoid" reaches r2 at once.
+    // The target's position is the mean of its alarms (1, 4 and 7).
+    let (tx, ty) = (scan.x_m + 0.1, scan.y_m);
+    let outline = &report.shape.as_ref().expect("a shape").outline;
+    let corner = outline
+        .iter()
+        .flatten()
+        .flatten()
+        .copied()
+        .max_by(|a, b| {
+            (a[0] - tx)
+                .hypot(a[1] - ty)
+                .total_cmp(&(b[0] - tx).hypot(b[1] - ty))
+        })
+        .expect("an outline point");
+    let r = (corner[0] - tx).hypot(corner[1] - ty);
+    let (x, y) = (
+        corner[0] + 0.25 * (corner[0] - tx) / r,
+        corner[1] + 0.25 * (corner[1] - ty) / r,
+    );
+    assert!(
+        r + 0.25 > merge_radius_m,
+        "{} m: inside the merge radius anyway",
+        r + 0.25
+    );
+    h.send("r2", RobotTopic::Alarm, &alarm("r2", 11, x, y))
+        .await;
+    let (_, d11, by11) = next_matching(&cmd_r2, "the outline's reach", decision_of(11)).await;
+    assert_eq!((d11, by11.as_str()), (Decision::Avoid, "standing decision"));
+    let (_, body) = common::http_get(h.http, "/api/targets").await;
+    assert_eq!(
+        json(&body)["targets"].as_array().map(Vec::len),
+        Some(1),
+        "{body}"
+    );
+
+    // An alarm r1 raised inside its own scan of alarm 1 (a wire loop's far side),
+    // 0.8 m away, beyond the merge radius: filed under the same target, and the
+    // standing "avoid" reaches it at once. Without the scan's name it is a target
+    // of its own.
+    let far_side = Message::Alarm(demine_common::protocol::Alarm {
+        part_of: Some(1),
+        ..match alarm("r1", 8, scan.x_m + 0.8, scan.y_m) {
+            Message::Alarm(a) => a,
+            other => panic!("{other:?}"),
+        }
+    });
+    h.send("r1", RobotTopic::Alarm, &far_side).await;
+    let (_, d8, by8) = next_matching(&cmd_r1, "the loop's far side", decision_of(8)).await;
+    assert_eq!((d8, by8.as_str()), (Decision::Avoid, "standing decision"));
+    h.send(
+        "r1",
+        RobotTopic::Alarm,
+        &alarm("r1", 9, scan.x_m - 0.8, scan.y_m),
+    )
+    .await;
+    h.wait_metric("demine_alarms_received_total", 6).await;
+    let (_, body) = common::http_get(h.http, "/api/targets").await;
+    let targets = json(&body)["targets"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    assert_eq!(targets.len(), 2, "{body}");
+    let (_, body) = common::http_get(h.http, &format!("/api/targets/{target_id}")).await;
+    let ids: Vec<i64> = json(&body)["alarms"]
+        .as_array()
+        .map(|a| a.iter().filter_map(|x| x["alarm_id"].as_i64()).collect())
+        .unwrap_or_default();
+    assert!(ids.contains(&8) && !ids.contains(&9), "{body}");
 
     // GeoJSON export (RFC 7946): lon/lat near the configured origin, closed rings.
     let reply = common::request(h.http, "GET", "/api/export.geojson", None, None, None).await;

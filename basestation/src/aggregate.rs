@@ -1,5 +1,6 @@
 //! Alarm aggregation: alarms from any robot and any pass that fall within a
-//! merge radius of each other become one target. Pure: no I/O, no clock.
+//! merge radius of each other, or near a target's reconstructed outline, become
+//! one target. Pure: no I/O, no clock.
 
 /// A target as the aggregator tracks it.
 #[derive(Debug, Clone, PartialEq)]
@@ -77,6 +78,50 @@ impl Aggregator {
     pub fn targets(&self) -> &[TargetPoint] {
         &self.targets
     }
+
+    /// Targets whose position lies within `reach_m` of the point, nearest first:
+    /// the candidates for an outline merge.
+    pub fn within(&self, x_m: f64, y_m: f64, reach_m: f64) -> Vec<i64> {
+        let mut near: Vec<(f64, i64)> = self
+            .targets
+            .iter()
+            .map(|t| ((t.x_m - x_m).hypot(t.y_m - y_m), t.target_id))
+            .filter(|&(d, _)| d <= reach_m)
+            .collect();
+        near.sort_by(|a, b| a.0.total_cmp(&b.0));
+        near.into_iter().map(|(_, id)| id).collect()
+    }
+}
+
+/// Distance (m) from a point to an outline given as polygons of rings (the first
+/// ring of each the outer edge, the rest holes): 0 inside the shape, else to the
+/// nearest edge. `None` for an outline without a ring of three points.
+pub fn distance_to_outline(x_m: f64, y_m: f64, polygons: &[Vec<Vec<[f64; 2]>>]) -> Option<f64> {
+    let mut nearest: Option<f64> = None;
+    let mut inside = false;
+    for poly in polygons {
+        for ring in poly.iter().filter(|r| r.len() >= 3) {
+            // Even-odd rule over every ring: a hole's inside is outside the shape.
+            let mut crossings = false;
+            for (k, a) in ring.iter().enumerate() {
+                let b = ring[(k + 1) % ring.len()];
+                let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+                let len2 = dx * dx + dy * dy;
+                let t = if len2 > 0.0 {
+                    (((x_m - a[0]) * dx + (y_m - a[1]) * dy) / len2).clamp(0.0, 1.0)
+                } else {
+                    0.0
+                };
+                let d = (x_m - a[0] - t * dx).hypot(y_m - a[1] - t * dy);
+                nearest = Some(nearest.map_or(d, |n: f64| n.min(d)));
+                if (a[1] > y_m) != (b[1] > y_m) && x_m < a[0] + (y_m - a[1]) * dx / dy {
+                    crossings = !crossings;
+                }
+            }
+            inside ^= crossings;
+        }
+    }
+    nearest.map(|d| if inside { 0.0 } else { d })
 }
 
 #[cfg(test)]
@@ -106,6 +151,43 @@ mod tests {
         check(&[(0.0, 0.0), (1.0, 0.0)], 0.5, 2);
         check(&[(0.0, 0.0), (0.49, 0.0), (5.0, 5.0), (5.1, 5.0)], 0.5, 2);
         check(&[], 0.5, 0);
+    }
+
+    #[test]
+    fn a_point_inside_an_outline_is_at_zero_and_one_outside_at_its_edge_distance() {
+        // A 1 m square with a 0.4 m square hole in its middle.
+        let square =
+            |x0: f64, y0: f64, s: f64| vec![[x0, y0], [x0 + s, y0], [x0 + s, y0 + s], [x0, y0 + s]];
+        let shape = vec![vec![square(0.0, 0.0, 1.0), square(0.3, 0.3, 0.4)]];
+        let d = |x, y| distance_to_outline(x, y, &shape).expect("a ring");
+        assert_eq!(d(0.1, 0.5), 0.0);
+        assert!((d(1.2, 0.5) - 0.2).abs() < 1e-9);
+        assert!((d(1.3, 1.4) - 0.5).abs() < 1e-9);
+        // In the hole: outside the shape, 0.2 m from the hole's edge.
+        assert!((d(0.5, 0.5) - 0.2).abs() < 1e-9);
+        assert_eq!(distance_to_outline(0.0, 0.0, &[]), None);
+        assert_eq!(
+            distance_to_outline(0.0, 0.0, &[vec![vec![[0.0, 0.0], [1.0, 0.0]]]]),
+            None
+        );
+    }
+
+    #[test]
+    fn candidates_for_an_outline_merge_come_nearest_first() {
+        let agg = Aggregator::with_targets(
+            0.5,
+            [(1, 0.0, 0.0), (2, 0.9, 0.0), (3, 0.5, 0.0), (4, 5.0, 0.0)]
+                .into_iter()
+                .map(|(target_id, x_m, y_m)| TargetPoint {
+                    target_id,
+                    x_m,
+                    y_m,
+                    alarms: 1,
+                })
+                .collect(),
+        );
+        assert_eq!(agg.within(1.0, 0.0, 1.5), vec![2, 3, 1]);
+        assert!(agg.within(10.0, 10.0, 1.5).is_empty());
     }
 
     #[test]

@@ -29,6 +29,10 @@ pub struct BaseConfig {
     pub origin: GeoOrigin,
     /// Alarms closer than this become one target (m).
     pub merge_radius_m: f64,
+    /// An alarm this close to a target's reconstructed outline joins that target
+    /// however far it is from the target's alarms (m): an object larger than the
+    /// merge radius (a wire loop, a UXO met from two sides) is one target. 0: off.
+    pub outline_merge_m: f64,
     /// Decide every reconstructed target automatically (headless demos);
     /// `None` waits for an operator.
     pub auto_decision: Option<Decision>,
@@ -134,6 +138,7 @@ impl Default for BaseConfig {
             },
             origin: GeoOrigin::default(),
             merge_radius_m: 0.5,
+            outline_merge_m: 0.3,
             auto_decision: None,
             robots: Vec::new(),
             offline_after_s: 5.0,
@@ -217,6 +222,12 @@ impl BaseConfig {
                 self.merge_radius_m
             )));
         }
+        if !(self.outline_merge_m >= 0.0 && self.outline_merge_m < 10.0) {
+            return Err(ConfigError::Invalid(format!(
+                "outline_merge_m {} must be in [0, 10)",
+                self.outline_merge_m
+            )));
+        }
         Ok(())
     }
 }
@@ -233,6 +244,16 @@ mod tests {
         assert_eq!(cfg.zenoh.mode.as_deref(), Some("router"));
         assert!(cfg.recording.enabled);
         assert_eq!(cfg.recon_method, ReconMethod::Best);
+        assert_eq!(cfg.outline_merge_m, 0.3);
+    }
+
+    #[test]
+    fn a_negative_outline_reach_is_refused_and_zero_turns_it_off() {
+        let off: BaseConfig = toml::from_str("outline_merge_m = 0.0\n").expect("toml");
+        assert!(off.validate().is_ok());
+        let bad: BaseConfig = toml::from_str("outline_merge_m = -0.1\n").expect("toml");
+        let err = bad.validate().expect_err("negative").to_string();
+        assert!(err.contains("outline_merge_m"), "{err}");
     }
 
     #[test]

@@ -503,6 +503,7 @@ mod tests {
             y_m: 2.0,
             strength: 5.0,
             t_s: 1.0,
+            part_of: None,
         }))
     }
 

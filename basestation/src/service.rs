@@ -714,11 +714,34 @@ async fn on_alarm(state: &Arc<BaseState>, a: Alarm) -> Result<(), ServiceError> 
     {
         return Ok(()); // a repeat of an alarm we already have
     }
-    let assignment = state
-        .aggregator
-        .lock()
-        .map_err(|_| ServiceError::Task("lock".into()))?
-        .assign(a.x_m, a.y_m);
+    // An alarm the robot raised inside one of its own shape scans joins that scan's
+    // target, however far from its alarm: the scan's samples already show it.
+    let scan_target = match a.part_of {
+        Some(p) => {
+            let robot = a.robot_id.clone();
+            with_store(&state.store, move |s| s.alarm_target(&robot, p)).await?
+        }
+        None => None,
+    };
+    let assignment = match scan_target {
+        Some(t) => Assignment::Existing(t),
+        None => state
+            .aggregator
+            .lock()
+            .map_err(|_| ServiceError::Task("lock".into()))?
+            .assign(a.x_m, a.y_m),
+    };
+    // Beyond the merge radius of every target, but on one's reconstructed outline:
+    // an object larger than the radius met again from another side.
+    let assignment = match assignment {
+        Assignment::New if state.cfg.outline_merge_m > 0.0 => {
+            match on_outline(state, a.x_m, a.y_m).await? {
+                Some(t) => Assignment::Existing(t),
+                None => Assignment::New,
+            }
+        }
+        other => other,
+    };
     let alarm = a.clone();
     let target_id = match assignment {
         Assignment::Existing(id) => {
@@ -780,6 +803,44 @@ async fn on_alarm(state: &Arc<BaseState>, a: Alarm) -> Result<(), ServiceError> 
         }
     }
     publish_target(state, target_id).await
+}
+
+/// Candidates this far (m) from the alarm are checked for an outline merge: more
+/// than any target's reach from its position.
+const OUTLINE_REACH_M: f64 = 1.5;
+
+/// The target, nearest first, whose latest reconstructed outline lies within
+/// `outline_merge_m` of the point, if any.
+async fn on_outline(
+    state: &Arc<BaseState>,
+    x_m: f64,
+    y_m: f64,
+) -> Result<Option<i64>, ServiceError> {
+    let candidates = state
+        .aggregator
+        .lock()
+        .map_err(|_| ServiceError::Task("lock".into()))?
+        .within(x_m, y_m, OUTLINE_REACH_M);
+    if candidates.is_empty() {
+        return Ok(None);
+    }
+    let tol = state.cfg.outline_merge_m;
+    with_store(&state.store, move |s| {
+        for t in candidates {
+            let Some((json, _)) = s.latest_reconstruction(t)? else {
+                continue;
+            };
+            let Some(shape) = json.get("shape") else {
+                continue;
+            };
+            let outline = crate::reconstruct::outline_of(shape);
+            if crate::aggregate::distance_to_outline(x_m, y_m, &outline).is_some_and(|d| d <= tol) {
+                return Ok(Some(t));
+            }
+        }
+        Ok(None)
+    })
+    .await
 }
 
 async fn on_scan(state: &Arc<BaseState>, s: ShapeScanStatus) -> Result<(), ServiceError> {

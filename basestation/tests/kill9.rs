@@ -233,6 +233,7 @@ async fn sigkill_mid_ingest_loses_nothing_acknowledged() {
             y_m: 2.0,
             strength: 800.0,
             t_s: 1.0,
+            part_of: None,
         });
         demine_link::put(&session, &keys::robot_key(ROBOT, RobotTopic::Alarm), &alarm)
             .await

@@ -8,7 +8,7 @@
 //!
 //! ```
 //! use demine_common::protocol::{decode, encode, Alarm, Message};
-//! let msg = Message::Alarm(Alarm { robot_id: "r1".into(), alarm_id: 7, x_m: 1.0, y_m: 2.0, strength: 850.0, t_s: 12.5 });
+//! let msg = Message::Alarm(Alarm { robot_id: "r1".into(), alarm_id: 7, x_m: 1.0, y_m: 2.0, strength: 850.0, t_s: 12.5, part_of: None });
 //! let bytes = encode(&msg);
 //! assert_eq!(decode(&bytes).expect("valid message"), msg);
 //! ```
@@ -167,6 +167,13 @@ pub struct Alarm {
     /// Detection statistic at the peak (channel-3 counts above baseline).
     pub strength: f64,
     pub t_s: f64,
+    /// The same robot's alarm whose shape scan swept the ground where this one was
+    /// raised: most often the same object met again (the far side of a wire loop),
+    /// so the base station files both under one target and a standing "avoid"
+    /// reaches this alarm at once. Added to protocol v1 with a default (older
+    /// senders omit it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub part_of: Option<u64>,
 }
 
 /// State of the dense shape scan over an alarm.

@@ -12,6 +12,7 @@ fn sample_alarm() -> Message {
         y_m: -2.25,
         strength: 850.0,
         t_s: 12.5,
+        part_of: None,
     })
 }
 
@@ -169,6 +170,7 @@ fn non_finite_and_bad_ids_are_rejected() {
         y_m: 0.0,
         strength: 1.0,
         t_s: 0.0,
+        part_of: None,
     });
     assert!(matches!(
         decode(&encode(&nan)),
@@ -181,6 +183,7 @@ fn non_finite_and_bad_ids_are_rejected() {
         y_m: 0.0,
         strength: 1.0,
         t_s: 0.0,
+        part_of: None,
     });
     assert!(matches!(
         decode(&encode(&bad_id)),
@@ -214,6 +217,7 @@ fn absurd_coordinates_and_scan_sizes_are_rejected() {
         y_m: 0.0,
         strength: 1.0,
         t_s: 0.0,
+        part_of: None,
     });
     assert!(matches!(
         decode(&encode(&far)),
@@ -319,18 +323,20 @@ fn arb_message() -> impl Strategy<Value = Message> {
             finite(),
             finite(),
             finite(),
-            finite()
+            finite(),
+            proptest::option::of(any::<u64>())
         )
-            .prop_map(
-                |(robot_id, alarm_id, x_m, y_m, strength, t_s)| Message::Alarm(Alarm {
+            .prop_map(|(robot_id, alarm_id, x_m, y_m, strength, t_s, part_of)| {
+                Message::Alarm(Alarm {
                     robot_id,
                     alarm_id,
                     x_m,
                     y_m,
                     strength,
-                    t_s
+                    t_s,
+                    part_of,
                 })
-            ),
+            }),
         (
             robot_id(),
             finite(),

@@ -66,6 +66,8 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         .unwrap_or(0.0)
         .max(0.0);
     let mut due: Vec<(f64, u64)> = Vec::new();
+    // Per alarm: when its shape scan started and ended, and when its decision asked.
+    let mut timeline: std::collections::BTreeMap<u64, [Option<f64>; 3]> = Default::default();
     // When the field's truth coverage first reached each milestone, and when the
     // plan grew its gap legs (the lanes and perimeter done).
     let mut milestones: Vec<(f64, Option<f64>)> =
@@ -143,8 +145,19 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         let truth = hw.sim().truth();
         agent.set_head_contacts(truth.head_contacts);
         for e in agent.drain_events() {
-            if let AgentEvent::AwaitingDecision { alarm_id } = e {
-                due.push((hw.sim().time_s() + decision_delay_s, alarm_id));
+            let now = hw.sim().time_s();
+            match e {
+                AgentEvent::AwaitingDecision { alarm_id } => {
+                    due.push((now + decision_delay_s, alarm_id));
+                    timeline.entry(alarm_id).or_default()[2].get_or_insert(now);
+                }
+                AgentEvent::ShapeScanStarted { alarm_id } => {
+                    timeline.entry(alarm_id).or_default()[0].get_or_insert(now);
+                }
+                AgentEvent::ShapeScanDone { alarm_id, .. } => {
+                    timeline.entry(alarm_id).or_default()[1] = Some(now);
+                }
+                _ => {}
             }
         }
         let now = hw.sim().time_s();
@@ -259,12 +272,18 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
             .map(|t| (t.id.as_str(), (a.x_m - t.x_m).hypot(a.y_m - t.y_m)))
             .min_by(|p, q| p.1.total_cmp(&q.1));
         if let Some((id, d)) = nearest {
+            let when = |t: Option<f64>| t.map_or_else(|| "-".to_string(), |t| format!("{t:.0}"));
+            let [start, done, asked] = timeline.get(&a.id).copied().unwrap_or_default();
             eprintln!(
-                "  alarm {} at ({:.2}, {:.2}): nearest target {id} at {d:.2} m{}",
+                "  alarm {} at ({:.2}, {:.2}): nearest target {id} at {d:.2} m{}; raised {:.0} s, scan {} - {} s, decision asked {} s",
                 a.id,
                 a.x_m,
                 a.y_m,
-                if d > 0.5 { " (false)" } else { "" }
+                if d > 0.5 { " (false)" } else { "" },
+                a.t_s,
+                when(start),
+                when(done),
+                when(asked)
             );
         }
     }

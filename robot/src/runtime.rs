@@ -428,6 +428,7 @@ pub async fn run<H: Hardware>(
                     y_m,
                     strength,
                     t_s,
+                    part_of,
                 } => {
                     let msg = Message::Alarm(WireAlarm {
                         robot_id: id.clone(),
@@ -436,6 +437,7 @@ pub async fn run<H: Hardware>(
                         y_m,
                         strength,
                         t_s,
+                        part_of,
                     });
                     demine_link::put(&session, &keys::robot_key(&id, RobotTopic::Alarm), &msg)
                         .await?;

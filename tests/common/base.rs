@@ -283,6 +283,7 @@ pub fn alarm(robot_id: &str, alarm_id: u64, x_m: f64, y_m: f64) -> Message {
         y_m,
         strength: 900.0,
         t_s: 10.0,
+        part_of: None,
     })
 }
 

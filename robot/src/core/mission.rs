@@ -305,6 +305,9 @@ pub enum AgentEvent {
         y_m: f64,
         strength: f64,
         t_s: f64,
+        /// The alarm whose shape scan swept (or is sweeping) the ground here: most
+        /// often the same object met again, so the base station files both as one.
+        part_of: Option<u64>,
     },
     ShapeScanStarted {
         alarm_id: u64,
@@ -591,8 +594,9 @@ pub struct Agent {
     /// The gap connector at whose end the robot is turning to face the next lane
     /// (head up).
     facing_lane: Option<usize>,
-    /// The windows the coils swept densely in this mission's finished shape scans.
-    scanned: Vec<ScanArea>,
+    /// The windows the coils swept densely in this mission's finished shape scans,
+    /// with the alarm each scan was for.
+    scanned: Vec<(u64, ScanArea)>,
     /// Field and covered area (m^2) of the missions before this one.
     earlier_m2: [f64; 2],
     /// An alarm held inside one of those windows, and when it gets its own scan if
@@ -1032,12 +1036,14 @@ impl Agent {
                 && let BookEntry::Raised(a) = self.book.add(&d, self.cfg.alarm.merge_radius_m)
             {
                 self.metrics.alarms_raised += 1;
+                let part_of = self.scan_holding(a.x_m, a.y_m);
                 self.events.push(AgentEvent::AlarmRaised {
                     id: a.id,
                     x_m: a.x_m,
                     y_m: a.y_m,
                     strength: a.strength,
                     t_s: a.t_s,
+                    part_of,
                 });
                 // Queued; the next tick in Follow stops and starts its shape scan.
                 self.pending.push_back(a.id);
@@ -1466,10 +1472,7 @@ impl Agent {
                 return;
             }
             let wait = self.cfg.shape_reuse_wait_s;
-            let inside = |w: &ScanArea| {
-                (alarm.x_m - w.x_m).abs().max((alarm.y_m - w.y_m).abs()) <= w.half_size_m - 0.05
-            };
-            if wait > 0.0 && self.scanned.iter().any(inside) {
+            if wait > 0.0 && self.scanned_window_holding(alarm.x_m, alarm.y_m).is_some() {
                 self.reuse_until = Some((id, t_s + wait));
                 self.set_activity(Activity::Hold { alarm_id: id });
                 self.events
@@ -1995,14 +1998,46 @@ impl Agent {
         self.settle_scan(scan);
     }
 
+    /// The alarm of the finished scan whose densely swept window holds the field
+    /// point (5 cm inside its edge), if any.
+    fn scanned_window_holding(&self, x_m: f64, y_m: f64) -> Option<u64> {
+        self.scanned
+            .iter()
+            .find(|(_, w)| (x_m - w.x_m).abs().max((y_m - w.y_m).abs()) <= w.half_size_m - 0.05)
+            .map(|(id, _)| *id)
+    }
+
+    /// The alarm whose shape scan covers the field point, if any: the scan under
+    /// way, where the point lies in the square whose samples the base station will
+    /// reconstruct for it (the detection came from the scan's own sweeps), or a
+    /// finished scan's densely swept window. A detection there is most often the
+    /// same object again (a wire loop's far side).
+    fn scan_holding(&self, x_m: f64, y_m: f64) -> Option<u64> {
+        if let Activity::Scan(scan) = &self.activity
+            && matches!(
+                scan.phase,
+                ScanPhase::Sweeping { .. } | ScanPhase::Stepping { .. }
+            )
+        {
+            let w = self.scan_area(scan);
+            if (x_m - w.x_m).abs().max((y_m - w.y_m).abs()) <= w.half_size_m - 0.05 {
+                return Some(scan.alarm_id);
+            }
+        }
+        self.scanned_window_holding(x_m, y_m)
+    }
+
     /// The scan's samples are all taken: say so, with the square they lie in.
     fn report_scan(&mut self, scan: &ShapeScan) {
         let alarm_id = scan.alarm_id;
         let area = self.scan_area(scan);
-        self.scanned.push(ScanArea {
-            half_size_m: area.half_size_m - SCAN_AREA_MARGIN_M,
-            ..area
-        });
+        self.scanned.push((
+            alarm_id,
+            ScanArea {
+                half_size_m: area.half_size_m - SCAN_AREA_MARGIN_M,
+                ..area
+            },
+        ));
         self.events
             .push(AgentEvent::ShapeScanDone { alarm_id, area });
     }
@@ -2691,11 +2726,14 @@ mod tests {
     fn an_alarm_inside_a_scanned_window_waits_for_its_decision_before_a_scan_of_its_own() {
         let (mut a, pose) = agent_on_a_field();
         // A scan already swept the 0.6 m square round (2.5, 1.0).
-        a.scanned.push(ScanArea {
-            x_m: 2.5,
-            y_m: 1.0,
-            half_size_m: 0.3,
-        });
+        a.scanned.push((
+            99,
+            ScanArea {
+                x_m: 2.5,
+                y_m: 1.0,
+                half_size_m: 0.3,
+            },
+        ));
         let inside = raise_alarm(&mut a, 2.6);
         a.drain_events();
         a.start_next_pending(&pose, 10.0);
@@ -2735,6 +2773,45 @@ mod tests {
             matches!(a.activity, Activity::Scan(s) if s.alarm_id == outside),
             "{:?}",
             a.activity
+        );
+    }
+
+    #[test]
+    fn an_alarm_raised_inside_a_scan_names_that_scan_so_the_base_files_it_with_the_scanned_object()
+    {
+        let (mut a, pose) = agent_on_a_field();
+        let first = raise_alarm(&mut a, 2.5);
+        // Facing the alarm from 1.5 m: the square the base station reconstructs for
+        // the scan runs from 2.05 to 3.25 m along x (0.3 m margin), 0.4-1.6 m in y.
+        let mut scan = a.shape_scan_toward(first, 2.5, 1.0, &pose, 0.0, 5.0);
+        a.set_activity(Activity::Scan(scan));
+        assert_eq!(
+            a.scan_holding(3.1, 1.0),
+            None,
+            "before its first sweep a scan has covered nothing"
+        );
+        scan.phase = ScanPhase::Sweeping {
+            lo_seen: 0.0,
+            hi_seen: 0.0,
+        };
+        a.set_activity(Activity::Scan(scan));
+        // 0.6 m from the alarm, beyond the square round it whose detections are
+        // dropped outright, but inside the scan's square: it names the scan.
+        assert_eq!(a.scan_holding(3.1, 1.0), Some(first));
+        assert_eq!(a.scan_holding(2.5, 0.5), Some(first));
+        assert_eq!(a.scan_holding(3.4, 1.0), None);
+        assert_eq!(a.scan_holding(2.5, 1.7), None);
+        // Finished, only its densely swept window (2.35-2.95 m) still names it.
+        a.report_scan(&scan);
+        a.set_activity(Activity::Follow);
+        assert_eq!(a.scan_holding(2.85, 1.1), Some(first));
+        assert_eq!(a.scan_holding(3.1, 1.0), None);
+        let events = a.drain_events();
+        assert!(
+            events.iter().any(
+                |e| matches!(e, AgentEvent::ShapeScanDone { alarm_id, .. } if *alarm_id == first)
+            ),
+            "{events:?}"
         );
     }
 
