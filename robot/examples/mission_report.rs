@@ -54,6 +54,9 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
     // The last minute of the agent's state, printed if it stops itself.
     let mut probe = demine_robot::core::alarm::AlarmDetector::new(cfg.alarm);
     let mut peak = vec![0.0f64; scenario.targets.len()];
+    // Residuals of readings taken in the search with the coil more than 0.6 m from
+    // every target: how high bare ground reaches, against the alarm threshold.
+    let mut background: Vec<f32> = Vec::new();
     let mut trail: std::collections::VecDeque<String> = std::collections::VecDeque::new();
     let mut next_trail_s = 0.0;
     // Legs of the first plan: whatever comes after them are gap lanes.
@@ -66,6 +69,10 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         .unwrap_or(0.0)
         .max(0.0);
     let mut due: Vec<(f64, u64)> = Vec::new();
+    let mut filed_with: Vec<(u64, u64)> = Vec::new();
+    let others_scan_x = std::env::var("DEMINE_OTHERS_SCAN_X")
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok());
     // Per alarm: when its shape scan started and ended, and when its decision asked.
     let mut timeline: std::collections::BTreeMap<u64, [Option<f64>; 3]> = Default::default();
     // When the field's truth coverage first reached each milestone, and when the
@@ -115,10 +122,16 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
             // Independent look at how strongly each target answered.
             let (x, y, _) = coils_now[usize::from(r.coil.min(2))];
             let u = probe.update(r, x, y);
+            let mut bare = true;
             for (k, t) in scenario.targets.iter().enumerate() {
-                if (t.x_m - x).hypot(t.y_m - y) < 0.25 {
+                let d = (t.x_m - x).hypot(t.y_m - y);
+                if d < 0.25 {
                     peak[k] = peak[k].max(u.residual_counts);
                 }
+                bare &= d > 0.6;
+            }
+            if bare && agent.mode() == Mode::Search && agent.sensing() {
+                background.push(u.residual_counts.abs() as f32);
             }
         }
         let act = agent.tick(frame.t_s, &f, &j);
@@ -154,6 +167,38 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
                 AgentEvent::ShapeScanStarted { alarm_id } => {
                     timeline.entry(alarm_id).or_default()[0].get_or_insert(now);
                 }
+                // `DEMINE_OTHERS_SCAN_X=x`: an alarm within 0.45 m of the line x = `x`
+                // (a strip's edge) is decided "avoid" at once, as the base station does
+                // when the robot beside alarmed on it first and scans it.
+                AgentEvent::AlarmRaised { id, x_m, .. }
+                    if others_scan_x.is_some_and(|x| (x_m - x).abs() < 0.45) =>
+                {
+                    let _ = agent.decide(id, Decision::Avoid);
+                }
+                // The base station's standing decision: an alarm filed under a target
+                // already avoided (within its 0.5 m merge radius, or naming the scan
+                // it was raised in) is avoided at once; one naming a scan not yet
+                // decided is decided with it.
+                AgentEvent::AlarmRaised {
+                    id,
+                    x_m,
+                    y_m,
+                    part_of,
+                    ..
+                } => {
+                    let avoided = |a: &demine_robot::core::alarm::Alarm| {
+                        a.id != id && a.decision == Some(Decision::Avoid)
+                    };
+                    let standing = agent.alarms().iter().any(|a| {
+                        avoided(a)
+                            && ((a.x_m - x_m).hypot(a.y_m - y_m) <= 0.5 || Some(a.id) == part_of)
+                    });
+                    if standing {
+                        let _ = agent.decide(id, Decision::Avoid);
+                    } else if let Some(p) = part_of {
+                        filed_with.push((id, p));
+                    }
+                }
                 AgentEvent::ShapeScanDone { alarm_id, .. } => {
                     timeline.entry(alarm_id).or_default()[1] = Some(now);
                 }
@@ -166,6 +211,9 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
                 return true;
             }
             let _ = agent.decide(alarm_id, Decision::Avoid);
+            for &(child, _) in filed_with.iter().filter(|(_, p)| *p == alarm_id) {
+                let _ = agent.decide(child, Decision::Avoid);
+            }
             false
         });
         let wheels = wheel_points(hw.sim().geometry(), &truth.pose);
@@ -307,6 +355,21 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         "peak channel residual within 25 cm of each target (counts; threshold {}): {}",
         cfg.alarm.threshold,
         answers.join(" ")
+    );
+    background.sort_by(f32::total_cmp);
+    let quantile = |q: f64| {
+        background
+            .get(((background.len() as f64 - 1.0) * q).round() as usize)
+            .copied()
+            .unwrap_or(0.0)
+    };
+    eprintln!(
+        "bare-ground residual in the search (coil > 0.6 m from every target, {} readings): 99 % {:.0}, 99.9 % {:.0}, 99.99 % {:.0}, max {:.0} counts",
+        background.len(),
+        quantile(0.99),
+        quantile(0.999),
+        quantile(0.9999),
+        quantile(1.0)
     );
     let reached: Vec<String> = milestones
         .iter()

@@ -1686,6 +1686,11 @@ impl Agent {
 
     /// After the last pending alarm is settled: back to the resume point, then follow.
     fn resume_after_alarms(&mut self) {
+        // The alarms' scans left the robot somewhere new: the leg's tries at a
+        // refused move count again from here. (Run 28's husky-2 had spent its
+        // three beside C8 and M4 at its strip's first corner, and stopped itself
+        // when the turn back after U3's scan, 1.7 m on, was refused.)
+        self.retreats = 0;
         let Some(rp) = self.resume.take() else {
             self.set_activity(Activity::Follow);
             return;
@@ -2899,6 +2904,20 @@ mod tests {
         a.retreats = RETREATS_PER_LEG;
         a.on_refused(&pose, 0.0);
         assert_eq!(a.mode(), Mode::SafeStop(SafeStopReason::WheelNearAlarm));
+    }
+
+    #[test]
+    fn going_on_after_an_alarm_gives_the_leg_its_tries_again() {
+        let (mut a, pose) = agent_on_a_field();
+        let way = [[pose.x_m - 0.2, pose.y_m], [pose.x_m - 0.4, pose.y_m]];
+        // Out of tries beside an earlier alarm; then another alarm's scan ends.
+        a.retreats = RETREATS_PER_LEG;
+        a.resume_after_alarms();
+        a.backtrack = way.into_iter().collect();
+        a.activity = Activity::Backtrack;
+        a.on_refused(&pose, 0.0);
+        assert_eq!(a.activity, Activity::Follow);
+        assert_eq!(a.mode(), Mode::Search);
     }
 
     #[test]

@@ -194,10 +194,15 @@ impl Leg {
 
     /// Lateral offset of the path at along `a`: the largest detour there.
     pub fn offset_at(&self, a: f64) -> f64 {
-        self.detours
+        // The widest shift to each side; where detours to opposite sides meet
+        // (only ever on their ramps, see `set_keep_outs`) the two add, so the path
+        // crosses the line smoothly instead of jumping from one side to the other.
+        let (left, right) = self
+            .detours
             .iter()
             .map(|d| d.envelope(a))
-            .fold(0.0, |m, e| if e.abs() > m.abs() { e } else { m })
+            .fold((0.0f64, 0.0f64), |(l, r), e| (l.max(e), r.min(e)));
+        left + right
     }
 
     /// True where a detour shifts the path.
@@ -243,83 +248,108 @@ impl Leg {
                 i += 1;
                 continue;
             }
-            let mut shifted: Vec<usize> = vec![near[i]];
-            let mut j = i + 1;
-            while j < near.len() && all[near[j]].0 - all[near[j - 1]].0 < 2.0 * reach {
-                if !assigned[near[j]] {
-                    shifted.push(near[j]);
-                }
-                j += 1;
-            }
-            let mut sides: Vec<usize> = shifted.clone();
-            let mut offset_m = 0.0;
-            for _round in 0..8 {
-                let (cmin, cmax) = sides
-                    .iter()
-                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &k| {
-                        (lo.min(all[k].1), hi.max(all[k].1))
-                    });
-                let left = cmax + need;
-                let right = cmin - need;
-                offset_m = if (left.abs() - right.abs()).abs() < 1e-6 {
-                    if self.next_side > 0.0 { right } else { left }
-                } else if left.abs() < right.abs() {
-                    left
-                } else {
-                    right
-                };
-                // A keep-out between the line and the shifted path is shifted around
-                // as well: the ramp back to the line would cross it, so the path
-                // keeps its offset past it.
-                for &k in &sides {
-                    let c = all[k].1;
-                    if c * offset_m > 0.0
-                        && c.abs() < offset_m.abs()
-                        && !assigned[k]
-                        && !shifted.contains(&k)
-                    {
-                        shifted.push(k);
+            // Keep-outs whose detours overlap share a side. A cluster whose shift
+            // grows wider than any of its keep-outs needs alone (keep-outs on both
+            // sides of the line push it out and out) is cut where two of them
+            // lie so far apart that their detours' flat parts are a ramp apart:
+            // each part then takes its own side, and where two to opposite sides
+            // meet, the path ramps from one across the line to the other (a
+            // flat part never overlaps the other's ramp, so every keep-out keeps
+            // its full clearance). Without the cut one such cluster shifted a
+            // whole 8.5 m leg 1.7 m, into the next robot's strip.
+            let split_gap = 2.0 * half + cfg.detour_ramp_m;
+            let gap = |k: usize| all[near[k]].0 - all[near[k - 1]].0;
+            let mut end = near.len();
+            let (shifted, offset_m, j) = loop {
+                let mut shifted: Vec<usize> = vec![near[i]];
+                let mut j = i + 1;
+                while j < end && gap(j) < 2.0 * reach {
+                    if !assigned[near[j]] {
+                        shifted.push(near[j]);
                     }
+                    j += 1;
                 }
-                let trial: Vec<Detour> = shifted
-                    .iter()
-                    .map(|&k| Detour {
-                        along_m: all[k].0,
-                        offset_m,
-                        half_m: half,
-                        ramp_m: cfg.detour_ramp_m,
-                    })
-                    .collect();
-                let path_at = |a: f64| {
-                    trial
+                let mut sides: Vec<usize> = shifted.clone();
+                let mut offset_m = 0.0;
+                for _round in 0..8 {
+                    let (cmin, cmax) = sides
                         .iter()
-                        .map(|d| d.envelope(a))
-                        .fold(0.0, |m: f64, e| if e.abs() > m.abs() { e } else { m })
-                };
-                let blocking: Vec<usize> = (0..all.len())
-                    .filter(|k| !sides.contains(k))
-                    .filter(|&k| {
-                        let (a, c) = all[k];
-                        // Only where the robot drives: not past the leg's ends.
-                        (-4..=4).any(|s| {
-                            let x = a + wheel_reach * f64::from(s) / 4.0;
-                            let o = path_at(x);
-                            (0.0..=len).contains(&x) && o.abs() > 0.02 && (c - o).abs() < need
+                        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &k| {
+                            (lo.min(all[k].1), hi.max(all[k].1))
+                        });
+                    let left = cmax + need;
+                    let right = cmin - need;
+                    offset_m = if (left.abs() - right.abs()).abs() < 1e-6 {
+                        if self.next_side > 0.0 { right } else { left }
+                    } else if left.abs() < right.abs() {
+                        left
+                    } else {
+                        right
+                    };
+                    // A keep-out between the line and the shifted path is shifted around
+                    // as well: the ramp back to the line would cross it, so the path
+                    // keeps its offset past it.
+                    for &k in &sides {
+                        let c = all[k].1;
+                        if c * offset_m > 0.0
+                            && c.abs() < offset_m.abs()
+                            && !assigned[k]
+                            && !shifted.contains(&k)
+                        {
+                            shifted.push(k);
+                        }
+                    }
+                    let trial: Vec<Detour> = shifted
+                        .iter()
+                        .map(|&k| Detour {
+                            along_m: all[k].0,
+                            offset_m,
+                            half_m: half,
+                            ramp_m: cfg.detour_ramp_m,
                         })
-                    })
-                    .collect();
-                if blocking.is_empty() {
-                    break;
-                }
-                for k in blocking {
-                    sides.push(k);
-                    // One on the line itself (a later, overlapping detour)
-                    // is shifted around too.
-                    if near.contains(&k) && !assigned[k] && !shifted.contains(&k) {
-                        shifted.push(k);
+                        .collect();
+                    let path_at = |a: f64| {
+                        trial
+                            .iter()
+                            .map(|d| d.envelope(a))
+                            .fold(0.0, |m: f64, e| if e.abs() > m.abs() { e } else { m })
+                    };
+                    let blocking: Vec<usize> = (0..all.len())
+                        .filter(|k| !sides.contains(k))
+                        .filter(|&k| {
+                            let (a, c) = all[k];
+                            // Only where the robot drives: not past the leg's ends.
+                            (-4..=4).any(|s| {
+                                let x = a + wheel_reach * f64::from(s) / 4.0;
+                                let o = path_at(x);
+                                (0.0..=len).contains(&x) && o.abs() > 0.02 && (c - o).abs() < need
+                            })
+                        })
+                        .collect();
+                    if blocking.is_empty() {
+                        break;
+                    }
+                    for k in blocking {
+                        sides.push(k);
+                        // One on the line itself (a later, overlapping detour)
+                        // is shifted around too.
+                        if near.contains(&k) && !assigned[k] && !shifted.contains(&k) {
+                            shifted.push(k);
+                        }
                     }
                 }
-            }
+                // Pushed out: wider than any of its keep-outs would need alone
+                // (each shifted away from it, `need` minus its distance).
+                let alone = shifted
+                    .iter()
+                    .map(|&k| need - all[k].1.abs())
+                    .fold(0.0, f64::max);
+                let cut = (i + 1..j).find(|&k| gap(k) >= split_gap);
+                match cut {
+                    Some(k) if offset_m.abs() > alone + 0.05 => end = k,
+                    _ => break (shifted, offset_m, j),
+                }
+            };
             for &k in &shifted {
                 assigned[k] = true;
                 self.detours.push(Detour {
@@ -932,6 +962,57 @@ mod tests {
                 y_m: y,
             })
             .collect()
+    }
+
+    #[test]
+    fn keep_outs_far_apart_along_a_leg_get_detours_of_their_own() {
+        // The middle strip's west perimeter leg in demo run 27 (heading south along
+        // x = -1.75), with the keep-outs of husky-2's alarms by then: U2, U1 twice
+        // and M4 twice a little west of it, C8 twice east of it at its south end.
+        // One detour for all of them put the whole leg 1.7 m west, in the next
+        // robot's strip; the U's only need a nudge east.
+        let g = RobotGeometry::default();
+        let cfg = PlannerConfig::default();
+        let need = g.track_width_m / 2.0 + cfg.keep_out_radius_m + cfg.keep_out_margin_m;
+        let mut leg = Leg::new(LegKind::Perimeter, [-1.75, 4.25], [-1.75, -4.25], -1.0);
+        let alarms = [
+            (-2.43, 3.10),
+            (-2.25, 0.36),
+            (-2.72, 0.42),
+            (-2.35, -3.18),
+            (-2.73, -3.00),
+            (-1.25, -4.21),
+            (-0.85, -4.00),
+        ];
+        leg.set_keep_outs(&keep_outs(&alarms), &g, &cfg);
+        // Every keep-out cleared where the body passes it.
+        for &(x, y) in &alarms {
+            let (a, c) = leg.to_leg(x, y);
+            let o = leg.offset_at(a);
+            assert!(
+                (o - c).abs() >= need - 1e-9,
+                "path offset {o:.3} at {a:.2} m passes {:.3} from the alarm at ({x}, {y})",
+                (o - c).abs()
+            );
+        }
+        // The U's: a small shift, not the south end's.
+        for y in [3.10, 0.39] {
+            let (a, _) = leg.to_leg(-1.75, y);
+            let o = leg.offset_at(a);
+            assert!(o.abs() < 0.4, "offset {o:.2} m beside the U at y = {y}");
+        }
+        // The path moves continuously along the leg.
+        let len = leg.length_m();
+        let mut prev = leg.offset_at(0.0);
+        for k in 1..=850 {
+            let o = leg.offset_at(len * f64::from(k) / 850.0);
+            assert!(
+                (o - prev).abs() < 0.05,
+                "a jump of {:.2} m at {k}",
+                o - prev
+            );
+            prev = o;
+        }
     }
 
     #[test]
