@@ -97,13 +97,11 @@ impl Aggregator {
 /// ring of each the outer edge, the rest holes): 0 inside the shape, else to the
 /// nearest edge. `None` for an outline without a ring of three points.
 pub fn distance_to_outline(x_m: f64, y_m: f64, polygons: &[Vec<Vec<[f64; 2]>>]) -> Option<f64> {
-    let mut nearest: Option<f64> = None;
-    let mut inside = false;
-    for poly in polygons {
-        for ring in poly.iter().filter(|r| r.len() >= 3) {
-            // Even-odd rule over every ring: a hole's inside is outside the shape.
-            let mut crossings = false;
-            for (k, a) in ring.iter().enumerate() {
+    let rings: Vec<&Vec<[f64; 2]>> = polygons.iter().flatten().filter(|r| r.len() >= 3).collect();
+    let nearest = rings
+        .iter()
+        .flat_map(|ring| {
+            ring.iter().enumerate().map(|(k, a)| {
                 let b = ring[(k + 1) % ring.len()];
                 let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
                 let len2 = dx * dx + dy * dy;
@@ -112,16 +110,13 @@ pub fn distance_to_outline(x_m: f64, y_m: f64, polygons: &[Vec<Vec<[f64; 2]>>]) 
                 } else {
                     0.0
                 };
-                let d = (x_m - a[0] - t * dx).hypot(y_m - a[1] - t * dy);
-                nearest = Some(nearest.map_or(d, |n: f64| n.min(d)));
-                if (a[1] > y_m) != (b[1] > y_m) && x_m < a[0] + (y_m - a[1]) * dx / dy {
-                    crossings = !crossings;
-                }
-            }
-            inside ^= crossings;
-        }
-    }
-    nearest.map(|d| if inside { 0.0 } else { d })
+                (x_m - a[0] - t * dx).hypot(y_m - a[1] - t * dy)
+            })
+        })
+        .reduce(f64::min)?;
+    // Even-odd over every ring: a hole's inside is outside the shape.
+    let inside = demine_common::geometry::inside_rings(&rings, x_m, y_m);
+    Some(if inside { 0.0 } else { nearest })
 }
 
 #[cfg(test)]

@@ -204,6 +204,23 @@ impl RobotGeometry {
     }
 }
 
+/// Even-odd point-in-polygon test over rings (an outer edge and its holes, or
+/// several polygons' rings): true when the point lies inside an odd number.
+/// Rings need not repeat their first corner at the end.
+pub fn inside_rings<R: AsRef<[[f64; 2]]>>(rings: &[R], x: f64, y: f64) -> bool {
+    let mut odd = false;
+    for ring in rings {
+        let ring = ring.as_ref();
+        for (k, a) in ring.iter().enumerate() {
+            let b = ring[(k + 1) % ring.len()];
+            if (a[1] > y) != (b[1] > y) && x < a[0] + (y - a[1]) * (b[0] - a[0]) / (b[1] - a[1]) {
+                odd = !odd;
+            }
+        }
+    }
+    odd
+}
+
 /// Splits a field polygon into `n` strips of equal width across x, each clipped to the
 /// field: how the demo shares a field between robots (and how a single robot's run on
 /// one strip is reproduced).
@@ -285,6 +302,19 @@ fn cross(p: [f64; 2], q: [f64; 2], c: f64) -> [f64; 2] {
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn a_point_in_a_holes_square_is_outside_and_one_in_the_ring_inside() {
+        let outer = vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]];
+        let hole = vec![[0.3, 0.3], [0.7, 0.3], [0.7, 0.7], [0.3, 0.7]];
+        let rings = [outer.clone(), hole];
+        assert!(inside_rings(&rings, 0.1, 0.5));
+        assert!(!inside_rings(&rings, 0.5, 0.5));
+        assert!(!inside_rings(&rings, 1.5, 0.5));
+        assert!(inside_rings(&[outer], 0.5, 0.5));
+        assert!(!inside_rings::<Vec<[f64; 2]>>(&[], 0.5, 0.5));
+    }
+
     use super::*;
 
     #[test]

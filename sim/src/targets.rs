@@ -96,20 +96,7 @@ fn sphere_weights(volume: f64) -> RawWeights {
 
 /// Even-odd point-in-polygon test over all rings.
 fn inside(rings: &[Vec<[f64; 2]>], p: [f64; 2]) -> bool {
-    let mut odd = false;
-    for ring in rings {
-        let n = ring.len();
-        for i in 0..n {
-            let a = ring[i];
-            let b = ring[(i + 1) % n];
-            if (a[1] > p[1]) != (b[1] > p[1])
-                && p[0] < a[0] + (p[1] - a[1]) / (b[1] - a[1]) * (b[0] - a[0])
-            {
-                odd = !odd;
-            }
-        }
-    }
-    odd
+    demine_common::geometry::inside_rings(rings, p[0], p[1])
 }
 
 /// Signed area of a ring (positive when counter-clockwise).

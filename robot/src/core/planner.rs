@@ -431,17 +431,7 @@ pub fn signed_area(poly: &[[f64; 2]]) -> f64 {
 
 /// Point-in-polygon (even-odd).
 pub fn contains(poly: &[[f64; 2]], x: f64, y: f64) -> bool {
-    let n = poly.len();
-    let mut inside = false;
-    let mut j = n.wrapping_sub(1);
-    for i in 0..n {
-        let (a, b) = (poly[i], poly[j]);
-        if (a[1] > y) != (b[1] > y) && x < (b[0] - a[0]) * (y - a[1]) / (b[1] - a[1]) + a[0] {
-            inside = !inside;
-        }
-        j = i;
-    }
-    inside
+    demine_common::geometry::inside_rings(&[poly], x, y)
 }
 
 /// Checks a field polygon and returns it counter-clockwise.
