@@ -108,6 +108,21 @@ enum Cmd {
         #[arg(long, default_value = "best")]
         method: ReconMethod,
     },
+    /// The mission report from a base station's store (`{data_dir}/base.sqlite`): coverage,
+    /// time per mode, wheel passes near alarms, targets; with --scenario, scored against
+    /// its truth (found, missed, false alarms, IoU).
+    Report {
+        /// The store file.
+        #[arg(long)]
+        db: PathBuf,
+        /// Score against this scenario's truth (built-in name or TOML file); its field
+        /// is the one coverage is measured over.
+        #[arg(long)]
+        scenario: Option<String>,
+        /// Also write the report as JSON here.
+        #[arg(long)]
+        report: Option<PathBuf>,
+    },
     /// Reconstruct a shape from a CSV of samples (x,y,h,value; optional ground: the
     /// ground's elevation under the coil, empty where not known).
     Reconstruct {
@@ -223,6 +238,27 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 out.display(),
                 truth.display()
             );
+            Ok(())
+        }
+        Cmd::Report {
+            db,
+            scenario,
+            report,
+        } => {
+            let scenario = match &scenario {
+                Some(name) => Some(
+                    demine_sim::load_scenario(name)
+                        .map_err(|e| anyhow::anyhow!("loading scenario {name}: {e}"))?,
+                ),
+                None => None,
+            };
+            let r = demine::report::from_store(&db, scenario.as_ref())?;
+            print!("{}", r.table());
+            if let Some(path) = &report {
+                std::fs::write(path, serde_json::to_string_pretty(&r)?)
+                    .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
+                eprintln!("demine report: written to {}", path.display());
+            }
             Ok(())
         }
         Cmd::Replay { file, db, method } => {

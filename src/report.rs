@@ -2,9 +2,13 @@
 //! simulator's ground truth with the HRATC rules (a target counts as found when
 //! an alarm lies within 0.5 m of it).
 
+use std::path::Path;
 use std::sync::Arc;
 
+use anyhow::Context;
+use demine_basestation::mission_report;
 use demine_basestation::service::{BaseState, with_store};
+use demine_basestation::store::Store;
 use demine_robot::runtime::RunOutcome;
 use demine_sim::scenario::Scenario;
 use serde::Serialize;
@@ -36,10 +40,12 @@ pub struct Report {
     pub mission_complete: bool,
     pub field_area_m2: f64,
     pub coverage_fraction: f64,
-    pub targets_total: usize,
-    pub targets_found: usize,
-    pub false_alarms: usize,
-    pub missed_targets: usize,
+    /// The truth's counts: known only with a scenario (`null` in a report from a
+    /// real mission's store).
+    pub targets_total: Option<usize>,
+    pub targets_found: Option<usize>,
+    pub false_alarms: Option<usize>,
+    pub missed_targets: Option<usize>,
     pub wheel_incursions: u64,
     pub head_contacts: u64,
     pub head_height_mean_m: f64,
@@ -75,64 +81,18 @@ pub async fn build(
         let mut out = Vec::new();
         for t in s.targets()? {
             let recon = s.latest_reconstruction(t.target_id)?.map(|(j, _)| j);
-            out.push((t, recon));
+            out.push(BaseTarget {
+                x_m: t.x_m,
+                y_m: t.y_m,
+                class: t.class,
+                decision: t.decision,
+                shape: recon.and_then(|r| r.get("shape").cloned()),
+            });
         }
         Ok(out)
     })
     .await?;
-
-    let mut lines = Vec::new();
-    let mut found = 0;
-    for t in &scenario.targets {
-        let is_found = alarms
-            .iter()
-            .any(|(x, y)| (x - t.x_m).hypot(y - t.y_m) <= FOUND_RADIUS_M);
-        found += usize::from(is_found);
-        let nearest = base_targets
-            .iter()
-            .map(|(bt, r)| ((bt.x_m - t.x_m).hypot(bt.y_m - t.y_m), bt, r))
-            .filter(|(d, _, _)| *d <= FOUND_RADIUS_M)
-            .min_by(|a, b| a.0.total_cmp(&b.0));
-        let scores = nearest
-            .and_then(|(_, _, r)| r.as_ref())
-            .and_then(|r| r.get("shape"))
-            .map(|shape| {
-                let mut one = scenario.clone();
-                one.targets = vec![t.clone()];
-                footprint_scores(shape, &demine_sim::truth_geojson(&one))
-            });
-        lines.push(TargetLine {
-            id: t.id.clone(),
-            truth_kind: serde_json::to_value(t.kind)
-                .ok()
-                .and_then(|v| v.as_str().map(str::to_string))
-                .unwrap_or_default(),
-            found: is_found,
-            class: nearest.and_then(|(_, bt, _)| bt.class.clone()),
-            decision: nearest.and_then(|(_, bt, _)| bt.decision.clone()),
-            iou: scores.map(|s| s.0),
-            iou_pm2: scores.map(|s| s.1),
-        });
-    }
-    let mut false_alarms = 0;
-    for (x, y) in &alarms {
-        if !scenario
-            .targets
-            .iter()
-            .any(|t| (x - t.x_m).hypot(y - t.y_m) <= FOUND_RADIUS_M)
-        {
-            false_alarms += 1;
-            lines.push(TargetLine {
-                id: format!("alarm@{x:.2},{y:.2}"),
-                truth_kind: "none".into(),
-                found: false,
-                class: None,
-                decision: None,
-                iou: None,
-                iou_pm2: None,
-            });
-        }
-    }
+    let (lines, found, false_alarms) = score(scenario, &alarms, &base_targets);
     let n_h: u64 = outcomes.iter().map(|o| o.metrics.head_height_samples).sum();
     let head_height_mean_m = if n_h > 0 {
         outcomes
@@ -152,10 +112,10 @@ pub async fn build(
         } else {
             0.0
         },
-        targets_total: scenario.targets.len(),
-        targets_found: found,
-        false_alarms,
-        missed_targets: scenario.targets.len() - found,
+        targets_total: Some(scenario.targets.len()),
+        targets_found: Some(found),
+        false_alarms: Some(false_alarms),
+        missed_targets: Some(scenario.targets.len() - found),
         wheel_incursions: outcomes.iter().map(|o| o.wheel_incursions).sum(),
         head_contacts: outcomes.iter().map(|o| o.metrics.head_contacts).sum(),
         head_height_mean_m,
@@ -168,6 +128,152 @@ pub async fn build(
         time_hold_s: outcomes.iter().map(|o| o.metrics.time_hold_s).sum(),
         robots: outcomes.iter().map(|o| json!(o)).collect(),
         targets: lines,
+    })
+}
+
+/// A target as the base station reports it, for scoring against the truth.
+#[derive(Debug, Clone)]
+pub struct BaseTarget {
+    pub x_m: f64,
+    pub y_m: f64,
+    pub class: Option<String>,
+    pub decision: Option<String>,
+    /// The latest reconstruction's outline (GeoJSON).
+    pub shape: Option<Value>,
+}
+
+/// Scores alarms and the base station's targets against the scenario's truth with
+/// the HRATC rule: a true target is found when an alarm lies within 0.5 m of it; it
+/// takes the class, decision and outline of the nearest base target within 0.5 m; an
+/// alarm near no true target is a false alarm. Returns the lines (true targets, then
+/// false alarms), the number found and the number of false alarms.
+pub fn score(
+    scenario: &Scenario,
+    alarms: &[(f64, f64)],
+    base_targets: &[BaseTarget],
+) -> (Vec<TargetLine>, usize, usize) {
+    let mut lines = Vec::new();
+    let mut found = 0;
+    for t in &scenario.targets {
+        let is_found = alarms
+            .iter()
+            .any(|(x, y)| (x - t.x_m).hypot(y - t.y_m) <= FOUND_RADIUS_M);
+        found += usize::from(is_found);
+        let nearest = base_targets
+            .iter()
+            .map(|bt| ((bt.x_m - t.x_m).hypot(bt.y_m - t.y_m), bt))
+            .filter(|(d, _)| *d <= FOUND_RADIUS_M)
+            .min_by(|a, b| a.0.total_cmp(&b.0));
+        let scores = nearest.and_then(|(_, bt)| bt.shape.as_ref()).map(|shape| {
+            let mut one = scenario.clone();
+            one.targets = vec![t.clone()];
+            footprint_scores(shape, &demine_sim::truth_geojson(&one))
+        });
+        lines.push(TargetLine {
+            id: t.id.clone(),
+            truth_kind: serde_json::to_value(t.kind)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_string))
+                .unwrap_or_default(),
+            found: is_found,
+            class: nearest.and_then(|(_, bt)| bt.class.clone()),
+            decision: nearest.and_then(|(_, bt)| bt.decision.clone()),
+            iou: scores.map(|s| s.0),
+            iou_pm2: scores.map(|s| s.1),
+        });
+    }
+    let mut false_alarms = 0;
+    for (x, y) in alarms {
+        if !scenario
+            .targets
+            .iter()
+            .any(|t| (x - t.x_m).hypot(y - t.y_m) <= FOUND_RADIUS_M)
+        {
+            false_alarms += 1;
+            lines.push(TargetLine {
+                id: format!("alarm@{x:.2},{y:.2}"),
+                truth_kind: "none".into(),
+                found: false,
+                class: None,
+                decision: None,
+                iou: None,
+                iou_pm2: None,
+            });
+        }
+    }
+    (lines, found, false_alarms)
+}
+
+/// The mission report from a base station's store (a real mission's, or a demo's
+/// data folder), in the demo report's form. With a scenario the targets are scored
+/// against its truth and coverage is measured over its field; without, the truth's
+/// counts are unknown and each base target is a line of its own.
+pub fn from_store(db: &Path, scenario: Option<&Scenario>) -> anyhow::Result<Report> {
+    if !db.is_file() {
+        anyhow::bail!("no store at {}", db.display());
+    }
+    let store = Store::open_read_only(db).with_context(|| format!("opening {}", db.display()))?;
+    let geometry = demine_common::geometry::RobotGeometry::default();
+    let summary = mission_report::load(&store, scenario.map(|s| s.field.as_slice()), &geometry)
+        .with_context(|| format!("reading {}", db.display()))?;
+    let base_targets: Vec<BaseTarget> = summary
+        .targets
+        .iter()
+        .map(|t| BaseTarget {
+            x_m: t.x_m,
+            y_m: t.y_m,
+            class: t.class.clone(),
+            decision: t.decision.clone(),
+            shape: t.shape.clone(),
+        })
+        .collect();
+    let (targets, counts) = match scenario {
+        Some(sc) => {
+            let alarms: Vec<(f64, f64)> = store
+                .alarms()
+                .with_context(|| format!("reading {}", db.display()))?
+                .iter()
+                .map(|a| (a.x_m, a.y_m))
+                .collect();
+            let (lines, found, false_alarms) = score(sc, &alarms, &base_targets);
+            let total = sc.targets.len();
+            (lines, Some((total, found, false_alarms, total - found)))
+        }
+        None => (
+            summary
+                .targets
+                .iter()
+                .map(|t| TargetLine {
+                    id: format!("T{}", t.target_id),
+                    truth_kind: "unknown".into(),
+                    found: true,
+                    class: t.class.clone(),
+                    decision: t.decision.clone(),
+                    iou: None,
+                    iou_pm2: None,
+                })
+                .collect(),
+            None,
+        ),
+    };
+    Ok(Report {
+        sim_time_s: summary.sim_time_s,
+        mission_complete: summary.mission_complete,
+        field_area_m2: summary.field_area_m2,
+        coverage_fraction: summary.coverage_fraction,
+        targets_total: counts.map(|c| c.0),
+        targets_found: counts.map(|c| c.1),
+        false_alarms: counts.map(|c| c.2),
+        missed_targets: counts.map(|c| c.3),
+        wheel_incursions: summary.wheel_incursions,
+        head_contacts: summary.head_contacts,
+        head_height_mean_m: summary.head_height_mean_m,
+        head_height_max_m: summary.head_height_max_m,
+        time_search_s: summary.time_search_s,
+        time_shape_scan_s: summary.time_shape_scan_s,
+        time_hold_s: summary.time_hold_s,
+        robots: summary.robots.iter().map(|r| json!(r)).collect(),
+        targets,
     })
 }
 
@@ -214,9 +320,16 @@ impl Report {
         row(
             &mut s,
             "targets found / total",
-            format!("{} / {}", self.targets_found, self.targets_total),
+            match (self.targets_found, self.targets_total) {
+                (Some(f), Some(t)) => format!("{f} / {t}"),
+                _ => format!("{} reported / truth not known", self.targets.len()),
+            },
         );
-        row(&mut s, "false alarms", self.false_alarms.to_string());
+        row(
+            &mut s,
+            "false alarms",
+            self.false_alarms.map_or("-".to_string(), |n| n.to_string()),
+        );
         row(
             &mut s,
             "wheel incursions (0.3 m)",

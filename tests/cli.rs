@@ -1,6 +1,6 @@
-//! The CLI contracts of `demine scenarios`, `demine simulate` and
-//! `demine reconstruct` (and `demine demo`'s refusal of bad options), run as a
-//! user would run them.
+//! The CLI contracts of `demine scenarios`, `demine simulate`,
+//! `demine reconstruct` and `demine report` (and `demine demo`'s refusal of bad
+//! options), run as a user would run them.
 
 mod common;
 
@@ -232,6 +232,62 @@ fn bad_input_gives_a_one_line_reason_and_a_failure_exit() {
         "{}",
         String::from_utf8_lossy(&no_cells.stderr)
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn report_reads_a_store_and_refuses_what_is_not_one() {
+    let dir = common::temp_dir("cli-report");
+    let one_line = |out: &std::process::Output| {
+        let err = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(!out.status.success(), "accepted: {err}");
+        assert_eq!(
+            err.lines().filter(|l| !l.trim().is_empty()).count(),
+            1,
+            "{err}"
+        );
+        err
+    };
+    let missing = dir.join("none.sqlite");
+    let err = one_line(&demine(&["report", "--db", &missing.to_string_lossy()]));
+    assert!(err.contains("none.sqlite"), "{err}");
+    let text = dir.join("notes.sqlite");
+    std::fs::write(&text, "not a database, just notes\n").expect("write");
+    one_line(&demine(&["report", "--db", &text.to_string_lossy()]));
+    // A store with nothing in it yet: a report with nothing in it.
+    let empty = dir.join("base.sqlite");
+    drop(demine_basestation::store::Store::open(&empty).expect("a new store"));
+    let json = dir.join("report.json");
+    let out = demine(&[
+        "report",
+        "--db",
+        &empty.to_string_lossy(),
+        "--report",
+        &json.to_string_lossy(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(table.contains("truth not known"), "{table}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("written")).expect("JSON");
+    assert!(
+        r["targets_found"].is_null() && r["targets"].as_array().is_some_and(|t| t.is_empty()),
+        "{r}"
+    );
+    // With a scenario the truth is known: nothing found of its 15.
+    let out = demine(&[
+        "report",
+        "--db",
+        &empty.to_string_lossy(),
+        "--scenario",
+        "demo-minefield",
+    ]);
+    assert!(out.status.success());
+    assert!(String::from_utf8_lossy(&out.stdout).contains("0 / 15"));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -16,13 +16,14 @@ use demine_common::keys::{self, RobotTopic};
 async fn demo_publishes_every_kind_on_the_key_space() {
     let zport = common::free_port();
     let http = common::free_addr();
+    let data_dir = common::temp_dir("skeleton");
     let opts = DemoOptions {
         headless: true,
         duration_s: Some(240.0),
         speedup: 200.0,
         http,
         zenoh_listen: format!("tcp/127.0.0.1:{zport}"),
-        data_dir: Some(common::temp_dir("skeleton")),
+        data_dir: Some(data_dir.clone()),
         ..DemoOptions::default()
     };
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
@@ -107,6 +108,13 @@ async fn demo_publishes_every_kind_on_the_key_space() {
     .await;
     assert!(targets.contains("\"x_m\""), "{targets}");
 
+    // The base station's own mission report, from its store, while the mission runs.
+    let (status, live) = common::http_get(http, "/api/report").await;
+    assert_eq!(status, 200, "{live}");
+    let live: serde_json::Value = serde_json::from_str(&live).expect("the report is JSON");
+    assert_eq!(live["robots"][0]["robot_id"], "husky-1", "{live}");
+    assert!(live["coverage_fraction"].as_f64().is_some(), "{live}");
+
     drop(subs);
     let _ = session.close().await;
     let _ = stop_tx.send(());
@@ -115,7 +123,11 @@ async fn demo_publishes_every_kind_on_the_key_space() {
         .expect("demo stops in time")
         .expect("demo task")
         .expect("demo ran");
-    assert!(report.targets_found >= 1, "{}", report.table());
+    assert!(
+        report.targets_found.is_some_and(|n| n >= 1),
+        "{}",
+        report.table()
+    );
 
     // The report's JSON keeps the contract automated checks read.
     let json = serde_json::to_value(&report).expect("the report serialises");
@@ -155,4 +167,36 @@ async fn demo_publishes_every_kind_on_the_key_space() {
             "a target line lacks {key}: {first}"
         );
     }
+
+    // The same mission told from the store alone, as for a real mission, agrees
+    // with what the robots and the truth said.
+    let scenario = demine_sim::load_scenario("demo-minefield").expect("scenario");
+    let stored = demine::report::from_store(&data_dir.join("base.sqlite"), Some(&scenario))
+        .expect("a report from the store");
+    assert_eq!(
+        stored.targets_found,
+        report.targets_found,
+        "{}",
+        stored.table()
+    );
+    assert_eq!(
+        stored.false_alarms,
+        report.false_alarms,
+        "{}",
+        stored.table()
+    );
+    assert_eq!(stored.wheel_incursions, report.wheel_incursions);
+    assert!(
+        (stored.coverage_fraction - report.coverage_fraction).abs() < 0.02,
+        "coverage {} from the store, {} from the robot",
+        stored.coverage_fraction,
+        report.coverage_fraction
+    );
+    let busy = |r: &demine::report::Report| r.time_search_s + r.time_shape_scan_s;
+    assert!(
+        (busy(&stored) - busy(&report)).abs() <= 5.0_f64.max(0.1 * busy(&report)),
+        "search + scans {} s from the store, {} s from the robot",
+        busy(&stored),
+        busy(&report)
+    );
 }

@@ -107,6 +107,7 @@ pub fn app(state: Arc<BaseState>) -> Router {
         .route("/api/targets/{id}/image.png", get(target_image))
         .route("/api/targets/{id}/decision", post(decision))
         .route("/api/coverage", get(coverage))
+        .route("/api/report", get(report))
         .route("/api/audit", get(audit))
         .route("/api/events", get(events))
         .route("/api/export.geojson", get(export_geojson))
@@ -459,6 +460,24 @@ async fn decision(
 async fn coverage(State(state): State<Arc<BaseState>>) -> Json<Value> {
     let cells = state.coverage_cells();
     Json(json!({"cell_m": service::COVERAGE_CELL_M, "cells": cells}))
+}
+
+/// The mission report from the store (`mission_report`), read over a connection
+/// of its own so ingest goes on meanwhile: it reads every stored sample.
+async fn report(State(state): State<Arc<BaseState>>) -> ApiResult<Json<Value>> {
+    let path = state.cfg.db_path();
+    let summary = tokio::task::spawn_blocking(move || {
+        let store = crate::store::Store::open_read_only(&path)?;
+        crate::mission_report::load(
+            &store,
+            None,
+            &demine_common::geometry::RobotGeometry::default(),
+        )
+    })
+    .await
+    .map_err(|e| ServiceError::Task(e.to_string()))?
+    .map_err(ServiceError::from)?;
+    Ok(Json(json!(summary)))
 }
 
 async fn audit(State(state): State<Arc<BaseState>>) -> ApiResult<Json<Value>> {

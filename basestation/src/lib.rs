@@ -18,6 +18,7 @@ pub mod api;
 pub mod auth;
 pub mod config;
 pub mod metrics;
+pub mod mission_report;
 pub mod reconstruct;
 pub mod recording;
 pub mod service;

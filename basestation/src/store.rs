@@ -136,6 +136,9 @@ const MIGRATIONS: &[&str] = &[
      );",
     // 2: the ground's elevation under each sample's coil, where the robot sent it.
     "ALTER TABLE samples ADD COLUMN ground_m REAL;",
+    // 3: the robot's clock when it acknowledged a command: an "ignore" takes effect
+    // then, which the mission report's wheel check needs in the robot's own time.
+    "ALTER TABLE commands ADD COLUMN acked_t_s REAL;",
 ];
 
 /// One SQLite connection with demine's schema.
@@ -184,6 +187,27 @@ pub struct AuditRow {
     pub detail: String,
 }
 
+/// A stored track point (the base station keeps about one a second).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct TrackRow {
+    pub t_s: f64,
+    pub x_m: f64,
+    pub y_m: f64,
+    pub yaw_rad: f64,
+    pub mode: String,
+    pub head_height_m: f64,
+}
+
+/// A decision command a robot accepted.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct AcceptedDecision {
+    pub robot_id: String,
+    pub alarm_id: u64,
+    pub decision: String,
+    /// The robot's clock at its acknowledgement (s).
+    pub acked_t_s: Option<f64>,
+}
+
 /// An alarm row.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct AlarmRow {
@@ -204,6 +228,24 @@ impl Store {
             source,
         })?;
         Self::init(conn)
+    }
+
+    /// Opens an existing store to read only, as it is: no migration, so a report run
+    /// against a live or older base station's store changes nothing in it.
+    pub fn open_read_only(path: &Path) -> Result<Self, StoreError> {
+        let conn = Connection::open_with_flags(path, rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY)
+            .map_err(|source| StoreError::Open {
+                path: path.display().to_string(),
+                source,
+            })?;
+        conn.busy_timeout(std::time::Duration::from_secs(5))
+            .map_err(sql("setting busy timeout"))?;
+        let store = Self { conn };
+        let version = store.schema_version()?;
+        if version > MIGRATIONS.len() as i64 {
+            return Err(StoreError::TooNew(version));
+        }
+        Ok(store)
     }
 
     /// An in-memory store, for tests.
@@ -775,8 +817,8 @@ impl Store {
     pub fn ack_command(&mut self, ack: &CommandAck, now_ms: i64) -> Result<(), StoreError> {
         self.conn
             .execute(
-                "UPDATE commands SET acked_ms = ?3, accepted = ?4, detail = ?5 WHERE robot_id = ?1 AND cmd_id = ?2",
-                params![ack.robot_id, ack.cmd_id as i64, now_ms, ack.accepted, ack.detail],
+                "UPDATE commands SET acked_ms = ?3, accepted = ?4, detail = ?5, acked_t_s = ?6 WHERE robot_id = ?1 AND cmd_id = ?2",
+                params![ack.robot_id, ack.cmd_id as i64, now_ms, ack.accepted, ack.detail, ack.t_s.is_finite().then_some(ack.t_s)],
             )
             .map_err(sql("recording an acknowledgement"))?;
         Ok(())
@@ -813,6 +855,138 @@ impl Store {
         Ok(json
             .and_then(|j| serde_json::from_str::<serde_json::Value>(&j).ok())
             .and_then(|v| serde_json::from_value(v.get("field")?.clone()).ok()))
+    }
+
+    /// Every track point of a robot, in time order.
+    pub fn track_rows(&self, robot_id: &str) -> Result<Vec<TrackRow>, StoreError> {
+        let mut stmt = self
+            .conn
+            .prepare_cached(
+                "SELECT t_s, x_m, y_m, yaw_rad, mode, head_height_m FROM tracks WHERE robot_id = ?1 ORDER BY t_s",
+            )
+            .map_err(sql("preparing track query"))?;
+        let rows = stmt
+            .query_map([robot_id], |r| {
+                Ok(TrackRow {
+                    t_s: r.get(0)?,
+                    x_m: r.get(1)?,
+                    y_m: r.get(2)?,
+                    yaw_rad: r.get(3)?,
+                    mode: r.get(4)?,
+                    head_height_m: r.get(5)?,
+                })
+            })
+            .map_err(sql("querying track"))?;
+        rows.collect::<Result<Vec<_>, _>>()
+            .map_err(sql("reading track"))
+    }
+
+    /// Every alarm, in the order robots raised them.
+    pub fn alarms(&self) -> Result<Vec<AlarmRow>, StoreError> {
+        let mut stmt = self
+            .conn
+            .prepare_cached(
+                "SELECT robot_id, alarm_id, x_m, y_m, strength, t_s, target_id FROM alarms ORDER BY robot_id, t_s",
+            )
+            .map_err(sql("preparing alarm query"))?;
+        let rows = stmt
+            .query_map([], |r| {
+                Ok(AlarmRow {
+                    robot_id: r.get(0)?,
+                    alarm_id: r.get(1)?,
+                    x_m: r.get(2)?,
+                    y_m: r.get(3)?,
+                    strength: r.get(4)?,
+                    t_s: r.get(5)?,
+                    target_id: r.get(6)?,
+                })
+            })
+            .map_err(sql("querying alarms"))?;
+        rows.collect::<Result<Vec<_>, _>>()
+            .map_err(sql("reading alarms"))
+    }
+
+    /// Decisions a robot accepted: (robot, alarm, decision, the robot's clock when
+    /// it acknowledged; None in stores from before that was kept).
+    pub fn accepted_decisions(&self) -> Result<Vec<AcceptedDecision>, StoreError> {
+        // Stores from before migration 3, read as they are, did not keep the time.
+        let acked_t_s = if self.schema_version()? >= 3 {
+            "acked_t_s"
+        } else {
+            "NULL"
+        };
+        let mut stmt = self
+            .conn
+            .prepare(&format!(
+                "SELECT robot_id, action_json, {acked_t_s} FROM commands
+                 WHERE accepted = 1 AND action_json LIKE '%\"decision\"%' ORDER BY robot_id, cmd_id"
+            ))
+            .map_err(sql("preparing decision query"))?;
+        let rows = stmt
+            .query_map([], |r| {
+                Ok((
+                    r.get::<_, String>(0)?,
+                    r.get::<_, String>(1)?,
+                    r.get::<_, Option<f64>>(2)?,
+                ))
+            })
+            .map_err(sql("querying decisions"))?;
+        let mut out = Vec::new();
+        for row in rows {
+            let (robot_id, json, acked_t_s) = row.map_err(sql("reading decisions"))?;
+            let Ok(v) = serde_json::from_str::<serde_json::Value>(&json) else {
+                continue;
+            };
+            let (Some(alarm_id), Some(decision)) = (
+                v.get("alarm_id").and_then(serde_json::Value::as_u64),
+                v.get("decision").and_then(serde_json::Value::as_str),
+            ) else {
+                continue;
+            };
+            if v.get("action").and_then(serde_json::Value::as_str) != Some("decision") {
+                continue;
+            }
+            out.push(AcceptedDecision {
+                robot_id,
+                alarm_id,
+                decision: decision.to_string(),
+                acked_t_s,
+            });
+        }
+        Ok(out)
+    }
+
+    /// Calls `f(robot_id, sample)` for every stored sample, robot by robot in
+    /// sequence order, without holding them all in memory.
+    pub fn for_each_sample(
+        &self,
+        mut f: impl FnMut(&str, &DetectorSample),
+    ) -> Result<(), StoreError> {
+        let mut stmt = self
+            .conn
+            .prepare(
+                "SELECT robot_id, seq, t_s, coil, x_m, y_m, h_m, ch0, ch1, ch2, ground_m FROM samples ORDER BY robot_id, seq",
+            )
+            .map_err(sql("preparing sample scan"))?;
+        let mut rows = stmt.query([]).map_err(sql("scanning samples"))?;
+        while let Some(r) = rows.next().map_err(sql("reading a sample"))? {
+            let robot: String = r.get(0).map_err(sql("reading a sample"))?;
+            let s = (|| {
+                Ok::<_, rusqlite::Error>(DetectorSample {
+                    seq: r.get::<_, i64>(1)? as u64,
+                    t_s: r.get(2)?,
+                    coil: r.get(3)?,
+                    x_m: r.get(4)?,
+                    y_m: r.get(5)?,
+                    h_m: r.get(6)?,
+                    ch: [r.get(7)?, r.get(8)?, r.get(9)?],
+                    ground_m: r.get(10)?,
+                })
+            })()
+            .map_err(sql("reading a sample"))?;
+            f(&robot, &s);
+        }
+        Ok(())
     }
 
     /// Highest command id ever issued, so ids stay unique across restarts.
@@ -946,6 +1120,39 @@ mod tests {
             Some(vec![[0.0, 0.0], [2.0, 0.0], [2.0, 1.0]])
         );
         assert_eq!(s.max_cmd_id().expect("max"), 2);
+    }
+
+    #[test]
+    fn an_accepted_decision_keeps_the_robots_clock_and_a_refused_one_is_left_out() {
+        let mut s = Store::open_in_memory().expect("store");
+        let decide = |id: u64, d: &str| {
+            format!(r#"{{"action":"decision","alarm_id":{id},"decision":"{d}"}}"#)
+        };
+        s.insert_command("r1", 1, &decide(4, "ignore"), "op", 1)
+            .expect("cmd");
+        s.insert_command("r1", 2, &decide(5, "avoid"), "op", 2)
+            .expect("cmd");
+        s.insert_command("r1", 3, r#"{"action":"pause"}"#, "op", 3)
+            .expect("cmd");
+        let ack = |cmd_id: u64, accepted: bool, t_s: f64| CommandAck {
+            robot_id: "r1".into(),
+            cmd_id,
+            accepted,
+            detail: String::new(),
+            t_s,
+        };
+        s.ack_command(&ack(1, true, 812.5), 10).expect("ack");
+        s.ack_command(&ack(2, false, 813.0), 11).expect("ack");
+        s.ack_command(&ack(3, true, 814.0), 12).expect("ack");
+        assert_eq!(
+            s.accepted_decisions().expect("decisions"),
+            vec![AcceptedDecision {
+                robot_id: "r1".into(),
+                alarm_id: 4,
+                decision: "ignore".into(),
+                acked_t_s: Some(812.5),
+            }]
+        );
     }
 
     #[test]

@@ -129,6 +129,17 @@ impl Default for RobotGeometry {
     }
 }
 
+/// Wheel contact points in the field frame: front-left, front-right, rear-left,
+/// rear-right. The robot's safety check and the base station's report both judge
+/// the HRATC explosion radius against these.
+pub fn wheel_points(geometry: &RobotGeometry, pose: &Pose2) -> [[f64; 2]; 4] {
+    let (hx, hy) = (geometry.wheelbase_m / 2.0, geometry.track_width_m / 2.0);
+    [(hx, hy), (hx, -hy), (-hx, hy), (-hx, -hy)].map(|(bx, by)| {
+        let (x, y) = pose.to_field(bx, by);
+        [x, y]
+    })
+}
+
 /// A square, axis-aligned in the field frame, that holds the window a shape scan
 /// swept and the reach of its signal beyond it: the robot reports it at a scan's
 /// end, and the base station (and `demine simulate`) take the scan's samples from it.

@@ -25,7 +25,6 @@
 use std::future::Future;
 use std::time::Duration;
 
-use demine_common::geometry::Pose2;
 use demine_common::keys::{self, RobotTopic};
 use demine_common::protocol::{
     self, Alarm as WireAlarm, CommandAck, CommandAction, Decision as WireDecision, DetectorBatch,
@@ -141,20 +140,6 @@ fn wire_mode(m: Mode) -> RobotMode {
         Mode::Complete => RobotMode::Complete,
         Mode::SafeStop(_) => RobotMode::SafeStop,
     }
-}
-
-/// Wheel contact points of a skid-steer base at `pose`.
-fn wheel_points(
-    pose: &Pose2,
-    geometry: &demine_common::geometry::RobotGeometry,
-) -> [(f64, f64); 4] {
-    let (hx, hy) = (geometry.wheelbase_m / 2.0, geometry.track_width_m / 2.0);
-    [
-        pose.to_field(hx, hy),
-        pose.to_field(hx, -hy),
-        pose.to_field(-hx, hy),
-        pose.to_field(-hx, -hy),
-    ]
 }
 
 struct ScanWindow {
@@ -368,7 +353,7 @@ pub async fn run<H: Hardware>(
             }
             agent.set_head_contacts(hw.head_contacts());
             if let Some(truth) = hw.truth() {
-                let wheels = wheel_points(&truth.pose, &cfg.geometry);
+                let wheels = demine_common::geometry::wheel_points(&cfg.geometry, &truth.pose);
                 // This robot's unresolved and avoided alarms, and other robots' hazards
                 // it was given (keyed from the top of the id range).
                 let foreign = agent.foreign_hazards();
@@ -386,7 +371,7 @@ pub async fn run<H: Hardware>(
                 for (key, hx, hy) in hazards {
                     let near = wheels
                         .iter()
-                        .any(|(x, y)| (x - hx).hypot(y - hy) < WHEEL_SAFETY_RADIUS_M);
+                        .any(|w| (w[0] - hx).hypot(w[1] - hy) < WHEEL_SAFETY_RADIUS_M);
                     if near && inside.insert(key) {
                         incursions += 1;
                         tracing::error!(robot = %id, x = hx, y = hy, "a wheel entered the 0.3 m radius of an unresolved alarm");

@@ -5,14 +5,7 @@
 
 use demine_common::geometry::{Pose2, RobotGeometry};
 
-/// Wheel contact points in the field frame: front-left, front-right, rear-left, rear-right.
-pub fn wheel_points(geometry: &RobotGeometry, pose: &Pose2) -> [[f64; 2]; 4] {
-    let (hx, hy) = (geometry.wheelbase_m / 2.0, geometry.track_width_m / 2.0);
-    [(hx, hy), (hx, -hy), (-hx, hy), (-hx, -hy)].map(|(bx, by)| {
-        let (x, y) = pose.to_field(bx, by);
-        [x, y]
-    })
-}
+pub use demine_common::geometry::wheel_points;
 
 /// Smallest distance from any wheel contact point to any hazard (m); infinite without hazards.
 pub fn wheel_clearance_m(geometry: &RobotGeometry, pose: &Pose2, hazards: &[[f64; 2]]) -> f64 {
