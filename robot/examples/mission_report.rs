@@ -504,11 +504,16 @@ fn print(name: &str, r: &Report) {
 /// `DEMINE_CONNECTOR_SPEED` (m/s), `DEMINE_GAP_CONNECTOR_SPEED` (m/s), `DEMINE_GAP_TURN_RATE` (rad/s), `DEMINE_TURN_RATE` (rad/s),
 /// `DEMINE_GAP_ROUNDS`, `DEMINE_GAP_MIN_CELLS`, `DEMINE_MAP_AGE` (s a map cell stays known),
 /// `DEMINE_MAP_PROCESS_NOISE` (m^2/s), `DEMINE_SCAN_TILT_MIN`, `DEMINE_SCAN_TILT_MAX`
-/// (the laser's nod in shape scans, rad). (`DEMINE_DECISION_DELAY`, `DEMINE_FIELD_DEPTH` and
+/// (the laser's nod in shape scans, rad), `DEMINE_SCAN_TILT_AIM` (where the scan nod's
+/// shallow end lands ahead of the pivot, m; 0 = the fixed limit). (`DEMINE_DECISION_DELAY`, `DEMINE_FIELD_DEPTH` and
 /// `DEMINE_GAP_HOLES` are read where they are used.)
 fn config_from_env() -> AgentConfig {
     let num = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
     let mut cfg = AgentConfig::default();
+    // The scan nod's aim (m ahead of the pivot); 0 turns aiming off.
+    if let Some(v) = num("DEMINE_SCAN_TILT_AIM") {
+        cfg.scan_tilt_aim_m = (v > 0.0).then_some(v);
+    }
     // Knobs that set a number as it is.
     for (key, field) in [
         ("DEMINE_ALARM_THRESHOLD", &mut cfg.alarm.threshold),

@@ -124,6 +124,14 @@ pub struct AgentConfig {
     pub scan_tilt_min_rad: f64,
     pub scan_tilt_max_rad: f64,
     pub scan_tilt_period_s: f64,
+    /// During a shape scan, aim the nod's shallow end so the laser's centre line lands
+    /// this far ahead of the arm's pivot (m) on the mapped ground there, instead of
+    /// at `scan_tilt_max_rad`: as steep as it can be while still seeing the far edge
+    /// of the band the head sweeps. None (the default): the fixed limit. With 0.96 m
+    /// and `scan_tilt_min_rad = -1.3` the seed scans on the demo's rough ground score
+    /// 0.49-0.51 instead of 0.30-0.35, but scans take about a quarter longer
+    /// (`docs/field-guide.md`, "2026-12-21: an aimed nod"), so it is opt-in.
+    pub scan_tilt_aim_m: Option<f64>,
     /// HRATC explosion radius around hazards, to wheel contact points (m).
     pub wheel_safety_radius_m: f64,
     /// Look-ahead of the wheel safety check (s).
@@ -198,6 +206,7 @@ impl Default for AgentConfig {
             scan_tilt_min_rad: -0.9,
             scan_tilt_max_rad: -0.5,
             scan_tilt_period_s: 3.0,
+            scan_tilt_aim_m: None,
             wheel_safety_radius_m: 0.3,
             safety_horizon_s: 0.5,
             coverage_cell_m: 0.05,
@@ -1178,7 +1187,7 @@ impl Agent {
             omega_rad_s: w,
             sweep_vel_rad_s: sweep_vel,
             lift_target_rad: lift_target,
-            tilt_target_rad: self.tilt_target(t_s),
+            tilt_target_rad: self.tilt_target(t_s, &p),
         }
     }
 
@@ -1434,13 +1443,51 @@ impl Agent {
         }
     }
 
-    fn tilt_target(&self, t_s: f64) -> f64 {
+    /// The tilt at which the laser's centre line lands `aim_m` ahead of the arm's
+    /// pivot on the mapped ground there (flat ground where the map has no height):
+    /// None where no tilt between `lo` and nearly level reaches that far.
+    fn tilt_landing_at(&self, pose: &Pose2, aim_m: f64, lo: f64) -> Option<f64> {
+        let g = &self.geometry;
+        let (s, c) = pose.yaw_rad.sin_cos();
+        let ahead = g.arm_base_x_m + aim_m;
+        let ground = self
+            .map
+            .height_at(pose.x_m + ahead * c, pose.y_m + ahead * s)
+            .map_or(0.0, |h| h - self.base_z_m);
+        // Where the centre beam meets that ground, ahead of the pivot; it goes
+        // farther as the tilt rises toward level.
+        let landing = |tilt: f64| -> Option<f64> {
+            let (o, d) =
+                demine_common::frames::laser_ray_in_body(g, std::f64::consts::FRAC_PI_2, tilt);
+            (d.z < -1e-6).then(|| o.x + (ground - o.z) / d.z * d.x - g.arm_base_x_m)
+        };
+        let (mut steep, mut level) = (lo, -0.05);
+        if landing(steep).is_some_and(|x| x >= aim_m) {
+            return Some(steep);
+        }
+        if !landing(level).is_some_and(|x| x > aim_m) {
+            return None;
+        }
+        for _ in 0..30 {
+            let mid = 0.5 * (steep + level);
+            if landing(mid).is_some_and(|x| x < aim_m) {
+                steep = mid;
+            } else {
+                level = mid;
+            }
+        }
+        Some(level)
+    }
+
+    fn tilt_target(&self, t_s: f64, pose: &Pose2) -> f64 {
         let (lo, hi, period) = if self.mode == Mode::ShapeScan {
-            (
-                self.cfg.scan_tilt_min_rad,
-                self.cfg.scan_tilt_max_rad,
-                self.cfg.scan_tilt_period_s,
-            )
+            let lo = self.cfg.scan_tilt_min_rad;
+            let hi = self
+                .cfg
+                .scan_tilt_aim_m
+                .and_then(|aim| self.tilt_landing_at(pose, aim, lo))
+                .unwrap_or(self.cfg.scan_tilt_max_rad);
+            (lo, hi.max(lo), self.cfg.scan_tilt_period_s)
         } else {
             (
                 self.cfg.tilt_min_rad,
@@ -2991,9 +3038,10 @@ mod tests {
         a.cfg.scan_tilt_min_rad = -1.3;
         a.cfg.scan_tilt_max_rad = -0.6;
         a.cfg.scan_tilt_period_s = 8.0;
+        let pose = Pose2::default();
         let range = |a: &Agent, period: f64| {
             (0..=400).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), k| {
-                let t = a.tilt_target(period * f64::from(k) / 400.0);
+                let t = a.tilt_target(period * f64::from(k) / 400.0, &pose);
                 (lo.min(t), hi.max(t))
             })
         };
@@ -3009,7 +3057,39 @@ mod tests {
             "scan {lo} {hi}"
         );
         // 1.5 s into its 8 s period the scan's nod has come 3/8 of the way up.
-        assert!((a.tilt_target(1.5) - (-1.3 + 0.7 * 1.5 / 4.0)).abs() < 1e-9);
+        assert!((a.tilt_target(1.5, &pose) - (-1.3 + 0.7 * 1.5 / 4.0)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn an_aimed_nod_lands_its_shallow_end_where_asked_on_the_mapped_ground() {
+        let (mut a, _) = agent_on_a_field();
+        a.mode = Mode::ShapeScan;
+        a.cfg.scan_tilt_min_rad = -1.3;
+        let pose = Pose2::default();
+        let g = a.geometry;
+        // Where the centre beam at `tilt` meets ground `z` above the body's plane.
+        let lands = |tilt: f64, z: f64| {
+            let (o, d) =
+                demine_common::frames::laser_ray_in_body(&g, std::f64::consts::FRAC_PI_2, tilt);
+            o.x + (z - o.z) / d.z * d.x - g.arm_base_x_m
+        };
+        a.cfg.scan_tilt_aim_m = Some(1.0);
+        let flat = a.tilt_landing_at(&pose, 1.0, -1.3).expect("reachable");
+        assert!((lands(flat, 0.0) - 1.0).abs() < 1e-6, "{flat}");
+        assert!((-0.7..-0.5).contains(&flat), "{flat}");
+        // Ground mapped 6 cm higher there: the nod rises to still reach 1 m.
+        let ahead = g.arm_base_x_m + 1.0;
+        a.map.fuse(ahead, 0.0, 0.06, 0.0001, 0.0);
+        let raised = a.tilt_landing_at(&pose, 1.0, -1.3).expect("reachable");
+        assert!(raised > flat + 0.02, "{raised} vs {flat}");
+        assert!((lands(raised, 0.06) - 1.0).abs() < 1e-6);
+        // The scan's nod tops out there; the search's is unchanged.
+        let top = (0..=100)
+            .map(|k| a.tilt_target(3.0 * f64::from(k) / 100.0, &pose))
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert!((top - raised).abs() < 1e-9, "{top} vs {raised}");
+        // Farther than any tilt can look: the fixed limit.
+        assert_eq!(a.tilt_landing_at(&pose, 50.0, -1.3), None);
     }
 
     #[test]
