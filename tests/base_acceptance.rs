@@ -81,7 +81,7 @@ async fn ingest_merge_reconstruct_decide_and_ack() {
         &alarm("r2", 4, scan.x_m + 0.2, scan.y_m + 0.1),
     )
     .await;
-    h.wait_metric("demine_alarms_received_total", 2).await;
+    h.wait_metric("demine_alarms_filed_total", 2).await;
     let (status, body) = common::http_get(h.http, "/api/targets").await;
     assert_eq!(status, 200, "{body}");
     let targets = json(&body)["targets"]
@@ -248,7 +248,8 @@ async fn ingest_merge_reconstruct_decide_and_ack() {
         &alarm("r1", 9, scan.x_m - 0.8, scan.y_m),
     )
     .await;
-    h.wait_metric("demine_alarms_received_total", 6).await;
+    // "Received" counts an alarm as it arrives; "filed" once it is under a target.
+    h.wait_metric("demine_alarms_filed_total", 6).await;
     let (_, body) = common::http_get(h.http, "/api/targets").await;
     let targets = json(&body)["targets"]
         .as_array()

@@ -16,6 +16,8 @@ pub struct Metrics {
     pub bad_unknown_robot: AtomicU64,
     pub bad_key: AtomicU64,
     pub alarms_received: AtomicU64,
+    /// Alarms stored under a target (received ones not yet filed are in flight).
+    pub alarms_filed: AtomicU64,
     pub targets_created: AtomicU64,
     pub reconstructions: AtomicU64,
     pub reconstruction_failures: AtomicU64,
@@ -37,7 +39,7 @@ impl Metrics {
     /// Prometheus exposition text.
     pub fn render(&self) -> String {
         let mut out = String::new();
-        let rows: [(&str, &str, &AtomicU64, &str); 19] = [
+        let rows: [(&str, &str, &AtomicU64, &str); 20] = [
             (
                 "demine_samples_received_total",
                 "Detector samples received over zenoh",
@@ -96,6 +98,12 @@ impl Metrics {
                 "demine_alarms_received_total",
                 "Alarms received",
                 &self.alarms_received,
+                "counter",
+            ),
+            (
+                "demine_alarms_filed_total",
+                "Alarms stored under a target",
+                &self.alarms_filed,
                 "counter",
             ),
             (

@@ -769,6 +769,7 @@ async fn on_alarm(state: &Arc<BaseState>, a: Alarm) -> Result<(), ServiceError> 
             id
         }
     };
+    Metrics::inc(&state.metrics.alarms_filed);
     tracing::info!(robot = %a.robot_id, alarm = a.alarm_id, target = target_id, x = a.x_m, y = a.y_m, "alarm");
     let _ = state.events.send(json!({"type": "alarm", "robot_id": a.robot_id, "alarm_id": a.alarm_id, "target_id": target_id, "x_m": a.x_m, "y_m": a.y_m, "strength": a.strength}));
     // A new alarm on a target already decided "avoid" is avoided too, at once: the

@@ -362,16 +362,7 @@ impl Store {
             .map_err(sql("preparing sample query"))?;
         let rows = stmt
             .query_map(params![robot_id, first as i64, last as i64], |r| {
-                Ok(DetectorSample {
-                    seq: r.get::<_, i64>(0)? as u64,
-                    t_s: r.get(1)?,
-                    coil: r.get(2)?,
-                    x_m: r.get(3)?,
-                    y_m: r.get(4)?,
-                    h_m: r.get(5)?,
-                    ch: [r.get(6)?, r.get(7)?, r.get(8)?],
-                    ground_m: r.get(9)?,
-                })
+                sample_row(r, 0)
             })
             .map_err(sql("querying samples"))?;
         rows.collect::<Result<Vec<_>, _>>()
@@ -554,17 +545,7 @@ impl Store {
             )
             .map_err(sql("preparing alarm query"))?;
         let rows = stmt
-            .query_map([target_id], |r| {
-                Ok(AlarmRow {
-                    robot_id: r.get(0)?,
-                    alarm_id: r.get(1)?,
-                    x_m: r.get(2)?,
-                    y_m: r.get(3)?,
-                    strength: r.get(4)?,
-                    t_s: r.get(5)?,
-                    target_id: r.get(6)?,
-                })
-            })
+            .query_map([target_id], alarm_row)
             .map_err(sql("querying alarms"))?;
         rows.collect::<Result<Vec<_>, _>>()
             .map_err(sql("reading alarms"))
@@ -890,17 +871,7 @@ impl Store {
             )
             .map_err(sql("preparing alarm query"))?;
         let rows = stmt
-            .query_map([], |r| {
-                Ok(AlarmRow {
-                    robot_id: r.get(0)?,
-                    alarm_id: r.get(1)?,
-                    x_m: r.get(2)?,
-                    y_m: r.get(3)?,
-                    strength: r.get(4)?,
-                    t_s: r.get(5)?,
-                    target_id: r.get(6)?,
-                })
-            })
+            .query_map([], alarm_row)
             .map_err(sql("querying alarms"))?;
         rows.collect::<Result<Vec<_>, _>>()
             .map_err(sql("reading alarms"))
@@ -971,19 +942,7 @@ impl Store {
         let mut rows = stmt.query([]).map_err(sql("scanning samples"))?;
         while let Some(r) = rows.next().map_err(sql("reading a sample"))? {
             let robot: String = r.get(0).map_err(sql("reading a sample"))?;
-            let s = (|| {
-                Ok::<_, rusqlite::Error>(DetectorSample {
-                    seq: r.get::<_, i64>(1)? as u64,
-                    t_s: r.get(2)?,
-                    coil: r.get(3)?,
-                    x_m: r.get(4)?,
-                    y_m: r.get(5)?,
-                    h_m: r.get(6)?,
-                    ch: [r.get(7)?, r.get(8)?, r.get(9)?],
-                    ground_m: r.get(10)?,
-                })
-            })()
-            .map_err(sql("reading a sample"))?;
+            let s = sample_row(r, 1).map_err(sql("reading a sample"))?;
             f(&robot, &s);
         }
         Ok(())
@@ -998,6 +957,33 @@ impl Store {
             .map(|v| v as u64)
             .map_err(sql("reading max command id"))
     }
+}
+
+fn alarm_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<AlarmRow> {
+    Ok(AlarmRow {
+        robot_id: r.get(0)?,
+        alarm_id: r.get(1)?,
+        x_m: r.get(2)?,
+        y_m: r.get(3)?,
+        strength: r.get(4)?,
+        t_s: r.get(5)?,
+        target_id: r.get(6)?,
+    })
+}
+
+/// A sample from the columns `seq, t_s, coil, x_m, y_m, h_m, ch0, ch1, ch2, ground_m`
+/// starting at column `at`.
+fn sample_row(r: &rusqlite::Row<'_>, at: usize) -> rusqlite::Result<DetectorSample> {
+    Ok(DetectorSample {
+        seq: r.get::<_, i64>(at)? as u64,
+        t_s: r.get(at + 1)?,
+        coil: r.get(at + 2)?,
+        x_m: r.get(at + 3)?,
+        y_m: r.get(at + 4)?,
+        h_m: r.get(at + 5)?,
+        ch: [r.get(at + 6)?, r.get(at + 7)?, r.get(at + 8)?],
+        ground_m: r.get(at + 9)?,
+    })
 }
 
 fn target_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<TargetRow> {
