@@ -347,6 +347,50 @@ async fn plain_ingest_stores_every_sample_once() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_coverage_map_survives_a_restart_and_leaves_out_a_raised_head() {
+    let cfg = test_config("accept-coverage");
+    let h = Harness::start(cfg.clone()).await;
+    let mut samples = line_samples(0, 600);
+    // The last 300 with the head raised for a move: stored, not coverage.
+    for s in &mut samples[300..] {
+        s.h_m = 0.4;
+    }
+    let batch = Message::DetectorBatch(DetectorBatch {
+        robot_id: "r1".into(),
+        samples,
+    });
+    h.send("r1", RobotTopic::Detector, &batch).await;
+    h.wait_metric("demine_samples_stored_total", 600).await;
+    let cells = |body: &str| json(body)["cells"].as_array().map_or(0, Vec::len);
+    let (_, body) = common::http_get(h.http, "/api/coverage").await;
+    let before = cells(&body);
+    // 300 samples 1 cm apart along y = 1: a 3 m band about 20 cm wide of 5 cm cells.
+    assert!((200..400).contains(&before), "{before} cells: {body}");
+    let raised = json(&body)["cells"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter(|c| c[0].as_i64().is_some_and(|x| x > 62))
+        .count();
+    assert_eq!(raised, 0, "cells past x = 3.1 m come from raised samples");
+    h.stop().await;
+
+    let h = Harness::start(cfg).await;
+    let after = common::wait_for(
+        "the coverage map rebuilt",
+        Duration::from_secs(30),
+        || async {
+            let (_, body) = common::http_get(h.http, "/api/coverage").await;
+            let n = cells(&body);
+            (n >= before).then_some(n)
+        },
+    )
+    .await;
+    assert_eq!(after, before);
+    h.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn login_and_roles_guard_every_write() {
     let h = Harness::start(test_config("accept-roles")).await;
     h.send("r1", RobotTopic::Alarm, &alarm("r1", 1, 1.0, 1.0))

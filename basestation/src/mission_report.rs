@@ -14,14 +14,12 @@ use demine_common::geometry::{Pose2, RobotGeometry, wheel_points};
 use serde::Serialize;
 use serde_json::Value;
 
+pub use crate::service::SENSING_MAX_H_M;
 use crate::service::{COIL_FOOTPRINT_M, COVERAGE_CELL_M};
 use crate::store::{AcceptedDecision, AlarmRow, Store, StoreError, TargetRow, TrackRow};
 
 /// HRATC explosion radius around an alarm, to a wheel's contact point (m).
 pub const WHEEL_RADIUS_M: f64 = 0.3;
-/// A coil farther than this above the ground is not counted as sensing it (m): the
-/// head is raised for a move, and the detector does not see the soil from there.
-pub const SENSING_MAX_H_M: f64 = 0.25;
 /// Track points further apart than this (s) are a gap (telemetry lost, a restart):
 /// its time counts toward no mode and its path is not guessed.
 pub const TRACK_GAP_S: f64 = 5.0;

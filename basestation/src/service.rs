@@ -29,6 +29,9 @@ use crate::store::{Store, StoreError};
 pub const COVERAGE_CELL_M: f64 = 0.05;
 /// Radius of a coil's footprint for coverage (m).
 pub const COIL_FOOTPRINT_M: f64 = 0.10;
+/// A coil farther than this above the ground is not counted as sensing it (m): the
+/// head is raised for a move, and the detector does not see the soil from there.
+pub const SENSING_MAX_H_M: f64 = 0.25;
 
 /// Errors of the base station service.
 #[derive(Debug, thiserror::Error)]
@@ -159,6 +162,7 @@ impl Base {
         let (events, _) = broadcast::channel(1024);
         let metrics = Arc::new(Metrics::default());
         let coverage = Arc::new(Mutex::new(HashSet::new()));
+        spawn_coverage_rebuild(&db_path, coverage.clone());
         let (recon_tx, recon_rx) = mpsc::unbounded_channel();
         let recorder = if cfg.recording.enabled {
             Some(Recorder::start(
@@ -433,11 +437,50 @@ async fn acknowledge_stored(state: Arc<BaseState>, mut rx: mpsc::UnboundedReceiv
     }
 }
 
+/// The coverage map from the samples already stored, so a restarted base station
+/// shows what was swept before it stopped. A thread of its own with a read-only
+/// connection, stamping as it reads: ingest goes on meanwhile (the set is a union,
+/// so the order does not matter).
+fn spawn_coverage_rebuild(db_path: &std::path::Path, coverage: Arc<Mutex<HashSet<(i32, i32)>>>) {
+    let path = db_path.to_path_buf();
+    let spawned = std::thread::Builder::new()
+        .name("coverage-rebuild".into())
+        .spawn(move || {
+            let started = std::time::Instant::now();
+            let rebuild = || -> Result<u64, StoreError> {
+                let store = Store::open_read_only(&path)?;
+                let (mut batch, mut n) = (Vec::with_capacity(10_000), 0u64);
+                store.for_each_sample(|_, s| {
+                    batch.push(*s);
+                    n += 1;
+                    if batch.len() == batch.capacity() {
+                        stamp_coverage(&coverage, &batch);
+                        batch.clear();
+                    }
+                })?;
+                stamp_coverage(&coverage, &batch);
+                Ok(n)
+            };
+            match rebuild() {
+                Ok(n) => tracing::info!(
+                    samples = n,
+                    seconds = started.elapsed().as_secs_f64(),
+                    "coverage map rebuilt from the store"
+                ),
+                Err(e) => tracing::warn!(error = %e, "coverage map not rebuilt from the store"),
+            }
+        });
+    if let Err(e) = spawned {
+        tracing::warn!(error = %e, "coverage map not rebuilt from the store");
+    }
+}
+
 fn stamp_coverage(coverage: &Arc<Mutex<HashSet<(i32, i32)>>>, samples: &[DetectorSample]) {
     let Ok(mut cov) = coverage.lock() else { return };
     let r = (COIL_FOOTPRINT_M / COVERAGE_CELL_M).ceil() as i32;
     let r2 = (COIL_FOOTPRINT_M / COVERAGE_CELL_M).powi(2);
-    for s in samples {
+    // NaN heights are left out too.
+    for s in samples.iter().filter(|s| s.h_m <= SENSING_MAX_H_M) {
         let cx = (s.x_m / COVERAGE_CELL_M).floor() as i32;
         let cy = (s.y_m / COVERAGE_CELL_M).floor() as i32;
         for dx in -r..=r {
