@@ -254,6 +254,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             };
             let r = demine::report::from_store(&db, scenario.as_ref())?;
             print!("{}", r.table());
+            print!("{}", demine::report::robots_table(&r));
             if let Some(path) = &report {
                 std::fs::write(path, serde_json::to_string_pretty(&r)?)
                     .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;

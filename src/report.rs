@@ -277,6 +277,46 @@ pub fn from_store(db: &Path, scenario: Option<&Scenario>) -> anyhow::Result<Repo
     })
 }
 
+/// One line per robot of a report from a store: its own clock's span, last mode,
+/// the coverage it reported, time per mode, wheel entries and alarms. Robots of a
+/// demo report (whose lines are the robots' own outcomes) print nothing here.
+pub fn robots_table(report: &Report) -> String {
+    let mut s = String::new();
+    let lines: Vec<&Value> = report
+        .robots
+        .iter()
+        .filter(|r| r.get("reported_coverage_fraction").is_some())
+        .collect();
+    if lines.is_empty() {
+        return s;
+    }
+    s.push_str(&format!(
+        "  {:<12} {:>7} {:<15} {:>8} {:>22} {:>6} {:>6}\n",
+        "robot", "time", "mode", "covered", "search / scan / hold", "wheel", "alarms"
+    ));
+    let num = |r: &Value, k: &str| r.get(k).and_then(Value::as_f64).unwrap_or(0.0);
+    for r in lines {
+        s.push_str(&format!(
+            "  {:<12} {:>6.0}s {:<15} {:>8} {:>22} {:>6} {:>6}\n",
+            r.get("robot_id").and_then(Value::as_str).unwrap_or("?"),
+            num(r, "time_s"),
+            r.get("mode").and_then(Value::as_str).unwrap_or("-"),
+            r.get("reported_coverage_fraction")
+                .and_then(Value::as_f64)
+                .map_or("-".to_string(), |f| format!("{:.1} %", f * 100.0)),
+            format!(
+                "{:.0} / {:.0} / {:.0} s",
+                num(r, "time_search_s"),
+                num(r, "time_shape_scan_s"),
+                num(r, "time_hold_s")
+            ),
+            num(r, "wheel_incursions"),
+            num(r, "alarms"),
+        ));
+    }
+    s
+}
+
 /// IoU of two GeoJSON areas on a 5 mm raster over their joint bounding box, plain
 /// and forgiving the estimate's outline by 2 cm (`tolerant_iou`).
 pub fn footprint_scores(estimate: &Value, truth: &Value) -> (f64, f64) {

@@ -192,6 +192,8 @@ async fn demo_publishes_every_kind_on_the_key_space() {
         stored.coverage_fraction,
         report.coverage_fraction
     );
+    let robots = demine::report::robots_table(&stored);
+    assert!(robots.contains("husky-1"), "{robots}");
     let busy = |r: &demine::report::Report| r.time_search_s + r.time_shape_scan_s;
     assert!(
         (busy(&stored) - busy(&report)).abs() <= 5.0_f64.max(0.1 * busy(&report)),

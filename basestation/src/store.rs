@@ -1142,6 +1142,35 @@ mod tests {
     }
 
     #[test]
+    fn a_store_from_before_the_ack_clock_reads_as_it_is() {
+        let dir = std::env::temp_dir().join(format!("demine-store-v2-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("base.sqlite");
+        {
+            let mut s = Store::open(&path).expect("open");
+            let cmd = r#"{"action":"decision","alarm_id":2,"decision":"ignore"}"#;
+            s.insert_command("r1", 1, cmd, "op", 1).expect("cmd");
+            s.conn
+                .execute_batch(
+                    "UPDATE commands SET accepted = 1; ALTER TABLE commands DROP COLUMN acked_t_s; PRAGMA user_version = 2;",
+                )
+                .expect("back to version 2");
+        }
+        let s = Store::open_read_only(&path).expect("read only");
+        assert_eq!(s.schema_version().expect("version"), 2);
+        let d = s.accepted_decisions().expect("decisions");
+        assert_eq!((d.len(), d[0].acked_t_s), (1, None));
+        drop(s);
+        // Opened to write, it is migrated.
+        let s = Store::open(&path).expect("open");
+        assert_eq!(
+            s.schema_version().expect("version"),
+            MIGRATIONS.len() as i64
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
     fn reopening_keeps_data_and_schema() {
         let dir = std::env::temp_dir().join(format!("demine-store-test-{}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("dir");
