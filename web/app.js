@@ -1308,6 +1308,38 @@
     if (!S.audit.length) list.append(el('li', { class: 'empty', text: 'Nothing yet.' }));
   }
 
+  // The mission as the base station's store tells it (GET /api/report: it reads every
+  // stored sample, so only when the box is opened).
+  async function loadReport() {
+    const dl = $('report');
+    let r;
+    try {
+      r = await api('/api/report');
+    } catch (_) {
+      dl.textContent = '';
+      dl.append(el('dt', { text: 'report' }), el('dd', { text: 'not available' }));
+      return;
+    }
+    dl.textContent = '';
+    const add = (k, v) => dl.append(el('dt', { text: k }), el('dd', { text: v }));
+    const pct = (f) => `${fmt(f * 100, 1)} %`;
+    add('field', `${fmt(r.field_area_m2, 1)} m²`);
+    add('covered (5 cm cells)', pct(r.coverage_fraction));
+    add('search / scan / hold', `${fmt(r.time_search_s, 0)} / ${fmt(r.time_shape_scan_s, 0)} / ${fmt(r.time_hold_s, 0)} s`);
+    add('wheels within 0.3 m of an alarm', String(r.wheel_incursions));
+    add('head-ground contacts', String(r.head_contacts));
+    add('coil height mean / max', `${fmt(r.head_height_mean_m * 100, 1)} / ${fmt(r.head_height_max_m * 100, 1)} cm`);
+    const decided = r.targets.filter((t) => t.decision).length;
+    add('targets', `${r.targets.length} (${decided} decided)`);
+    for (const b of r.robots) {
+      const cov = b.reported_coverage_fraction === null || b.reported_coverage_fraction === undefined ? '-' : pct(b.reported_coverage_fraction);
+      add(b.robot_id, `${b.mode || '-'}, ${cov} of its field, ${b.alarms} alarms`);
+    }
+  }
+  $('report-box').addEventListener('toggle', () => {
+    if ($('report-box').open) loadReport();
+  });
+
   async function loadCoverage() {
     const data = await api('/api/coverage');
     if (!data) return;

@@ -156,6 +156,13 @@ async function main() {
     await op.waitForFunction((id) => [...document.querySelectorAll('#audit-list li[data-action="decision"]')].some((li) => li.textContent.includes(`target ${id}: avoid`) && li.textContent.includes('operator')), targetId, { timeout: STEP_MS });
     await shot(op, 'audit');
 
+    step('the mission report opens with the coverage and the robot');
+    await op.click('#report-box summary');
+    await op.waitForFunction(() => {
+      const text = document.getElementById('report').textContent;
+      return text.includes('covered (5 cm cells)') && /\d %/.test(text) && text.includes('husky-1');
+    }, null, { timeout: STEP_MS });
+
     // ------------------------------------------------------------ viewer --
     step('log in as viewer in a fresh context');
     const viewCtx = await browser.newContext({ viewport: { width: 1366, height: 768 } });
