@@ -6,7 +6,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use anyhow::Context;
-use demine_basestation::mission_report;
+use demine_basestation::mission_report::{self, TargetSummary};
 use demine_basestation::service::{BaseState, with_store};
 use demine_basestation::store::Store;
 use demine_robot::runtime::RunOutcome;
@@ -77,21 +77,7 @@ pub async fn build(
         .iter()
         .flat_map(|o| o.alarms.iter().map(|a| (a.x_m, a.y_m)))
         .collect();
-    let base_targets = with_store(&state.store, |s| {
-        let mut out = Vec::new();
-        for t in s.targets()? {
-            let recon = s.latest_reconstruction(t.target_id)?.map(|(j, _)| j);
-            out.push(BaseTarget {
-                x_m: t.x_m,
-                y_m: t.y_m,
-                class: t.class,
-                decision: t.decision,
-                shape: recon.and_then(|r| r.get("shape").cloned()),
-            });
-        }
-        Ok(out)
-    })
-    .await?;
+    let base_targets = with_store(&state.store, |s| mission_report::targets(s)).await?;
     let (lines, found, false_alarms) = score(scenario, &alarms, &base_targets);
     let n_h: u64 = outcomes.iter().map(|o| o.metrics.head_height_samples).sum();
     let head_height_mean_m = if n_h > 0 {
@@ -131,17 +117,6 @@ pub async fn build(
     })
 }
 
-/// A target as the base station reports it, for scoring against the truth.
-#[derive(Debug, Clone)]
-pub struct BaseTarget {
-    pub x_m: f64,
-    pub y_m: f64,
-    pub class: Option<String>,
-    pub decision: Option<String>,
-    /// The latest reconstruction's outline (GeoJSON).
-    pub shape: Option<Value>,
-}
-
 /// Scores alarms and the base station's targets against the scenario's truth with
 /// the HRATC rule: a true target is found when an alarm lies within 0.5 m of it; it
 /// takes the class, decision and outline of the nearest base target within 0.5 m; an
@@ -150,7 +125,7 @@ pub struct BaseTarget {
 pub fn score(
     scenario: &Scenario,
     alarms: &[(f64, f64)],
-    base_targets: &[BaseTarget],
+    base_targets: &[TargetSummary],
 ) -> (Vec<TargetLine>, usize, usize) {
     let mut lines = Vec::new();
     let mut found = 0;
@@ -216,17 +191,6 @@ pub fn from_store(db: &Path, scenario: Option<&Scenario>) -> anyhow::Result<Repo
     let geometry = demine_common::geometry::RobotGeometry::default();
     let summary = mission_report::load(&store, scenario.map(|s| s.field.as_slice()), &geometry)
         .with_context(|| format!("reading {}", db.display()))?;
-    let base_targets: Vec<BaseTarget> = summary
-        .targets
-        .iter()
-        .map(|t| BaseTarget {
-            x_m: t.x_m,
-            y_m: t.y_m,
-            class: t.class.clone(),
-            decision: t.decision.clone(),
-            shape: t.shape.clone(),
-        })
-        .collect();
     let (targets, counts) = match scenario {
         Some(sc) => {
             let alarms: Vec<(f64, f64)> = store
@@ -235,7 +199,7 @@ pub fn from_store(db: &Path, scenario: Option<&Scenario>) -> anyhow::Result<Repo
                 .iter()
                 .map(|a| (a.x_m, a.y_m))
                 .collect();
-            let (lines, found, false_alarms) = score(sc, &alarms, &base_targets);
+            let (lines, found, false_alarms) = score(sc, &alarms, &summary.targets);
             let total = sc.targets.len();
             (lines, Some((total, found, false_alarms, total - found)))
         }

@@ -346,11 +346,16 @@ pub fn load(
     };
     let mut samples = SampleView::new(CoverageGrid::over(&fields, COVERAGE_CELL_M));
     store.for_each_sample(|_, s| samples.add(s.coil, s.x_m, s.y_m, s.h_m))?;
-    let mut targets = Vec::new();
-    for t in store.targets()? {
-        targets.push(target_summary(store, t)?);
-    }
-    Ok(summarise(&robots, &targets, &samples, geometry))
+    Ok(summarise(&robots, &targets(store)?, &samples, geometry))
+}
+
+/// Every target with its latest reconstruction's outline and confidence.
+pub fn targets(store: &Store) -> Result<Vec<TargetSummary>, StoreError> {
+    store
+        .targets()?
+        .into_iter()
+        .map(|t| target_summary(store, t))
+        .collect()
 }
 
 fn target_summary(store: &Store, t: TargetRow) -> Result<TargetSummary, StoreError> {
