@@ -47,12 +47,18 @@ pub fn simulate(
     let scan = demine_robot::shape_scan::agent_shape_scan_placed(&sc, seed, agent, placement)
         .with_context(|| format!("scanning scenario {scenario}"))?;
     let mut csv = String::with_capacity(scan.samples.len() * 48 + 24);
-    // Only the samples in the scan's area, as the base station takes them.
+    // Only the samples in the scan's area taken with the head down, as the base
+    // station takes them.
+    let in_area = |s: &&demine_sim::ScanSample| scan.area.contains(s.x, s.y);
+    let ceiling = demine_common::geometry::head_down_ceiling(
+        scan.samples.iter().filter(in_area).map(|s| s.h),
+    )
+    .unwrap_or(f64::INFINITY);
     let kept: Vec<_> = scan
         .samples
         .iter()
         .zip(&scan.grounds)
-        .filter(|(s, _)| scan.area.contains(s.x, s.y))
+        .filter(|(s, _)| in_area(s) && s.h <= ceiling)
         .collect();
     // `coil` is an extra column: each coil has its own baseline. `ground`: the ground's
     // elevation under the coil, empty where it is not known.

@@ -344,3 +344,62 @@ fn simulate_takes_the_agent_settings_from_a_robot_config() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Regression: on grass the head rides higher than over bare ground, and `demine
+/// simulate` used to drop every reading more than 5 cm over the set height (89 % of an
+/// L's scan under full grass), where the base station keeps those within 5 cm of the
+/// scan's median height. Both now keep a scan's samples by that one rule.
+#[test]
+fn simulate_keeps_a_scan_over_grass_as_the_base_station_would() {
+    let dir = common::temp_dir("cli-simulate-grass");
+    let path = |f: &str| dir.join(f).to_string_lossy().to_string();
+    let seed_l = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("deploy/scenarios/seed-L-0.toml"),
+    )
+    .expect("seed scenario");
+    let grass: String = seed_l
+        .lines()
+        .map(|l| match l.split(" = ").next() {
+            Some("vegetation_cover") => "vegetation_cover = 1.0".to_string(),
+            Some("vegetation_height_m") => "vegetation_height_m = 0.12".to_string(),
+            _ => l.to_string(),
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert_ne!(
+        grass, seed_l,
+        "the scenario has no vegetation settings to change"
+    );
+    std::fs::write(path("grass.toml"), grass).expect("write scenario");
+    let (scenario, csv, truth) = (path("grass.toml"), path("s.csv"), path("t.json"));
+    let out = demine(&[
+        "simulate",
+        "--scenario",
+        &scenario,
+        "--out",
+        &csv,
+        "--truth",
+        &truth,
+    ]);
+    assert!(out.status.success(), "{out:?}");
+    let text = std::fs::read_to_string(&csv).expect("samples csv");
+    let mut h: Vec<f64> = text
+        .lines()
+        .skip(1)
+        .filter_map(|l| l.split(',').nth(2)?.parse().ok())
+        .collect();
+    assert!(h.len() > 5000, "only {} samples over grass", h.len());
+    h.sort_by(f64::total_cmp);
+    let (median, top) = (h[h.len() / 2], h[h.len() - 1]);
+    let high = h.iter().filter(|&&v| v > 0.15).count();
+    assert!(
+        high * 4 > h.len(),
+        "{high} of {} samples above 0.15 m",
+        h.len()
+    );
+    assert!(
+        top <= median + 0.06,
+        "a sample at {top} m, median {median} m"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -13,12 +13,6 @@ pub struct Output {
     pub summary: ShapeSummary,
 }
 
-/// Samples with the coil more than this above the scan's median height are
-/// left out (m): they were taken while the head was raised for a move, and
-/// answer a kernel other than the one the reconstruction fits. The offline
-/// scans of `demine simulate` keep the same dense sweeps.
-pub const RAISED_HEAD_MARGIN_M: f64 = 0.05;
-
 /// Reconstructs the samples that fall in the square window around (cx, cy)
 /// with the given method, leaving out those taken with the head raised.
 pub fn reconstruct_samples(
@@ -34,13 +28,11 @@ pub fn reconstruct_samples(
         half_size_m: half_m,
     };
     let inside = |s: &&DetectorSample| area.contains(s.x_m, s.y_m);
-    let mut heights: Vec<f64> = samples
-        .iter()
-        .filter(inside)
-        .map(|s| s.h_m)
-        .filter(|h| h.is_finite())
-        .collect();
-    let ceiling = demine_recon::grid::median(&mut heights) + RAISED_HEAD_MARGIN_M;
+    // The samples taken with the head raised for a move are left out, by the rule
+    // `demine simulate` keeps too.
+    let ceiling =
+        demine_common::geometry::head_down_ceiling(samples.iter().filter(inside).map(|s| s.h_m))
+            .unwrap_or(f64::INFINITY);
     // Each coil has its own baseline: keep them apart for the gridding.
     let mut coils: [Vec<Sample>; 3] = Default::default();
     // A height that is not a number is not "raised": the reconstruction refuses it

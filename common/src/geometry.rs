@@ -157,6 +157,26 @@ impl ScanArea {
     }
 }
 
+/// A scan's samples with the coil more than this above their median height are
+/// left out of its reconstruction (m): they were taken while the head was raised
+/// for a move, and answer another kernel than the dense sweeps'.
+pub const RAISED_HEAD_MARGIN_M: f64 = 0.05;
+
+/// The highest coil height a scan's sample may have and still count as taken with
+/// the head down: the median of the finite `heights` plus [`RAISED_HEAD_MARGIN_M`].
+/// `None` when no height is finite. The base station and `demine simulate` both
+/// keep a scan's samples by this rule, so the offline scans see what a mission's do.
+pub fn head_down_ceiling(heights: impl IntoIterator<Item = f64>) -> Option<f64> {
+    let mut h: Vec<f64> = heights.into_iter().filter(|v| v.is_finite()).collect();
+    if h.is_empty() {
+        return None;
+    }
+    // The middle one (the upper of the two middle ones of an even count).
+    let k = ((h.len() - 1) as f64 * 0.5).round() as usize;
+    let (_, median, _) = h.select_nth_unstable_by(k, f64::total_cmp);
+    Some(*median + RAISED_HEAD_MARGIN_M)
+}
+
 /// A planar pose in the field frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Pose2 {
@@ -313,6 +333,16 @@ fn cross(p: [f64; 2], q: [f64; 2], c: f64) -> [f64; 2] {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn the_head_down_ceiling_is_the_median_height_plus_the_margin_and_skips_what_is_not_a_number() {
+        // An even count takes the upper of its two middle heights.
+        let c = head_down_ceiling([0.10, 0.30, f64::NAN, 0.11, 0.12]).unwrap_or(f64::NAN);
+        assert!((c - (0.12 + RAISED_HEAD_MARGIN_M)).abs() < 1e-12, "{c}");
+        let odd = head_down_ceiling([0.2, 0.1, 0.3]).unwrap_or(f64::NAN);
+        assert!((odd - 0.25).abs() < 1e-12, "{odd}");
+        assert_eq!(head_down_ceiling([f64::NAN]), None);
+        assert_eq!(head_down_ceiling(std::iter::empty()), None);
+    }
 
     #[test]
     fn a_point_in_a_holes_square_is_outside_and_one_in_the_ring_inside() {

@@ -4,8 +4,9 @@
 //! The unchanged [`Agent`] drives the simulated robot along a straight search
 //! lane from the scenario's start pose through its first target. Its alarm
 //! detector raises the alarm, and its shape-scan mode stops, steps 2 cm at a
-//! time and sweeps 80-degree arcs. Every detector reading taken while the scan
-//! sweeps with the head down is kept, placed where the simulator says the coil
+//! time and sweeps 80-degree arcs. Every detector reading taken during the scan
+//! is kept (the caller leaves out those taken with the head raised, by the base
+//! station's rule `head_down_ceiling`), placed where the simulator says the coil
 //! was at that instant (interpolated between control ticks), so the file holds
 //! the sensor's lag, noise and drift but not the pose estimate's jitter. With
 //! [`Placement::Agent`] each reading is placed where the agent itself put it
@@ -59,7 +60,8 @@ pub struct PlacementError {
 /// A finished scan.
 #[derive(Debug, Clone)]
 pub struct AgentScan {
-    /// Coil samples of the scan, in time order (channel 3 counts).
+    /// Coil samples of the scan, in time order (channel 3 counts), the head's moves
+    /// between sweeps included.
     pub samples: Vec<ScanSample>,
     /// Elevation of the ground under each sample's coil (m; the truth's or the agent's
     /// map's, as the samples are placed), where known.
@@ -145,8 +147,9 @@ pub fn agent_shape_scan_placed(
                 lerp(prev.coils[k].1, now.coils[k].1),
                 lerp(prev.coils[k].2, now.coils[k].2),
             );
-            // Only the dense sweeps with the head down: not the moves between them.
-            if scanning && h <= cfg.set_height_m + 0.05 {
+            // Every reading of the scan; the caller keeps those taken with the head
+            // down, as the base station does (`head_down_ceiling`).
+            if scanning {
                 let (ax, ay) = (located.x_m, located.y_m);
                 let ah = located.h_m.unwrap_or(h);
                 err.add(ax - x, ay - y, ah - h);
@@ -253,7 +256,11 @@ mod tests {
         );
         // Dense: many samples within 20 cm of the target, from all three coils.
         assert_dense_over(&scan, t);
-        assert!(scan.samples.iter().all(|s| s.h > 0.0 && s.h < 0.2));
+        // Every reading is above ground; those taken with the head down (the ones
+        // a reconstruction keeps) ride at most 20 cm up.
+        assert!(scan.samples.iter().all(|s| s.h > 0.0));
+        let ceiling = demine_common::geometry::head_down_ceiling(scan.samples.iter().map(|s| s.h));
+        assert!(ceiling.is_some_and(|c| c < 0.2), "{ceiling:?}");
         // The area the agent reports holds the whole footprint with room for
         // the signal around it (the base station takes the samples from there).
         let a = scan.area;
