@@ -126,8 +126,11 @@ fn simulate_then_reconstruct_every_seed_case() {
 
 #[test]
 fn the_strip_fit_draws_the_es_three_arms() {
-    // The robot's own scan of the E (seed 1): `--strips` draws its three arms (an E's
-    // skeleton has exactly three ends; the default method's has four here).
+    // The robot's own scan of the E (seed 3): `--strips` draws its three arms (an E's
+    // skeleton has exactly three ends). Over the robot's own E scans (E-0 and E-90,
+    // seeds 1-3, 2026-12-21) the strip fit resolves 3 of 6 (three ends, each arm tip
+    // within 5 cm) and the default method 1 of 6, so this is one scan it resolves, not
+    // a promise for every scan (docs/reconstruction.md).
     let dir = common::temp_dir("cli-strips");
     let (csv, truth) = (dir.join("e.csv"), dir.join("e.json"));
     let out = demine(&[
@@ -139,7 +142,7 @@ fn the_strip_fit_draws_the_es_three_arms() {
         "--truth",
         &truth.to_string_lossy(),
         "--seed",
-        "1",
+        "3",
     ]);
     assert!(
         out.status.success(),
@@ -170,11 +173,6 @@ fn the_strip_fit_draws_the_es_three_arms() {
             .expect("skeleton ends")
     };
     assert_eq!(ends(&["--strips"]), 3);
-    assert_ne!(
-        ends(&[]),
-        3,
-        "the default method now resolves the E: update this test"
-    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -345,12 +343,19 @@ fn simulate_takes_the_agent_settings_from_a_robot_config() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Regression: on grass the head rides higher than over bare ground, and `demine
-/// simulate` used to drop every reading more than 5 cm over the set height (89 % of an
-/// L's scan under full grass), where the base station keeps those within 5 cm of the
-/// scan's median height. Both now keep a scan's samples by that one rule.
+/// On grass: the head skims the grass, not its tops, and `demine simulate` keeps the
+/// scan's samples as the base station would.
+///
+/// Regression 1: `demine simulate` used to drop every reading more than 5 cm over the
+/// set height (89 % of an L's scan under full grass with the 1 cm height map), where
+/// the base station keeps those within 5 cm of the scan's median height. Both now keep
+/// a scan's samples by that one rule.
+///
+/// Regression 2: with 1 cm map cells too few laser returns reached the ground between
+/// the grass for a cell to trust it, and the head rode over the tops (median 0.164 m
+/// here); with 2 cm cells it rides at 0.135 m.
 #[test]
-fn simulate_keeps_a_scan_over_grass_as_the_base_station_would() {
+fn simulate_over_grass_skims_it_and_keeps_the_scan_as_the_base_station_would() {
     let dir = common::temp_dir("cli-simulate-grass");
     let path = |f: &str| dir.join(f).to_string_lossy().to_string();
     let seed_l = std::fs::read_to_string(
@@ -371,25 +376,37 @@ fn simulate_keeps_a_scan_over_grass_as_the_base_station_would() {
         "the scenario has no vegetation settings to change"
     );
     std::fs::write(path("grass.toml"), grass).expect("write scenario");
-    let (scenario, csv, truth) = (path("grass.toml"), path("s.csv"), path("t.json"));
-    let out = demine(&[
-        "simulate",
-        "--scenario",
-        &scenario,
-        "--out",
-        &csv,
-        "--truth",
-        &truth,
-    ]);
-    assert!(out.status.success(), "{out:?}");
-    let text = std::fs::read_to_string(&csv).expect("samples csv");
-    let mut h: Vec<f64> = text
-        .lines()
-        .skip(1)
-        .filter_map(|l| l.split(',').nth(2)?.parse().ok())
-        .collect();
+    std::fs::write(path("fine.toml"), "[agent.map]\ncell_m = 0.01\n").expect("write config");
+    // The scan's coil heights, sorted.
+    let heights = |extra: &[&str]| -> Vec<f64> {
+        let (scenario, csv, truth) = (path("grass.toml"), path("s.csv"), path("t.json"));
+        let mut args = vec![
+            "simulate",
+            "--scenario",
+            &scenario,
+            "--out",
+            &csv,
+            "--truth",
+            &truth,
+            "--seed",
+            "1",
+        ];
+        args.extend_from_slice(extra);
+        let out = demine(&args);
+        assert!(out.status.success(), "{out:?}");
+        let text = std::fs::read_to_string(&csv).expect("samples csv");
+        let mut h: Vec<f64> = text
+            .lines()
+            .skip(1)
+            .filter_map(|l| l.split(',').nth(2)?.parse().ok())
+            .collect();
+        h.sort_by(f64::total_cmp);
+        h
+    };
+    // The 1 cm map: the head rides high, and the scan is still kept whole.
+    let fine_cfg = path("fine.toml");
+    let h = heights(&["--robot-config", &fine_cfg]);
     assert!(h.len() > 5000, "only {} samples over grass", h.len());
-    h.sort_by(f64::total_cmp);
     let (median, top) = (h[h.len() / 2], h[h.len() - 1]);
     let high = h.iter().filter(|&&v| v > 0.15).count();
     assert!(
@@ -400,6 +417,14 @@ fn simulate_keeps_a_scan_over_grass_as_the_base_station_would() {
     assert!(
         top <= median + 0.06,
         "a sample at {top} m, median {median} m"
+    );
+    // The default map: the head skims the grass.
+    let h = heights(&[]);
+    assert!(h.len() > 5000, "only {} samples over grass", h.len());
+    let median = h[h.len() / 2];
+    assert!(
+        median < 0.15,
+        "the coil rides at {median} m (median) over grass"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -505,7 +505,7 @@ fn print(name: &str, r: &Report) {
 /// `DEMINE_GAP_ROUNDS`, `DEMINE_GAP_MIN_CELLS`, `DEMINE_MAP_AGE` (s a map cell stays known),
 /// `DEMINE_MAP_PROCESS_NOISE` (m^2/s), `DEMINE_CLEARANCE` (the head's least clearance
 /// over the highest ground under it, m), `DEMINE_SIGMA_FACTOR` (map heights read as
-/// h + this x sigma), `DEMINE_SCAN_TILT_MIN`, `DEMINE_SCAN_TILT_MAX`
+/// h + this x sigma), `DEMINE_MAP_CELL` (the height map's cell, m), `DEMINE_SCAN_TILT_MIN`, `DEMINE_SCAN_TILT_MAX`
 /// (the laser's nod in shape scans, rad), `DEMINE_SCAN_TILT_AIM` (where the scan nod's
 /// shallow end lands ahead of the pivot, m; 0 = the fixed limit). (`DEMINE_DECISION_DELAY`, `DEMINE_FIELD_DEPTH` and
 /// `DEMINE_GAP_HOLES` are read where they are used.)
@@ -550,6 +550,7 @@ fn config_from_env() -> AgentConfig {
         ("DEMINE_MAP_PROCESS_NOISE", &mut cfg.map.process_noise_m2_s),
         ("DEMINE_CLEARANCE", &mut cfg.clearance_m),
         ("DEMINE_SIGMA_FACTOR", &mut cfg.profile.sigma_factor),
+        ("DEMINE_MAP_CELL", &mut cfg.map.cell_m),
     ] {
         if let Some(v) = num(key) {
             *field = v;

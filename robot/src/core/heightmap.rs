@@ -29,9 +29,11 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct HeightMapConfig {
-    /// Cell edge (m).
+    /// Cell edge (m). 2 cm: in grass a 1 cm cell sees too few returns for the two
+    /// low ones that reveal the ground under it, so the head rode over the grass
+    /// tops (see the field guide, "2026-12-21: the head rides over grass").
     pub cell_m: f64,
-    /// log2 of the window's cells per side (9 = 512 cells = 5.12 m at 1 cm).
+    /// log2 of the window's cells per side (9 = 512 cells = 10.24 m at 2 cm).
     pub size_log2: u32,
     /// Mahalanobis gate of the fusion.
     pub mahalanobis_gate: f64,
@@ -50,7 +52,7 @@ pub struct HeightMapConfig {
 impl Default for HeightMapConfig {
     fn default() -> Self {
         Self {
-            cell_m: 0.01,
+            cell_m: 0.02,
             size_log2: 9,
             mahalanobis_gate: 2.5,
             outlier_inflation_m2: 1.0e-4,
