@@ -31,7 +31,7 @@ use serde::{Deserialize, Serialize};
 pub struct HeightMapConfig {
     /// Cell edge (m). 2 cm: in grass a 1 cm cell sees too few returns for the two
     /// low ones that reveal the ground under it, so the head rode over the grass
-    /// tops (see the field guide, "2026-12-21: the head rides over grass").
+    /// tops (docs/field-guide.md, "2026-12-21, later: the head rides over grass").
     pub cell_m: f64,
     /// log2 of the window's cells per side (9 = 512 cells = 10.24 m at 2 cm).
     pub size_log2: u32,
