@@ -484,13 +484,14 @@ fn print(name: &str, r: &Report) {
     }
     let m = &r.metrics;
     println!(
-        "  time per mode         search {:.0} s, shape scan {:.0} s, hold {:.0} s, turning {:.0} s; distance {:.1} m; safety refusals {}",
+        "  time per mode         search {:.0} s, shape scan {:.0} s, hold {:.0} s, turning {:.0} s; distance {:.1} m; safety refusals {}, escapes {}",
         m.time_search_s,
         m.time_shape_scan_s,
         m.time_hold_s,
         m.time_turning_s,
         m.distance_m,
-        m.safety_refusals
+        m.safety_refusals,
+        m.escapes
     );
 }
 
@@ -603,9 +604,13 @@ fn main() {
         };
         let strip = demine_common::geometry::split_field(&scenario.field, n)[k - 1].clone();
         scenario.robot_start = demine_common::geometry::strip_start(&strip);
-        scenario
-            .targets
-            .retain(|t| demine_robot::core::planner::contains(&strip, t.x_m, t.y_m));
+        // `DEMINE_STRIP_ALL_TARGETS=1`: keep the neighbours' targets buried too, so the
+        // robot alarms on those its sweep reaches past its strip's edge, as in the demo.
+        if std::env::var_os("DEMINE_STRIP_ALL_TARGETS").is_none() {
+            scenario
+                .targets
+                .retain(|t| demine_robot::core::planner::contains(&strip, t.x_m, t.y_m));
+        }
         scenario.field = strip;
     }
     // `DEMINE_FIELD_DEPTH`: keep only the field's southern part this deep (m), with the

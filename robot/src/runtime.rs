@@ -263,6 +263,7 @@ pub async fn run<H: Hardware>(
     let mut stop_reason: Option<String> = None;
     // Whether the agent's own safe stop has been reported (once per stop).
     let mut safe_stop_logged = false;
+    let mut escapes_logged = agent.escapes();
     let mut stopped_s = 0.0;
     let real_time = hw.real_time();
     let mut ticker = tokio::time::interval(Duration::from_secs_f64(dt));
@@ -337,6 +338,15 @@ pub async fn run<H: Hardware>(
                 agent.tick(frame.t_s, &frame.pose, &frame.joints)
             };
             hw.actuate(&act);
+            if agent.escapes() > escapes_logged {
+                escapes_logged = agent.escapes();
+                tracing::info!(
+                    robot = %id,
+                    t = frame.t_s,
+                    state = agent.describe(),
+                    "every move of the plan refused beside an alarm: escaping the corner"
+                );
+            }
             match agent.mode() {
                 Mode::SafeStop(reason) if !safe_stop_logged => {
                     safe_stop_logged = true;

@@ -27,6 +27,8 @@ struct Outcome {
     height_mean_m: f64,
     height_max_m: f64,
     progress: f64,
+    /// Motions out of a corner where every other move was refused.
+    escapes: u64,
 }
 
 fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Outcome {
@@ -41,6 +43,20 @@ fn run_seeded(
     max_s: f64,
     seed: u64,
     decision_delay_s: f64,
+) -> Outcome {
+    run_with(scenario, cfg, max_s, seed, decision_delay_s, |_, _| false)
+}
+
+/// As [`run_seeded`]; an alarm raised where `decided_at_once` holds is avoided as
+/// soon as it is raised, as the base station does with one on a target a robot
+/// beside has already scanned and avoided.
+fn run_with(
+    scenario: &Scenario,
+    cfg: AgentConfig,
+    max_s: f64,
+    seed: u64,
+    decision_delay_s: f64,
+    decided_at_once: impl Fn(f64, f64) -> bool,
 ) -> Outcome {
     let mut due: Vec<(f64, u64)> = Vec::new();
     let mut hw = SimBackend::new(Simulator::new(scenario, seed).expect("simulator"));
@@ -68,8 +84,14 @@ fn run_seeded(
         let truth = hw.sim().truth();
         agent.set_head_contacts(truth.head_contacts);
         for e in agent.drain_events() {
-            if let AgentEvent::AwaitingDecision { alarm_id } = e {
-                due.push((t + decision_delay_s, alarm_id));
+            match e {
+                AgentEvent::AwaitingDecision { alarm_id } => {
+                    due.push((t + decision_delay_s, alarm_id));
+                }
+                AgentEvent::AlarmRaised { id, x_m, y_m, .. } if decided_at_once(x_m, y_m) => {
+                    agent.decide(id, Decision::Avoid).expect("decision");
+                }
+                _ => {}
             }
         }
         for (_, alarm_id) in due.iter().filter(|(at, _)| *at <= t) {
@@ -132,6 +154,7 @@ fn run_seeded(
         height_mean_m: if hn > 0 { hsum / hn as f64 } else { f64::NAN },
         height_max_m: hmax,
         progress: agent.progress(),
+        escapes: agent.metrics().escapes,
     }
 }
 
@@ -271,4 +294,29 @@ fn the_strips_corner_beside_avoided_alarms_is_passed_without_stopping() {
         all_found >= 11,
         "every target found in only {all_found} of 12 missions"
     );
+}
+
+#[test]
+fn a_robot_boxed_in_beside_a_keep_out_gets_out_and_goes_on() {
+    // Demo run 37, reproduced: the demo's middle strip, every target of the field
+    // buried (the neighbours' too, which this robot's sweep reaches past its edges),
+    // and the west neighbour's alarms (x about -2.5) avoided as soon as raised, as
+    // the base station does once that robot has scanned them. With simulator seed 4,
+    // at 1,283 s the robot stands at the strip's south-west corner beside C8's
+    // keep-out, facing south, where turning onto the next leg swings a rear wheel
+    // toward the keep-out. Backing along its trail starts with such a turn, and so
+    // does every retry: it used to stop itself there (t = 1,292 s) and wait for the
+    // operator, so the rest of its strip was never searched.
+    let mut s = load_scenario("demo-minefield").expect("built-in scenario");
+    let strip = demine_common::geometry::split_field(&s.field, 3)[1].clone();
+    s.robot_start = demine_common::geometry::strip_start(&strip);
+    s.field = strip;
+    let out = run_with(&s, AgentConfig::default(), 1500.0, 4, 0.0, |x, _| {
+        (x + 2.5).abs() < 0.45
+    });
+    eprintln!("{out:?}");
+    // `run_with` fails on any safe stop; the robot got out by an escape and went on.
+    assert_eq!(out.incursions, 0, "wheel incursions: {out:?}");
+    assert!(out.escapes >= 1, "no escape was needed: {out:?}");
+    assert!(out.progress > 0.6, "the mission did not go on: {out:?}");
 }

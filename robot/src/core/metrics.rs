@@ -67,6 +67,10 @@ pub struct MissionMetrics {
     pub distance_m: f64,
     /// Commands the wheel safety check refused.
     pub safety_refusals: u64,
+    /// Short motions out of a corner where every other move was refused
+    /// (`core::escape`).
+    #[serde(default)]
+    pub escapes: u64,
 }
 
 #[cfg(test)]

@@ -244,6 +244,9 @@ const RETREAT_RUN_M: f64 = 0.3;
 /// Refused moves on one leg that are answered by backing out before the robot
 /// stops itself.
 const RETREATS_PER_LEG: u32 = 3;
+/// Escapes (see [`super::escape`]) tried on one leg once backing out no longer helps,
+/// before the robot stops itself.
+const ESCAPES_PER_LEG: u32 = 3;
 
 pub use demine_common::geometry::ScanArea;
 
@@ -536,6 +539,13 @@ enum Activity {
     },
     /// Reversing along the wheels' own trail (`Agent::backtrack`) to rejoin a changed path.
     Backtrack,
+    /// A short fixed motion out of a corner where every other move was refused
+    /// (see [`super::escape`]), until `until_s`; then on with the leg.
+    Escape {
+        v_mps: f64,
+        omega_rad_s: f64,
+        until_s: f64,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -596,6 +606,8 @@ pub struct Agent {
     retreats: u32,
     /// True while `backtrack` is such a way back (not a rejoin of a changed path).
     retreating: bool,
+    /// Escapes from a corner tried on the current leg.
+    escapes: u32,
     /// Rounds of gap lanes planned so far in this mission.
     gap_rounds: u32,
     /// Index of the first gap leg in the plan, once any were added.
@@ -722,6 +734,7 @@ impl Agent {
             retreat: VecDeque::new(),
             retreats: 0,
             retreating: false,
+            escapes: 0,
             backtrack: VecDeque::new(),
             fix_average: FixAverage::default(),
         }
@@ -869,6 +882,7 @@ impl Agent {
         self.retreat.clear();
         self.retreats = 0;
         self.retreating = false;
+        self.escapes = 0;
         self.gap_rounds = 0;
         self.gap_from = None;
         // Scanned windows stay: an alarm on the new field inside one reuses its scan.
@@ -1272,6 +1286,11 @@ impl Agent {
         ((self.done_length_m + cur) / total).clamp(0.0, 1.0)
     }
 
+    /// Escapes from a corner (see [`super::escape`]) so far in this mission.
+    pub fn escapes(&self) -> u64 {
+        self.metrics.escapes
+    }
+
     pub fn set_head_contacts(&mut self, n: u64) {
         self.metrics.head_contacts = n;
     }
@@ -1317,7 +1336,10 @@ impl Agent {
 
     fn activity_mode(&self) -> Mode {
         match self.activity {
-            Activity::Follow | Activity::Reposition { .. } | Activity::Backtrack => Mode::Search,
+            Activity::Follow
+            | Activity::Reposition { .. }
+            | Activity::Backtrack
+            | Activity::Escape { .. } => Mode::Search,
             Activity::Scan(_) => Mode::ShapeScan,
             Activity::Hold { .. } => Mode::AwaitDecision,
         }
@@ -1712,23 +1734,24 @@ impl Agent {
     /// rolled over), with room beyond the wheel check's own margin (0.02 m) from
     /// every hazard, for the pose estimate's wander while it looks ahead.
     fn wheels_on_swept_ground(&self, p: &Pose2, hazards: &[[f64; 2]]) -> bool {
-        let Some(cov) = self.coverage.as_ref() else {
-            return false;
-        };
-        let driven = |w: &[f64; 2]| {
-            self.driven
-                .as_ref()
-                .is_some_and(|d| d.is_covered(w[0], w[1]) == Some(true))
-        };
         let clear = self.cfg.wheel_safety_radius_m + 0.08;
         super::safety::wheel_points(&self.geometry, p)
             .iter()
             .all(|w| {
-                (cov.is_covered(w[0], w[1]) == Some(true) || driven(w))
+                self.on_swept_ground(w)
                     && hazards
                         .iter()
                         .all(|h| (w[0] - h[0]).hypot(w[1] - h[1]) >= clear)
             })
+    }
+
+    /// `w` lies on ground the head has swept or a wheel has rolled over.
+    fn on_swept_ground(&self, w: &[f64; 2]) -> bool {
+        let swept = |g: &Option<CoverageGrid>| {
+            g.as_ref()
+                .is_some_and(|c| c.is_covered(w[0], w[1]) == Some(true))
+        };
+        swept(&self.coverage) || swept(&self.driven)
     }
 
     /// After the last pending alarm is settled: back to the resume point, then follow.
@@ -1738,6 +1761,7 @@ impl Agent {
         // three beside C8 and M4 at its strip's first corner, and stopped itself
         // when the turn back after U3's scan, 1.7 m on, was refused.)
         self.retreats = 0;
+        self.escapes = 0;
         let Some(rp) = self.resume.take() else {
             self.set_activity(Activity::Follow);
             return;
@@ -1818,6 +1842,7 @@ impl Agent {
     /// A new leg: backtracking never reverses past its start.
     fn restart_trail(&mut self) {
         self.retreats = 0;
+        self.escapes = 0;
         let last = self.trail.back().copied();
         self.trail.clear();
         self.trail.extend(last);
@@ -1911,7 +1936,7 @@ impl Agent {
             // try again from there; stop only when that does not help.
             Activity::Follow => {
                 if !self.start_retreat(pose) && !self.drop_gap_legs() {
-                    self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm))
+                    self.escape_or_stop(pose, t_s)
                 }
             }
             // The way back is refused too (the body had turned on past the
@@ -1925,7 +1950,7 @@ impl Agent {
             }
             Activity::Backtrack if self.retreating => {
                 if !self.drop_gap_legs() {
-                    self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm))
+                    self.escape_or_stop(pose, t_s)
                 }
             }
             // The way back to the plan after an alarm is refused (a wheel would pass
@@ -1936,11 +1961,52 @@ impl Agent {
                 self.backtrack.clear();
                 self.set_activity(Activity::Follow);
             }
-            Activity::Reposition { .. } | Activity::Backtrack => {
-                self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm))
+            Activity::Reposition { .. } | Activity::Backtrack | Activity::Escape { .. } => {
+                self.escape_or_stop(pose, t_s)
             }
             Activity::Hold { .. } => {}
         }
+    }
+
+    /// Out of other moves: a short motion out of the corner after which the leg can be
+    /// followed again (see [`super::escape`]), while this leg has escapes left; else
+    /// the robot stops itself and waits for the operator.
+    fn escape_or_stop(&mut self, pose: &Pose2, t_s: f64) {
+        let found = (self.escapes < ESCAPES_PER_LEG)
+            .then(|| self.find_escape(pose))
+            .flatten();
+        let Some(m) = found else {
+            self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm));
+            return;
+        };
+        self.escapes += 1;
+        self.metrics.escapes += 1;
+        self.retreats = 0;
+        self.retreating = false;
+        self.backtrack.clear();
+        self.set_activity(Activity::Escape {
+            v_mps: m.v_mps,
+            omega_rad_s: m.omega_rad_s,
+            until_s: t_s + m.duration_s,
+        });
+    }
+
+    fn find_escape(&self, pose: &Pose2) -> Option<super::escape::EscapeMove> {
+        let leg = self.plan.as_ref()?.legs.get(self.leg)?;
+        let hazards = self.wheel_hazards();
+        let (cruise_mps, planner) = self.follow_settings(leg, pose);
+        let params = super::escape::EscapeParams {
+            geometry: &self.geometry,
+            hazards: &hazards,
+            radius_m: self.cfg.wheel_safety_radius_m + 0.02,
+            horizon_s: self.cfg.safety_horizon_s,
+            speed_mps: self.cfg.reposition_speed_mps,
+            turn_rate_rad_s: self.cfg.planner.turn_rate_rad_s,
+            leg,
+            cruise_mps,
+            planner: &planner,
+        };
+        super::escape::find_escape(&params, pose, |w| self.on_swept_ground(w))
     }
 
     /// Reverses up to `RETREAT_RUN_M` along the recent forward path; false when
@@ -2167,6 +2233,21 @@ impl Agent {
                 Intent::still(true)
             }
             Activity::Backtrack => self.run_backtrack(pose),
+            Activity::Escape {
+                v_mps,
+                omega_rad_s,
+                until_s,
+            } => {
+                if t_s >= until_s {
+                    self.set_activity(Activity::Follow);
+                    return Intent::still(true);
+                }
+                Intent {
+                    v_mps,
+                    omega_rad_s,
+                    ..Intent::still(true)
+                }
+            }
             Activity::Reposition {
                 target,
                 heading_rad,
@@ -2260,27 +2341,12 @@ impl Agent {
             self.events.push(AgentEvent::MissionComplete);
             return Intent::still(true);
         };
-        let fast = search_speeds(
-            &self.geometry,
-            &self.cfg,
-            self.search_limits_width(pose) / 2.0,
-            self.cfg.search_sweep_speed_rad_s,
-        );
-        // Between gap lanes the robot drives over searched ground only: head up, faster.
-        let gap_connector =
-            leg.kind == LegKind::Connector && self.gap_from.is_some_and(|g| self.leg >= g);
-        let cruise = match leg.kind {
-            LegKind::Connector if gap_connector => self.cfg.gap_connector_speed_mps,
-            LegKind::Connector => self.cfg.planner.connector_speed_mps,
-            _ => fast.base_mps,
-        };
+        let fast = self.fast_speeds(pose);
+        let gap_connector = self.on_gap_connector(&leg);
+        let (cruise, planner) = self.follow_settings(&leg, pose);
         let limits = self.search_limits(self.leg, pose);
         if self.cfg.slow_only {
             return self.run_slow(&leg, pose, joints, limits);
-        }
-        let mut planner = self.cfg.planner;
-        if gap_connector {
-            planner.turn_rate_rad_s = self.cfg.gap_turn_rate_rad_s;
         }
         let cmd = follow_leg(&leg, pose, cruise, &self.geometry, &planner);
         let mut aligned = false;
@@ -2329,6 +2395,35 @@ impl Agent {
             sensing: !gap_connector,
             turning: cmd.turning,
         }
+    }
+
+    fn fast_speeds(&self, pose: &Pose2) -> SearchSpeeds {
+        search_speeds(
+            &self.geometry,
+            &self.cfg,
+            self.search_limits_width(pose) / 2.0,
+            self.cfg.search_sweep_speed_rad_s,
+        )
+    }
+
+    /// Between gap lanes the robot drives over searched ground only: head up, faster.
+    fn on_gap_connector(&self, leg: &Leg) -> bool {
+        leg.kind == LegKind::Connector && self.gap_from.is_some_and(|g| self.leg >= g)
+    }
+
+    /// The speed and planner settings the current leg is followed with.
+    fn follow_settings(&self, leg: &Leg, pose: &Pose2) -> (f64, PlannerConfig) {
+        let gap_connector = self.on_gap_connector(leg);
+        let cruise = match leg.kind {
+            LegKind::Connector if gap_connector => self.cfg.gap_connector_speed_mps,
+            LegKind::Connector => self.cfg.planner.connector_speed_mps,
+            _ => self.fast_speeds(pose).base_mps,
+        };
+        let mut planner = self.cfg.planner;
+        if gap_connector {
+            planner.turn_rate_rad_s = self.cfg.gap_turn_rate_rad_s;
+        }
+        (cruise, planner)
     }
 
     fn search_limits_width(&self, pose: &Pose2) -> f64 {
@@ -2947,7 +3042,8 @@ mod tests {
         a.on_refused(&pose, 0.0);
         assert_eq!(a.activity, Activity::Follow);
         assert_eq!(a.mode(), Mode::Search);
-        // Out of tries on this leg (or with no way back left): it stops itself.
+        // Out of tries on this leg (or with no way back left), and with no plan yet
+        // no escape either (see the escape test below): it stops itself.
         a.retreats = RETREATS_PER_LEG;
         a.on_refused(&pose, 0.0);
         assert_eq!(a.mode(), Mode::SafeStop(SafeStopReason::WheelNearAlarm));
@@ -3176,12 +3272,48 @@ mod tests {
         assert_eq!(a.activity, Activity::Follow);
         assert_eq!(a.mode(), Mode::Search);
         assert!(a.backtrack.is_empty());
-        // Refused on every try of this leg: it stops itself and waits.
+        // Refused on every try of this leg, and no plan to escape onto: it stops
+        // itself and waits.
         a.backtrack = way.into_iter().collect();
         a.activity = Activity::Backtrack;
         a.retreats = RETREATS_PER_LEG;
         a.on_refused(&pose, 0.0);
         assert_eq!(a.mode(), Mode::SafeStop(SafeStopReason::WheelNearAlarm));
+    }
+
+    #[test]
+    fn out_of_ways_back_it_escapes_the_corner_and_stops_only_when_no_escape_is_left() {
+        let (mut a, pose) = agent_on_a_field();
+        // The first tick plans; the ground round the robot has been swept.
+        let fix = PoseFix {
+            t_s: 0.0,
+            pose,
+            rtk_fixed: true,
+        };
+        a.tick(0.0, &fix, &JointReadings::default());
+        if let Some(cov) = a.coverage.as_mut() {
+            cov.mark_disk(pose.x_m, pose.y_m, 1.0);
+        }
+        a.activity = Activity::Follow;
+        a.retreats = RETREATS_PER_LEG;
+        a.on_refused(&pose, 10.0);
+        let Activity::Escape { until_s, .. } = a.activity else {
+            panic!("no escape: {}", a.describe());
+        };
+        assert!(until_s > 10.0, "{until_s}");
+        assert_eq!(a.mode(), Mode::Search);
+        assert_eq!(a.metrics().escapes, 1);
+        // An escape runs its time, then the leg is followed again.
+        a.tick(until_s + 0.01, &fix, &JointReadings::default());
+        assert_eq!(a.activity, Activity::Follow);
+        // Escapes on this leg used up: the robot stops itself and waits.
+        a.retreats = RETREATS_PER_LEG;
+        a.escapes = ESCAPES_PER_LEG;
+        a.on_refused(&pose, 20.0);
+        assert_eq!(a.mode(), Mode::SafeStop(SafeStopReason::WheelNearAlarm));
+        // A new leg has its escapes again.
+        a.restart_trail();
+        assert_eq!(a.escapes, 0);
     }
 
     #[test]

@@ -8,6 +8,7 @@
 //! - [`planner`]: perimeter + boustrophedon coverage, detours, pure pursuit;
 //! - [`gaps`]: extra lanes over the holes left after the last lane;
 //! - [`safety`]: the hard wheel-to-alarm check on every commanded motion;
+//! - [`escape`]: a short motion out of a corner where the check refuses every move;
 //! - [`alarm`]: baselines, the channel-3 statistic, hysteresis, merging;
 //! - [`metrics`]: coverage on a 5 cm grid, head height, time per mode;
 //! - [`mission`]: the [`Agent`] state machine that ties them together.
@@ -26,6 +27,7 @@
 
 pub mod alarm;
 pub mod arm;
+pub mod escape;
 pub mod gaps;
 pub mod heightmap;
 pub mod metrics;

@@ -87,7 +87,9 @@ impl Agent {
     /// The mission's progress, for the spool.
     pub fn snapshot(&self) -> MissionSnapshot {
         let activity = match self.activity {
-            Activity::Follow => SavedActivity::Follow,
+            // A restart in the middle of an escape follows the leg, and escapes
+            // again if the wheel check refuses that.
+            Activity::Follow | Activity::Escape { .. } => SavedActivity::Follow,
             Activity::Scan(scan) => SavedActivity::Rescan {
                 alarm_id: scan.alarm_id,
             },
