@@ -93,8 +93,8 @@ pub fn simulate(
 }
 
 /// Reconstructs a shape from a CSV of samples; writes the result JSON and
-/// optionally a PNG of raw grid, estimate and outline. `strips` adds the strip
-/// primitive fit (seconds, not milliseconds).
+/// optionally a PNG of raw grid, estimate and outline. `strips` tries the strip
+/// primitive fit on bars too (the default method skips bars).
 pub fn reconstruct(
     input: &Path,
     out: &Path,
@@ -116,7 +116,11 @@ pub fn reconstruct(
         .with_context(|| format!("{}", input.display()))?;
     let groups: Vec<&[demine_recon::Sample]> = coils.iter().map(Vec::as_slice).collect();
     let cfg = demine_recon::ReconConfig {
-        strips: strips.then(demine_recon::StripPrior::default),
+        strips: if strips {
+            Some(demine_recon::StripPrior::default())
+        } else {
+            demine_recon::ReconConfig::default().strips
+        },
         ..demine_recon::ReconConfig::default()
     };
     let mut rec = demine_recon::Reconstructor::new(cfg);

@@ -132,8 +132,9 @@ enum Cmd {
         out: PathBuf,
         #[arg(long)]
         png: Option<PathBuf>,
-        /// Also fit strip primitives where the sheet estimate is trusted, kept where they
-        /// fit better (resolves an E's middle bar; seconds instead of milliseconds).
+        /// Fit strip primitives on bars too. The default method fits them on every
+        /// other shape where the sheet estimate is trusted and keeps them where they fit
+        /// better (an E's middle bar; a tenth of a second to seconds per scan).
         #[arg(long)]
         strips: bool,
     },

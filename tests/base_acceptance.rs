@@ -13,7 +13,9 @@ mod common;
 
 use std::time::Duration;
 
-use common::base::{Harness, OPERATOR, VIEWER, alarm, l_scan, line_samples, test_config};
+use common::base::{
+    Harness, OPERATOR, VIEWER, alarm, l_scan, line_samples, scripted_scan, test_config,
+};
 use demine_basestation::store::Store;
 use demine_common::keys::{self, RobotTopic};
 use demine_common::protocol::{
@@ -131,7 +133,10 @@ async fn ingest_merge_reconstruct_decide_and_ack() {
         h.metric("demine_samples_stored_total").await,
         scan.samples.len() as u64
     );
-    assert_eq!(h.metric("demine_reconstructions_total").await, 1);
+    // The sheet estimate is stored first; where the strip primitives fit better their
+    // drawing follows it (see `an_e_is_decided_on_its_first_shape_and_redrawn_by_its_strips`).
+    let recons = h.metric("demine_reconstructions_total").await;
+    assert!((1..=2).contains(&recons), "{recons} reconstructions");
     let (status, _) =
         common::http_get(h.http, &format!("/api/targets/{target_id}/image.png")).await;
     assert_eq!(status, 200);
@@ -290,6 +295,54 @@ async fn ingest_merge_reconstruct_decide_and_ack() {
 
 /// Every position is [lon, lat] within 0.01 degree of the origin; every
 /// polygon ring is closed with at least four positions.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_e_is_decided_on_its_first_shape_and_redrawn_by_its_strips() {
+    // The strip fit takes up to seconds: the base station reconstructs a scan with
+    // the sheet estimate first (milliseconds), decides on that (here the auto-policy),
+    // and then stores the strips' drawing, which resolves the E's middle bar.
+    let mut cfg = test_config("accept-strips");
+    cfg.auto_decision = Some(Decision::Avoid);
+    let h = Harness::start(cfg).await;
+    let cmd = h
+        .robot
+        .declare_subscriber(keys::robot_key("r1", RobotTopic::Cmd))
+        .await
+        .expect("cmd subscriber");
+    let scan = scripted_scan("seed-E-90", 1, 0);
+    h.send("r1", RobotTopic::Alarm, &alarm("r1", 1, scan.x_m, scan.y_m))
+        .await;
+    h.wait_metric("demine_alarms_filed_total", 1).await;
+    scan.publish(&h, "r1", 1).await;
+    let decided = next_matching(&cmd, "the auto-policy's decision", |m| match m {
+        Message::Command(c) => match c.action {
+            CommandAction::Decision {
+                alarm_id: 1,
+                decision,
+            } => Some(decision),
+            _ => None,
+        },
+        _ => None,
+    })
+    .await;
+    assert_eq!(decided, Decision::Avoid);
+    h.wait_metric("demine_reconstructions_total", 2).await;
+    let reader = Store::open(&h.data_dir.join("base.sqlite")).expect("open the store");
+    let targets = reader.targets().expect("targets");
+    assert_eq!(targets.len(), 1);
+    let (latest, _) = reader
+        .latest_reconstruction(targets[0].target_id)
+        .expect("read")
+        .expect("a reconstruction");
+    assert_eq!(latest["features"]["skeleton_ends"], 3, "{latest}");
+    assert_eq!(
+        reader
+            .decisions(targets[0].target_id)
+            .expect("decisions")
+            .len(),
+        1
+    );
+}
+
 fn check_geometry(g: &Value, lon0: f64, lat0: f64) {
     let pos = |p: &Value| {
         let a = p.as_array().expect("position array");

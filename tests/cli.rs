@@ -126,11 +126,13 @@ fn simulate_then_reconstruct_every_seed_case() {
 
 #[test]
 fn the_strip_fit_draws_the_es_three_arms() {
-    // The robot's own scan of the E (seed 3): `--strips` draws its three arms (an E's
-    // skeleton has exactly three ends). Over the robot's own E scans (E-0 and E-90,
-    // seeds 1-3, 2026-12-21) the strip fit resolves 3 of 6 (three ends, each arm tip
-    // within 5 cm) and the default method 1 of 6, so this is one scan it resolves, not
-    // a promise for every scan (docs/reconstruction.md).
+    // The robot's own scan of the E (seed 3): the default method, which fits strip
+    // primitives on every shape but a bar, draws its three arms (an E's skeleton has
+    // exactly three ends), and so does `--strips` (strips on bars too). Over the robot's
+    // own E scans (E-0 and E-90, seeds 1-3, 2026-12-21) the default method now resolves
+    // 3 of 6 (three ends, each arm tip within 5 cm; 1 of 6 with the sheet estimate
+    // alone), so this is one scan it resolves, not a promise for every scan
+    // (docs/reconstruction.md).
     let dir = common::temp_dir("cli-strips");
     let (csv, truth) = (dir.join("e.csv"), dir.join("e.json"));
     let out = demine(&[
@@ -172,6 +174,7 @@ fn the_strip_fit_draws_the_es_three_arms() {
             .as_u64()
             .expect("skeleton ends")
     };
+    assert_eq!(ends(&[]), 3);
     assert_eq!(ends(&["--strips"]), 3);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -52,13 +52,15 @@ pub struct BaseConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ReconMethod {
-    /// The measured best (currently the sparse non-negative deconvolution).
+    /// The measured best: the sparse non-negative deconvolution with its sheet prior,
+    /// then, on every shape but a bar, strip primitives, kept where they fit better
+    /// (an E's middle bar). The base station decides on the sheet estimate first
+    /// (milliseconds) and stores the strips' drawing after it (up to seconds).
     #[default]
     Best,
     /// The paper's Wiener filter.
     Wiener,
-    /// The measured best, then strip primitives fitted where the sheet prior is trusted,
-    /// kept where they fit better (resolves an E's middle bar; seconds per scan).
+    /// As `Best`, with the strips tried on bars too.
     Strips,
 }
 
@@ -76,7 +78,10 @@ impl ReconMethod {
         use demine_recon::{Method, ReconConfig, StripPrior};
         match self {
             ReconMethod::Best => ReconConfig::with_method(Method::Best),
-            ReconMethod::Wiener => ReconConfig::with_method(Method::PaperWiener),
+            ReconMethod::Wiener => ReconConfig {
+                strips: None,
+                ..ReconConfig::with_method(Method::PaperWiener)
+            },
             ReconMethod::Strips => ReconConfig {
                 strips: Some(StripPrior::default()),
                 ..ReconConfig::with_method(Method::Best)

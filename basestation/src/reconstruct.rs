@@ -11,6 +11,8 @@ pub struct Output {
     pub json: Value,
     pub png: Vec<u8>,
     pub summary: ShapeSummary,
+    /// The strip primitives were fitted and drawn in place of the sheet estimate.
+    pub strips_drawn: bool,
 }
 
 /// Reconstructs the samples that fall in the square window around (cx, cy)
@@ -70,7 +72,13 @@ pub fn reconstruct_samples(
         depth_m: r.depth_m,
         outline: Vec::new(),
     });
-    Ok(Output { json, png, summary })
+    let strips_drawn = r.strip_fit.as_ref().is_some_and(|(_, kept)| *kept);
+    Ok(Output {
+        json,
+        png,
+        summary,
+        strips_drawn,
+    })
 }
 
 /// Reads a stored result JSON back into the protocol's summary.

@@ -991,8 +991,18 @@ async fn reconstruct_scan(
     };
     let (cx, cy, half) = (scan.x_m, scan.y_m, scan.half_size_m.max(0.2));
     let method = state.cfg.recon_method;
+    let full = method.config();
+    // The strip fit takes up to seconds: the shape is decided on the sheet estimate
+    // (milliseconds) first, and the strips' drawing, where they fit better, follows.
+    let refine = full.strips.is_some();
+    let quick = demine_recon::ReconConfig {
+        strips: None,
+        ..full.clone()
+    };
+    let samples = Arc::new(samples);
+    let first = Arc::clone(&samples);
     let result = tokio::task::spawn_blocking(move || {
-        crate::reconstruct::reconstruct_samples(&samples, cx, cy, half, method.config())
+        crate::reconstruct::reconstruct_samples(&first, cx, cy, half, quick)
     })
     .await
     .map_err(|e| ServiceError::Task(e.to_string()))?;
@@ -1000,16 +1010,7 @@ async fn reconstruct_scan(
         Ok(o) => o,
         Err(e) => return Err(ServiceError::Task(format!("reconstruction: {e}"))),
     };
-    let (json_v, png, class) = (out.json.clone(), out.png.clone(), out.summary.class.clone());
-    with_store(&state.store, move |s| {
-        s.insert_reconstruction(target_id, method.as_str(), &json_v, &class, &png, now_ms())?;
-        Ok(())
-    })
-    .await?;
-    Metrics::inc(&state.metrics.reconstructions);
-    tracing::info!(target = target_id, class = %out.summary.class, confidence = out.summary.confidence, "reconstructed");
-    let _ = state.events.send(json!({"type": "reconstruction", "target_id": target_id, "class": out.summary.class, "confidence": out.summary.confidence}));
-    publish_target(state, target_id).await?;
+    store_reconstruction(state, target_id, method, &out).await?;
     if let Some(decision) = state.cfg.auto_decision {
         decide(
             state,
@@ -1020,7 +1021,38 @@ async fn reconstruct_scan(
         )
         .await?;
     }
+    if refine {
+        let result = tokio::task::spawn_blocking(move || {
+            crate::reconstruct::reconstruct_samples(&samples, cx, cy, half, full)
+        })
+        .await
+        .map_err(|e| ServiceError::Task(e.to_string()))?;
+        match result {
+            Ok(o) if o.strips_drawn => store_reconstruction(state, target_id, method, &o).await?,
+            Ok(_) => {}
+            Err(e) => return Err(ServiceError::Task(format!("reconstruction: {e}"))),
+        }
+    }
     Ok(())
+}
+
+/// Stores a reconstruction as the target's latest and tells the operators.
+async fn store_reconstruction(
+    state: &Arc<BaseState>,
+    target_id: i64,
+    method: crate::config::ReconMethod,
+    out: &crate::reconstruct::Output,
+) -> Result<(), ServiceError> {
+    let (json_v, png, class) = (out.json.clone(), out.png.clone(), out.summary.class.clone());
+    with_store(&state.store, move |s| {
+        s.insert_reconstruction(target_id, method.as_str(), &json_v, &class, &png, now_ms())?;
+        Ok(())
+    })
+    .await?;
+    Metrics::inc(&state.metrics.reconstructions);
+    tracing::info!(target = target_id, class = %out.summary.class, confidence = out.summary.confidence, strips = out.strips_drawn, "reconstructed");
+    let _ = state.events.send(json!({"type": "reconstruction", "target_id": target_id, "class": out.summary.class, "confidence": out.summary.confidence}));
+    publish_target(state, target_id).await
 }
 
 /// Records a decision and sends it to every robot with an alarm on the target.

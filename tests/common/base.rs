@@ -213,8 +213,13 @@ pub struct ScanFixture {
 }
 
 pub fn l_scan(first_seq: u64) -> ScanFixture {
-    let sc = demine_sim::load_scenario("seed-L-0").expect("built-in scenario");
-    let scan = demine_sim::scripted_shape_scan(&sc, 7).expect("scripted scan");
+    scripted_scan("seed-L-0", 7, first_seq)
+}
+
+/// The simulator's scripted shape scan of a seed scenario, as a robot would send it.
+pub fn scripted_scan(scenario: &str, seed: u64, first_seq: u64) -> ScanFixture {
+    let sc = demine_sim::load_scenario(scenario).expect("built-in scenario");
+    let scan = demine_sim::scripted_shape_scan(&sc, seed).expect("scripted scan");
     let samples = scan
         .samples
         .iter()

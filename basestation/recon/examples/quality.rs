@@ -14,10 +14,11 @@
 //! `--lag-shift`, `--work-cell M` (the sparse path's cell), `--upper C`, `--no-sheet`, `--sheet-caps C,C..`, `--sheet-factor F`,
 //! `--sheet-lambda L`, `--sheet-iterations N`, `--sheet-steps N`, `--sheet-trust M`,
 //! `--sheet-threshold T`, `--quiet-distance M`, `--quiet-fraction F`, `--no-detrend`, `--no-follow-heights`, `--no-ground` (leave out a scan's ground column),
-//! `--strips` (the strip-primitive fit, off by default) with `--strip-gate G`,
+//! `--strips` (the strip-primitive fit on bars too; the default skips bars), `--no-strips`
+//! (the sheet estimate alone, the default before 2026-12-21), with `--strip-gate G`,
 //! `--strip-gain G`, `--strip-width M`, `--strip-base N`, `--strip-starts N`, `--strip-no-union`,
 //! `--strip-no-square`, `--strip-no-seed`, `--strip-join M`,
-//! `--strip-max N` override the best method's settings,
+//! `--strip-max N`, `--strip-min-ends N`, `--strip-skip-bars` override the best method's settings,
 //! `--no-skimage` skips the Python comparison, `--only NAME` runs one scenario.
 
 use std::path::{Path, PathBuf};
@@ -437,6 +438,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if args.iter().any(|a| a == "--strips") {
         best_cfg.strips = Some(demine_recon::StripPrior::default());
     }
+    if args.iter().any(|a| a == "--no-strips") {
+        best_cfg.strips = None;
+    }
     if let Some(prior) = best_cfg.strips.as_mut() {
         if let Some(v) = arg("--strip-gate") {
             prior.gate = v.parse()?;
@@ -467,6 +471,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         if let Some(v) = arg("--strip-max") {
             prior.fit.max_strips = v.parse()?;
+        }
+        if let Some(v) = arg("--strip-min-ends") {
+            prior.min_sheet_ends = v.parse()?;
+        }
+        if args.iter().any(|a| a == "--strip-skip-bars") {
+            prior.skip_elongated = true;
         }
     }
     if let Some(v) = arg("--upper") {

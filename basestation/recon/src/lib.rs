@@ -142,6 +142,23 @@ pub struct StripPrior {
     pub seed_from_sheet: bool,
     /// Drawn, a strip end at most this far short of another strip is carried on to it (m).
     pub join_gap_m: f64,
+    /// Tried only where the sheet estimate's skeleton has at least this many ends (a
+    /// branched shape such as an E; 0: everywhere). A plain bar or a bend gains little
+    /// from the strips and costs a tenth of a second to seconds.
+    pub min_sheet_ends: usize,
+    /// Not tried where the sheet estimate reads as elongated (a bar: one strip, which
+    /// the sheet already draws).
+    pub skip_elongated: bool,
+}
+
+impl StripPrior {
+    /// The default method's strips: tried on every shape but a bar.
+    pub fn skipping_bars() -> Self {
+        Self {
+            skip_elongated: true,
+            ..Self::default()
+        }
+    }
 }
 
 impl Default for StripPrior {
@@ -152,6 +169,8 @@ impl Default for StripPrior {
             min_share: 0.25,
             seed_from_sheet: true,
             join_gap_m: 0.06,
+            min_sheet_ends: 0,
+            skip_elongated: false,
         }
     }
 }
@@ -229,7 +248,11 @@ impl Default for ReconConfig {
             z_search_coarsening: 2,
             z_search_iterations: 40,
             sheet: Some(SheetPrior::default()),
-            strips: None,
+            // Measured on the seed tables (docs/reconstruction.md, 2026-12-21): the
+            // strips lift every input's strips mean (scripted 0.634 -> 0.721, the agent's
+            // seeds 1-3 0.627 / 0.626 / 0.623 -> 0.694 / 0.749 / 0.734) and resolve the
+            // E's bar; tried on bars too they cost the 5 ms budget and widen the I-45.
+            strips: Some(StripPrior::skipping_bars()),
             follow_heights: true,
         }
     }
@@ -442,6 +465,11 @@ impl Reconstructor {
         if class == ShapeClass::LoopOrWire
             && seg.features.holes >= 1
             && seg.features.skeleton_ends == 0
+        {
+            return None;
+        }
+        if seg.features.skeleton_ends < prior.min_sheet_ends
+            || (prior.skip_elongated && class == ShapeClass::Elongated)
         {
             return None;
         }
