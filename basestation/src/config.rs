@@ -277,15 +277,20 @@ mod tests {
     }
 
     #[test]
-    fn the_strip_method_is_the_best_with_strips_and_names_itself() {
+    fn the_strip_method_tries_the_strips_on_bars_too_and_names_itself() {
         let cfg: BaseConfig = toml::from_str("recon_method = \"strips\"\n").expect("toml");
         assert_eq!(cfg.recon_method, ReconMethod::Strips);
         assert_eq!("strips".parse::<ReconMethod>(), Ok(ReconMethod::Strips));
         assert_eq!(ReconMethod::Strips.as_str(), "strips");
+        // "strips" tries them on bars too; the best method on every shape but a bar;
+        // the paper's Wiener filter not at all.
         let recon = ReconMethod::Strips.config();
         assert_eq!(recon.method, demine_recon::Method::Best);
-        assert!(recon.strips.is_some());
-        assert!(ReconMethod::Best.config().strips.is_none());
+        assert!(recon.strips.is_some_and(|s| !s.skip_elongated));
+        let best = ReconMethod::Best.config();
+        assert_eq!(best.method, demine_recon::Method::Best);
+        assert!(best.strips.is_some_and(|s| s.skip_elongated));
+        assert!(ReconMethod::Wiener.config().strips.is_none());
         let err = "stripes".parse::<ReconMethod>().expect_err("unknown");
         assert!(err.contains("best, wiener or strips"), "{err}");
     }

@@ -161,6 +161,26 @@ mod tests {
         Leg::new(LegKind::Connector, start, end, 1.0)
     }
 
+    /// The agent's settings: the wheel check at 0.32 m and 0.5 s, 0.1 m/s, 0.3 rad/s.
+    fn params<'a>(
+        g: &'a RobotGeometry,
+        hazards: &'a [[f64; 2]],
+        leg: &'a Leg,
+        planner: &'a PlannerConfig,
+    ) -> EscapeParams<'a> {
+        EscapeParams {
+            geometry: g,
+            hazards,
+            radius_m: 0.32,
+            horizon_s: 0.5,
+            speed_mps: 0.1,
+            turn_rate_rad_s: 0.3,
+            leg,
+            cruise_mps: 0.1,
+            planner,
+        }
+    }
+
     #[test]
     fn a_robot_whose_turn_onto_its_leg_is_refused_backs_off_first_then_goes_on() {
         // Facing south, a leg heading east from under the robot, a keep-out to the
@@ -174,17 +194,7 @@ mod tests {
         let hazards = [[-0.68, 0.0]];
         let leg = leg([-0.2, 0.0], [2.0, 0.0]);
         let planner = PlannerConfig::default();
-        let p = EscapeParams {
-            geometry: &g,
-            hazards: &hazards,
-            radius_m: 0.32,
-            horizon_s: 0.5,
-            speed_mps: 0.1,
-            turn_rate_rad_s: 0.3,
-            leg: &leg,
-            cruise_mps: 0.1,
-            planner: &planner,
-        };
+        let p = params(&g, &hazards, &leg, &planner);
         assert!(
             !follow_goes_on(&p, &pose),
             "the plan's own move should be refused here"
@@ -204,17 +214,7 @@ mod tests {
         let pose = Pose2::default();
         let leg = leg([0.0, 0.0], [2.0, 0.0]);
         let planner = PlannerConfig::default();
-        let p = EscapeParams {
-            geometry: &g,
-            hazards: &[],
-            radius_m: 0.32,
-            horizon_s: 0.5,
-            speed_mps: 0.1,
-            turn_rate_rad_s: 0.3,
-            leg: &leg,
-            cruise_mps: 0.1,
-            planner: &planner,
-        };
+        let p = params(&g, &[], &leg, &planner);
         let m = find_escape(&p, &pose, |_| true).expect("a move");
         assert_eq!(m.duration_s, DURATIONS_S[0]);
     }
