@@ -1994,7 +1994,7 @@ impl Agent {
     fn find_escape(&self, pose: &Pose2) -> Option<super::escape::EscapeMove> {
         let leg = self.plan.as_ref()?.legs.get(self.leg)?;
         let hazards = self.wheel_hazards();
-        let (cruise_mps, planner) = self.follow_settings(leg, pose);
+        let (cruise_mps, planner) = self.follow_settings(leg, &self.fast_speeds(pose));
         let params = super::escape::EscapeParams {
             geometry: &self.geometry,
             hazards: &hazards,
@@ -2343,7 +2343,7 @@ impl Agent {
         };
         let fast = self.fast_speeds(pose);
         let gap_connector = self.on_gap_connector(&leg);
-        let (cruise, planner) = self.follow_settings(&leg, pose);
+        let (cruise, planner) = self.follow_settings(&leg, &fast);
         let limits = self.search_limits(self.leg, pose);
         if self.cfg.slow_only {
             return self.run_slow(&leg, pose, joints, limits);
@@ -2411,13 +2411,14 @@ impl Agent {
         leg.kind == LegKind::Connector && self.gap_from.is_some_and(|g| self.leg >= g)
     }
 
-    /// The speed and planner settings the current leg is followed with.
-    fn follow_settings(&self, leg: &Leg, pose: &Pose2) -> (f64, PlannerConfig) {
+    /// The speed and planner settings the current leg is followed with, given the
+    /// search speeds here (`fast_speeds`).
+    fn follow_settings(&self, leg: &Leg, fast: &SearchSpeeds) -> (f64, PlannerConfig) {
         let gap_connector = self.on_gap_connector(leg);
         let cruise = match leg.kind {
             LegKind::Connector if gap_connector => self.cfg.gap_connector_speed_mps,
             LegKind::Connector => self.cfg.planner.connector_speed_mps,
-            _ => self.fast_speeds(pose).base_mps,
+            _ => fast.base_mps,
         };
         let mut planner = self.cfg.planner;
         if gap_connector {
