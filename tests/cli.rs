@@ -126,12 +126,13 @@ fn simulate_then_reconstruct_every_seed_case() {
 
 #[test]
 fn the_strip_fit_draws_the_es_three_arms() {
-    // The robot's own scan of the E (seed 3): the default method, which fits strip
+    // The robot's own scan of the E (seed 2): the default method, which fits strip
     // primitives on every shape but a bar, draws its three arms (an E's skeleton has
-    // exactly three ends), and so does `--strips` (strips on bars too). Over the robot's
-    // own E scans (E-0 and E-90, seeds 1-3, 2026-12-21) the default method now resolves
-    // 3 of 6 (three ends, each arm tip within 5 cm; 1 of 6 with the sheet estimate
-    // alone), so this is one scan it resolves, not a promise for every scan
+    // exactly three ends), and so does `--strips` (strips on bars too). Its back lies
+    // 3 cm inside its arms' ends until the fit tries moving strips sideways. Over the
+    // robot's own E scans (E-0 and E-90, seeds 1-3, 2026-12-21) the default method
+    // resolves 4 of 6 (three ends, each arm tip within 5 cm; 1 of 6 with the sheet
+    // estimate alone), so this is one scan it resolves, not a promise for every scan
     // (docs/reconstruction.md).
     let dir = common::temp_dir("cli-strips");
     let (csv, truth) = (dir.join("e.csv"), dir.join("e.json"));
@@ -144,7 +145,7 @@ fn the_strip_fit_draws_the_es_three_arms() {
         "--truth",
         &truth.to_string_lossy(),
         "--seed",
-        "3",
+        "2",
     ]);
     assert!(
         out.status.success(),

@@ -142,6 +142,9 @@ pub struct StripPrior {
     pub seed_from_sheet: bool,
     /// Drawn, a strip end at most this far short of another strip is carried on to it (m).
     pub join_gap_m: f64,
+    /// Drawn, a strip end running on at most this far past a strip across it is cut back
+    /// to that strip's edge (m): a stub sticking out of a corner or a T reads as an arm.
+    pub stub_m: f64,
     /// Tried only where the sheet estimate's skeleton has at least this many ends (a
     /// branched shape such as an E; 0: everywhere). A plain bar or a bend gains little
     /// from the strips and costs a tenth of a second to seconds.
@@ -169,6 +172,7 @@ impl Default for StripPrior {
             min_share: 0.25,
             seed_from_sheet: true,
             join_gap_m: 0.06,
+            stub_m: 0.04,
             min_sheet_ends: 0,
             skip_elongated: false,
         }
@@ -480,8 +484,13 @@ impl Reconstructor {
             Vec::new()
         };
         let fit = strips::fit_strips(raw, z, self.cfg.kernel, &prior.fit, &seeds)?;
-        let drawn = (fit.misfit_rel <= prior.gate * sheet_misfit)
-            .then(|| strips::rasterise(&fit, sheet_estimate, prior.min_share, prior.join_gap_m));
+        let drawn = (fit.misfit_rel <= prior.gate * sheet_misfit).then(|| {
+            let joints = strips::Joints {
+                gap_m: prior.join_gap_m,
+                stub_m: prior.stub_m,
+            };
+            strips::rasterise(&fit, sheet_estimate, prior.min_share, joints)
+        });
         Some((fit, drawn))
     }
 }

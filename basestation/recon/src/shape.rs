@@ -66,9 +66,12 @@ pub struct Features {
     pub skeleton_branches: usize,
     /// Skeleton end points (arm tips).
     pub skeleton_ends: usize,
-    /// Total skeleton length (m).
+    /// Total length of the thinned skeleton (m): each arm stops about half its width
+    /// short of the metal's end, which the class rules' thresholds allow for.
     pub skeleton_length_m: f64,
-    /// Area over skeleton length: the mean strip width (m).
+    /// Area over the skeleton's length with its arms followed on to the outline: the mean
+    /// strip width (m). (Over the thinned length alone a 3 cm bar with a blunt end read
+    /// 6 cm.)
     pub mean_width_m: f64,
     /// Area over the area of the oriented bounding box (0..1).
     pub fill: f64,
@@ -318,7 +321,9 @@ fn describe(mask: &[bool], grid: &Grid, cfg: &ShapeConfig) -> Features {
     let skel = skeleton(mask, nx, ny);
     let prune_cells = (cfg.min_branch_m / c).max(2.0);
     let (skel, branches, ends) = prune_and_count(skel, nx, ny, prune_cells);
-    let skeleton_length_m = ((polyline_cells(&skel, nx, ny) + 1.0) * c).max(c);
+    let skeleton_cells = polyline_cells(&skel, nx, ny) + 1.0;
+    let skeleton_length_m = (skeleton_cells * c).max(c);
+    let reach: f64 = end_reaches(mask, &skel, nx, ny).iter().map(|r| r.2).sum();
     Features {
         area_m2,
         length_m: pca.length,
@@ -331,7 +336,7 @@ fn describe(mask: &[bool], grid: &Grid, cfg: &ShapeConfig) -> Features {
         skeleton_branches: branches,
         skeleton_ends: ends,
         skeleton_length_m,
-        mean_width_m: area_m2 / skeleton_length_m,
+        mean_width_m: area_m2 / ((skeleton_cells + reach) * c).max(c),
         fill: area_m2 / (pca.length * pca.width).max(c * c),
     }
 }
@@ -342,12 +347,73 @@ pub fn skeleton_tips(mask: &[bool], grid: &Grid, cfg: &ShapeConfig) -> Vec<[f64;
     let (nx, ny) = (grid.nx, grid.ny);
     let prune_cells = (cfg.min_branch_m / grid.cell_m).max(2.0);
     let (skel, _, _) = prune_and_count(skeleton(mask, nx, ny), nx, ny, prune_cells);
-    let (_, _, ends) = branch_pieces(&skel, nx, ny);
-    ends.iter()
-        .enumerate()
-        .filter(|(_, e)| **e)
-        .map(|(k, _)| [grid.x_m(k % nx), grid.y_m(k / nx)])
+    end_reaches(mask, &skel, nx, ny)
+        .into_iter()
+        .map(|(i, j, _)| {
+            let at = |v: f64| v * grid.cell_m;
+            [grid.x_m(0) + at(i), grid.y_m(0) + at(j)]
+        })
         .collect()
+}
+
+/// How far each end of a pruned skeleton reaches on to the outline: thinning stops an
+/// arm about half its width short of the metal's end, which shortens the skeleton (and
+/// so inflates area / length) and pulls the arm tips inward. From each end the arm's
+/// direction over its last cells is followed while it stays on `mask`; the result is
+/// the tip where that leaves the mask (cell coordinates, fractional) and the distance
+/// added (cells), per end in scan order.
+fn end_reaches(mask: &[bool], skel: &[bool], nx: usize, ny: usize) -> Vec<(f64, f64, f64)> {
+    const BACK_STEPS: usize = 5;
+    let (_, _, ends) = branch_pieces(skel, nx, ny);
+    let on = |m: &[bool], a: isize, b: isize| -> bool {
+        a >= 0 && b >= 0 && a < nx as isize && b < ny as isize && m[b as usize * nx + a as usize]
+    };
+    let mut out = Vec::new();
+    for (k, _) in ends.iter().enumerate().filter(|(_, e)| **e) {
+        let (ei, ej) = ((k % nx) as isize, (k / nx) as isize);
+        // Walk back along the arm, never revisiting a cell, stopping at a junction.
+        let (mut ci, mut cj) = (ei, ej);
+        let mut seen = vec![(ei, ej)];
+        for _ in 0..BACK_STEPS {
+            let next: Vec<(isize, isize)> = NEIGHBOURS
+                .iter()
+                .map(|(di, dj)| (ci + di, cj + dj))
+                .filter(|(a, b)| on(skel, *a, *b) && !seen.contains(&(*a, *b)))
+                .collect();
+            // Prefer a side neighbour: on a stair-step arm both kinds touch the cell.
+            let Some(&step) = next
+                .iter()
+                .find(|(a, b)| *a == ci || *b == cj)
+                .or_else(|| next.first())
+            else {
+                break;
+            };
+            if next.len() > 2 {
+                break;
+            }
+            seen.push(step);
+            (ci, cj) = step;
+        }
+        let (dx, dy) = ((ei - ci) as f64, (ej - cj) as f64);
+        let norm = dx.hypot(dy);
+        if seen.len() < 3 || norm < 1.5 {
+            out.push((ei as f64, ej as f64, 0.0));
+            continue;
+        }
+        let (ux, uy) = (dx / norm, dy / norm);
+        let mut reach = 0.0;
+        let mut t = 0.5;
+        while t <= (nx + ny) as f64 {
+            let (x, y) = (ei as f64 + ux * t, ej as f64 + uy * t);
+            if !on(mask, x.round() as isize, y.round() as isize) {
+                break;
+            }
+            reach = t;
+            t += 0.5;
+        }
+        out.push((ei as f64 + ux * reach, ej as f64 + uy * reach, reach));
+    }
+    out
 }
 
 /// Length of a one-cell-wide skeleton in cells: its steps between neighbours, a diagonal
@@ -852,6 +918,37 @@ mod tests {
         assert_eq!(tips.len(), 3, "{tips:?}");
         // All three on the right, open side of the E.
         assert!(tips.iter().all(|t| t[0] > 0.12), "{tips:?}");
+    }
+
+    #[test]
+    fn a_bars_width_and_tips_reach_its_ends() {
+        // A 3 cm bar 32 cm long at 45 degrees on a 1 cm grid, one end blunt and 5 cm wide:
+        // over the thinned skeleton alone its width read 6 cm.
+        let n = 40;
+        let mut mask = vec![false; n * n];
+        for j in 0..n {
+            for i in 0..n {
+                let (x, y) = (i as f64 - 4.0, j as f64 - 4.0);
+                let along = (x + y) / std::f64::consts::SQRT_2;
+                let across = (x - y) / std::f64::consts::SQRT_2;
+                let half = if along > 26.0 { 2.5 } else { 1.5 };
+                mask[j * n + i] = (0.0..=32.0).contains(&along) && across.abs() <= half;
+            }
+        }
+        let grid = Grid::zeros(n, n, 0.0, 0.0, 0.01);
+        let f = describe(&mask, &grid, &ShapeConfig::default());
+        assert!(
+            (0.025..0.04).contains(&f.mean_width_m),
+            "mean width {:.3} m",
+            f.mean_width_m
+        );
+        let tips = skeleton_tips(&mask, &grid, &ShapeConfig::default());
+        assert_eq!(tips.len(), 2, "{tips:?}");
+        let end = |t: &[f64; 2]| {
+            let along = (t[0] / 0.01 - 4.0 + t[1] / 0.01 - 4.0) / std::f64::consts::SQRT_2;
+            along.min(32.0 - along)
+        };
+        assert!(tips.iter().all(|t| end(t) < 2.5), "{tips:?}");
     }
 
     #[test]

@@ -4,9 +4,12 @@
 //! until the fit stops improving. Where the free estimate blurs two close bars into one
 //! body, uniform strips cannot: each strip answers alike along its length, so the response
 //! between the outer bars of an E is only explained by a bar there. Fits are also started
-//! squared up (strips turned onto their main direction or across it), kept only where
-//! the data fit better. Opt-in (`ReconConfig::strips`): it costs 0.2-4 s per scan;
-//! `docs/reconstruction.md` has its figures.
+//! squared up (strips turned onto their main direction or across it) and then kept
+//! square; a square fit wins where it explains the data nearly as well as the free one
+//! (`StripConfig::square_allowance`). The fit kept has its strips tried a few centimetres
+//! sideways. Drawn, ends are joined across small gaps and stubs past a joint cut back.
+//! The default method runs it on every shape but a bar (`ReconConfig::strips`): it costs
+//! 0.2-4 s per scan; `docs/reconstruction.md` has its figures.
 
 use serde::Serialize;
 
@@ -48,6 +51,13 @@ pub struct StripConfig {
     /// Also start from the fit and the seeds squared up (strips turned onto the main
     /// direction or across it); the squared fit is kept only where it fits better.
     pub square_up: bool,
+    /// A squared fit is kept over the free one while its misfit (plus strip penalty) is
+    /// within this share of the data's energy of the free fit's.
+    pub square_allowance: f64,
+    /// Refining and growing keep each strip's direction (set for the squared fits).
+    pub keep_directions: bool,
+    /// Sideways moves tried on the squared fit kept, each way (m).
+    pub jumps_m: Vec<f64>,
 }
 
 impl Default for StripConfig {
@@ -67,6 +77,9 @@ impl Default for StripConfig {
             starts: 1,
             union: true,
             square_up: true,
+            square_allowance: 0.005,
+            keep_directions: false,
+            jumps_m: vec![0.03, 0.05],
         }
     }
 }
@@ -861,48 +874,50 @@ pub fn fit_strips(
             }
             found
         };
-    let grow = |mut model_now: Model, angles: &[f64], norms: &[Vec<f64>]| -> Model {
-        while model_now.strips.len() < cfg.max_strips {
-            let Some(&(_, strip)) = candidates(&model_now, 1, angles, norms).first() else {
-                break;
-            };
-            let mut strips = model_now.strips.clone();
-            let mut responses = model_now.responses.clone();
-            responses.push(domain.own_response(&strip, half));
-            strips.push(strip);
-            let next = refine(&domain, Model::solve(&domain, strips, responses), half, cfg);
-            if (model_now.misfit - next.misfit) / domain.energy < cfg.min_gain {
-                break;
+    let grow =
+        |mut model_now: Model, angles: &[f64], norms: &[Vec<f64>], cfg: &StripConfig| -> Model {
+            while model_now.strips.len() < cfg.max_strips {
+                let Some(&(_, strip)) = candidates(&model_now, 1, angles, norms).first() else {
+                    break;
+                };
+                let mut strips = model_now.strips.clone();
+                let mut responses = model_now.responses.clone();
+                responses.push(domain.own_response(&strip, half));
+                strips.push(strip);
+                let next = refine(&domain, Model::solve(&domain, strips, responses), half, cfg);
+                if (model_now.misfit - next.misfit) / domain.energy < cfg.min_gain {
+                    break;
+                }
+                model_now = drop_empty(next);
             }
-            model_now = drop_empty(next);
-        }
-        improve(&domain, model_now, half, cfg)
-    };
+            improve(&domain, model_now, half, cfg)
+        };
     let empty = Model::solve(&domain, Vec::new(), Vec::new());
     let penalty = cfg.min_gain * domain.energy;
     let score = |m: &Model| m.misfit + penalty * m.strips.len() as f64;
     // Greedy fits with these directions, one from each of the `starts` best first strips.
-    let from_scratch = |angles: &[f64], norms: &[Vec<f64>], starts: usize| -> Option<Model> {
-        let mut best: Option<Model> = None;
-        for (_, first) in candidates(&empty, starts, angles, norms) {
-            let resp = domain.own_response(&first, half);
-            let start = refine(
-                &domain,
-                Model::solve(&domain, vec![first], vec![resp]),
-                half,
-                cfg,
-            );
-            if (empty.misfit - start.misfit) / domain.energy < cfg.min_gain {
-                continue;
+    let from_scratch =
+        |angles: &[f64], norms: &[Vec<f64>], starts: usize, cfg: &StripConfig| -> Option<Model> {
+            let mut best: Option<Model> = None;
+            for (_, first) in candidates(&empty, starts, angles, norms) {
+                let resp = domain.own_response(&first, half);
+                let start = refine(
+                    &domain,
+                    Model::solve(&domain, vec![first], vec![resp]),
+                    half,
+                    cfg,
+                );
+                if (empty.misfit - start.misfit) / domain.energy < cfg.min_gain {
+                    continue;
+                }
+                let m = grow(drop_empty(start), angles, norms, cfg);
+                if best.as_ref().is_none_or(|b| score(&m) < score(b)) {
+                    best = Some(m);
+                }
             }
-            let m = grow(drop_empty(start), angles, norms);
-            if best.as_ref().is_none_or(|b| score(&m) < score(b)) {
-                best = Some(m);
-            }
-        }
-        best
-    };
-    let mut model_now = from_scratch(&angles, &norms, cfg.starts.max(1));
+            best
+        };
+    let mut model_now = from_scratch(&angles, &norms, cfg.starts.max(1), cfg);
     let mut starts: Vec<Vec<Strip>> = Vec::new();
     if !seeds.is_empty() {
         starts.push(seeds.to_vec());
@@ -910,13 +925,14 @@ pub fn fit_strips(
     for start in starts {
         let responses = start.iter().map(|s| domain.own_response(s, half)).collect();
         let start = refine(&domain, Model::solve(&domain, start, responses), half, cfg);
-        let m = grow(drop_empty(start), &angles, &norms);
+        let m = grow(drop_empty(start), &angles, &norms, cfg);
         if model_now.as_ref().is_none_or(|b| score(&m) < score(b)) {
             model_now = Some(m);
         }
     }
     // The fit found, and the seeds, squared up: each strip turned about its middle onto
     // the strips' main direction or across it. Kept only where the data say so.
+    let mut polished = false;
     if cfg.square_up {
         let mut found: Vec<Vec<Strip>> = Vec::new();
         if let Some(m) = &model_now {
@@ -938,23 +954,55 @@ pub fn fit_strips(
                 }
             }
         }
-        for start in found.iter().map(|f| squared(f)) {
-            let responses = start.iter().map(|s| domain.own_response(s, half)).collect();
-            let start = refine(&domain, Model::solve(&domain, start, responses), half, cfg);
-            let m = grow(drop_empty(start), &angles, &norms);
-            if model_now.as_ref().is_none_or(|b| score(&m) < score(b)) {
-                model_now = Some(m);
+        // Squared fits keep their strips square while they are refined and grown.
+        let square_cfg = StripConfig {
+            keep_directions: true,
+            ..cfg.clone()
+        };
+        let mut square_best: Option<Model> = None;
+        let keep = |m: Model, best: &mut Option<Model>| {
+            if best.as_ref().is_none_or(|b| score(&m) < score(b)) {
+                *best = Some(m);
             }
+        };
+        for (start, d) in found.iter().map(|f| (squared(f), main_direction(f))) {
+            let square = d.map_or_else(
+                || angles.clone(),
+                |d| vec![d, d + std::f64::consts::FRAC_PI_2],
+            );
+            let responses = start.iter().map(|s| domain.own_response(s, half)).collect();
+            let start = refine(
+                &domain,
+                Model::solve(&domain, start, responses),
+                half,
+                &square_cfg,
+            );
+            let m = grow(drop_empty(start), &square, &norms_of(&square), &square_cfg);
+            keep(m, &mut square_best);
         }
         // A greedy fit that adds strips along the main direction and across it only.
         for d in directions {
             let square = [d, d + std::f64::consts::FRAC_PI_2];
-            if let Some(m) = from_scratch(&square, &norms_of(&square), 1) {
-                if model_now.as_ref().is_none_or(|b| score(&m) < score(b)) {
-                    model_now = Some(m);
-                }
+            if let Some(m) = from_scratch(&square, &norms_of(&square), 1, &square_cfg) {
+                keep(m, &mut square_best);
             }
         }
+        // A square fit is kept where it fits better, or nearly as well: straight edges
+        // meeting at right angles are what made metal looks like, and the free fit's
+        // extra freedom mostly tilts strips into the blur.
+        if let Some(sq) = square_best {
+            let allowance = cfg.square_allowance * domain.energy;
+            if model_now
+                .as_ref()
+                .is_none_or(|b| score(&sq) <= score(b) + allowance)
+            {
+                model_now = Some(polish(&domain, sq, half, &square_cfg));
+                polished = true;
+            }
+        }
+    }
+    if !polished {
+        model_now = model_now.map(|m| polish(&domain, m, half, cfg));
     }
     let model_now = model_now.unwrap_or(empty);
     Some(StripFit {
@@ -962,6 +1010,47 @@ pub fn fit_strips(
         width_m: cfg.width_m,
         misfit_rel: model_now.misfit / domain.energy,
     })
+}
+
+/// Tries moving each strip sideways by a few centimetres, further than refining's steps
+/// reach, keeping a move (refined) while the misfit plus `min_gain` of the energy per
+/// strip falls: an E's back is otherwise often left a few centimetres inside its arms'
+/// ends, the arms running on past it.
+fn polish(domain: &Domain, mut m: Model, half: f64, cfg: &StripConfig) -> Model {
+    let penalty = cfg.min_gain * domain.energy;
+    let score = |m: &Model| m.misfit + penalty * m.strips.len() as f64;
+    for _ in 0..3 {
+        let mut best: Option<Model> = None;
+        for i in 0..m.strips.len() {
+            let s = m.strips[i];
+            let len = s.length_m().max(1e-6);
+            let (nx, ny) = (-(s.b[1] - s.a[1]) / len, (s.b[0] - s.a[0]) / len);
+            for d in cfg.jumps_m.iter().flat_map(|d| [-d, *d]) {
+                let mut strips = m.strips.clone();
+                let mut responses = m.responses.clone();
+                strips[i] = Strip {
+                    a: [s.a[0] + d * nx, s.a[1] + d * ny],
+                    b: [s.b[0] + d * nx, s.b[1] + d * ny],
+                    amplitude: 0.0,
+                };
+                responses[i] = domain.own_response(&strips[i], half);
+                let t = drop_empty(refine(
+                    domain,
+                    Model::solve(domain, strips, responses),
+                    half,
+                    cfg,
+                ));
+                if score(&t) < best.as_ref().map_or(score(&m), &score) {
+                    best = Some(t);
+                }
+            }
+        }
+        match best {
+            Some(b) => m = b,
+            None => break,
+        }
+    }
+    m
 }
 
 /// Tries splitting each strip into two parallel ones and removing each strip, keeping a
@@ -1214,7 +1303,7 @@ fn refine_sheet(domain: &Domain, m: Model, half: f64, cfg: &StripConfig) -> Mode
         for _round in 0..20 {
             let mut improved = false;
             for i in 0..strips.len() {
-                for s in moved(&strips[i], step) {
+                for s in moved(&strips[i], step, cfg.keep_directions) {
                     let change = domain.change(&sheet, &strips, i, s);
                     if change.cells.is_empty() {
                         continue;
@@ -1254,7 +1343,7 @@ fn refine(domain: &Domain, mut m: Model, half: f64, cfg: &StripConfig) -> Model 
         for _round in 0..20 {
             let mut improved = false;
             for i in 0..m.strips.len() {
-                for s in moved(&m.strips[i], step) {
+                for s in moved(&m.strips[i], step, cfg.keep_directions) {
                     let mut strips = m.strips.clone();
                     let mut responses = m.responses.clone();
                     strips[i] = s;
@@ -1277,8 +1366,34 @@ fn refine(domain: &Domain, mut m: Model, half: f64, cfg: &StripConfig) -> Model 
 }
 
 /// The strip with one end, or both, moved by `step` along x or y.
-fn moved(s: &Strip, step: f64) -> Vec<Strip> {
+fn moved(s: &Strip, step: f64, keep_direction: bool) -> Vec<Strip> {
     let mut out = Vec::with_capacity(12);
+    if keep_direction {
+        let len = s.length_m().max(1e-9);
+        let u = [
+            (s.b[0] - s.a[0]) / len * step,
+            (s.b[1] - s.a[1]) / len * step,
+        ];
+        let n = [-u[1], u[0]];
+        for mv in [u, [-u[0], -u[1]]] {
+            for end in 0..2 {
+                let mut t = *s;
+                let p = if end == 0 { &mut t.a } else { &mut t.b };
+                p[0] += mv[0];
+                p[1] += mv[1];
+                out.push(t);
+            }
+        }
+        for mv in [u, [-u[0], -u[1]], n, [-n[0], -n[1]]] {
+            let mut t = *s;
+            for p in [&mut t.a, &mut t.b] {
+                p[0] += mv[0];
+                p[1] += mv[1];
+            }
+            out.push(t);
+        }
+        return out;
+    }
     for mv in [[step, 0.0], [-step, 0.0], [0.0, step], [0.0, -step]] {
         for end in 0..3 {
             let mut t = *s;
@@ -1296,9 +1411,18 @@ fn moved(s: &Strip, step: f64) -> Vec<Strip> {
     out
 }
 
-/// Where the ray from `p` along `u` first meets the segment `a`-`b` within `reach` (the
-/// distance along the ray), if it does.
-fn ray_hit(p: [f64; 2], u: [f64; 2], a: [f64; 2], b: [f64; 2], reach: f64) -> Option<f64> {
+/// Where the ray from `p` along `u` first meets the segment `a`-`b`, carried on by `ends`
+/// (m) past each end, within `reach` (the distance along the ray), if it does.
+fn ray_hit(
+    p: [f64; 2],
+    u: [f64; 2],
+    (a, b): ([f64; 2], [f64; 2]),
+    ends: f64,
+    reach: f64,
+) -> Option<f64> {
+    let len = (b[0] - a[0]).hypot(b[1] - a[1]).max(1e-9);
+    let d = [(b[0] - a[0]) / len * ends, (b[1] - a[1]) / len * ends];
+    let (a, b) = ([a[0] - d[0], a[1] - d[1]], [b[0] + d[0], b[1] + d[1]]);
     let e = [b[0] - a[0], b[1] - a[1]];
     let den = u[0] * e[1] - u[1] * e[0];
     if den.abs() < 1e-9 {
@@ -1310,10 +1434,59 @@ fn ray_hit(p: [f64; 2], u: [f64; 2], a: [f64; 2], b: [f64; 2], reach: f64) -> Op
     ((0.0..=reach).contains(&t) && (0.0..=1.0).contains(&v)).then_some(t)
 }
 
+/// Strip ends that run on past another strip crossing them by at most `overshoot` (m,
+/// from its centre line) are cut back to its outer edge: a corner or a T drawn as the
+/// fit leaves it would stick a stub out of the joint, which reads as one more arm.
+fn trimmed(strips: &[Strip], overshoot: f64, half: f64, gap: f64) -> Vec<Strip> {
+    let mut out = strips.to_vec();
+    if overshoot <= half {
+        return out;
+    }
+    for i in 0..out.len() {
+        let s = strips[i];
+        let len = s.length_m().max(1e-9);
+        let u = [(s.b[0] - s.a[0]) / len, (s.b[1] - s.a[1]) / len];
+        for (end, back) in [(0, u), (1, [-u[0], -u[1]])] {
+            let p = if end == 0 { s.a } else { s.b };
+            // An end heading for another strip a little further on is a joint left
+            // open, not a stub.
+            let ahead = [-back[0], -back[1]];
+            if strips.iter().enumerate().any(|(k, o)| {
+                k != i && ray_hit(p, ahead, (o.a, o.b), half, gap + 2.0 * half).is_some()
+            }) {
+                continue;
+            }
+            let cross = strips
+                .iter()
+                .enumerate()
+                .filter(|(k, o)| {
+                    let ol = o.length_m().max(1e-9);
+                    let ou = [(o.b[0] - o.a[0]) / ol, (o.b[1] - o.a[1]) / ol];
+                    *k != i && (u[0] * ou[1] - u[1] * ou[0]).abs() > 0.5
+                })
+                .filter_map(|(_, o)| ray_hit(p, back, (o.a, o.b), half, overshoot))
+                .fold(f64::INFINITY, f64::min);
+            // Keep the end where the cut would leave less than the strip's width.
+            if cross.is_finite() && cross > half && len - (cross - half) > 2.0 * half {
+                let q = [
+                    p[0] + back[0] * (cross - half),
+                    p[1] + back[1] * (cross - half),
+                ];
+                if end == 0 {
+                    out[i].a = q;
+                } else {
+                    out[i].b = q;
+                }
+            }
+        }
+    }
+    out
+}
+
 /// Strip ends that stop short of another strip by at most `gap` (m, along the strip)
 /// are carried on to its centre line: at 10 cm above a corner the fit cannot tell a
 /// touching corner from a gap of a centimetre or two.
-fn joined(strips: &[Strip], gap: f64) -> Vec<Strip> {
+fn joined(strips: &[Strip], gap: f64, half: f64) -> Vec<Strip> {
     let mut out = strips.to_vec();
     if gap <= 0.0 {
         return out;
@@ -1328,7 +1501,7 @@ fn joined(strips: &[Strip], gap: f64) -> Vec<Strip> {
                 .iter()
                 .enumerate()
                 .filter(|(k, _)| *k != i)
-                .filter_map(|(_, o)| ray_hit(p, dir, o.a, o.b, gap))
+                .filter_map(|(_, o)| ray_hit(p, dir, (o.a, o.b), half, gap))
                 .fold(f64::INFINITY, f64::min);
             if hit.is_finite() {
                 let q = [p[0] + dir[0] * hit, p[1] + dir[1] * hit];
@@ -1343,13 +1516,30 @@ fn joined(strips: &[Strip], gap: f64) -> Vec<Strip> {
     out
 }
 
+/// How strips are joined where they are drawn (m).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Joints {
+    /// An end at most this far short of another strip (or of its end) is carried on to it.
+    pub gap_m: f64,
+    /// An end running on at most this far past a strip across it (from that strip's
+    /// centre line) is cut back to its outer edge, unless it heads for another strip
+    /// within `gap_m`.
+    pub stub_m: f64,
+}
+
 /// The strips drawn on `like`'s cells (share of each cell covered by any strip whose
-/// amplitude reaches `min_share` of the largest), same geometry as `like`.
-/// Ends that stop at most `join_gap_m` short of another strip are first carried on to it.
-pub fn rasterise(fit: &StripFit, like: &Grid, min_share: f64, join_gap_m: f64) -> Grid {
+/// amplitude reaches `min_share` of the largest), same geometry as `like`, their ends
+/// first joined as `join` says.
+pub fn rasterise(fit: &StripFit, like: &Grid, min_share: f64, join: Joints) -> Grid {
     let mut out = like.with_values(vec![0.0; like.nx * like.ny]);
     let top = fit.strips.iter().map(|s| s.amplitude).fold(0.0, f64::max);
-    for s in &joined(&fit.strips, join_gap_m) {
+    let half = fit.width_m / 2.0;
+    for s in &trimmed(
+        &joined(&fit.strips, join.gap_m, half),
+        join.stub_m,
+        half,
+        join.gap_m,
+    ) {
         if s.amplitude < min_share * top || top <= 0.0 {
             continue;
         }
@@ -1415,8 +1605,8 @@ mod tests {
             misfit_rel: 0.0,
         };
         let (a, b) = (
-            rasterise(fit, &like, 0.25, 0.0),
-            rasterise(&t, &like, 0.25, 0.0),
+            rasterise(fit, &like, 0.25, Joints::default()),
+            rasterise(&t, &like, 0.25, Joints::default()),
         );
         let (mut inter, mut union) = (0usize, 0usize);
         for (x, y) in a.values.iter().zip(&b.values) {
@@ -1453,7 +1643,7 @@ mod tests {
         let sheet = Sheet::new(&domain, &start, 0.015);
         for i in 0..start.len() {
             for step in [0.02, 0.005] {
-                for s in moved(&start[i], step) {
+                for s in moved(&start[i], step, false) {
                     let change = domain.change(&sheet, &start, i, s);
                     let mut strips = start.clone();
                     strips[i] = s;
@@ -1547,11 +1737,96 @@ mod tests {
         let spine = strip([0.0, 0.0], [0.0, 0.2]);
         let short = strip([0.04, 0.1], [0.3, 0.1]);
         let far = strip([0.12, 0.05], [0.3, 0.05]);
-        let out = joined(&[spine, short, far], 0.06);
+        let out = joined(&[spine, short, far], 0.06, 0.015);
         assert!((out[1].a[0] - 0.0).abs() < 1e-9 && (out[1].a[1] - 0.1).abs() < 1e-9);
         assert_eq!(out[1].b, short.b);
         assert_eq!(out[2], far, "12 cm short: left as it is");
         assert_eq!(out[0], spine, "its ends point past the others");
+    }
+
+    #[test]
+    fn a_stub_past_a_joint_is_cut_back_and_an_arm_or_an_open_joint_is_kept() {
+        let half = 0.015;
+        // An E's back running 3 cm past its top arm, its middle arm 2.5 cm past the back.
+        let back = strip([0.0, -0.2], [0.0, 0.23]);
+        let top = strip([0.0, 0.2], [0.25, 0.2]);
+        let middle = strip([-0.025, 0.0], [0.2, 0.0]);
+        // A cross: the bar runs 10 cm past the back, a real arm.
+        let cross = strip([-0.1, -0.1], [0.2, -0.1]);
+        let out = trimmed(&[back, top, middle, cross], 0.04, half, 0.06);
+        assert!((out[0].b[1] - (0.2 + half)).abs() < 1e-9, "{:?}", out[0]);
+        assert_eq!(out[0].a, back.a, "the back's lower end crosses nothing");
+        assert!((out[2].a[0] + half).abs() < 1e-9, "{:?}", out[2]);
+        assert_eq!(out[1], top);
+        assert_eq!(out[3], cross, "10 cm past the back: an arm");
+        // A back stopping 3 cm past the middle arm, 5 cm short of a bottom arm: heading
+        // for a joint, not a stub.
+        let short_back = strip([0.0, -0.03], [0.0, 0.2]);
+        let bottom = strip([0.0, -0.08], [0.2, -0.08]);
+        let out = trimmed(&[short_back, middle, bottom], 0.04, half, 0.06);
+        assert_eq!(out[0], short_back);
+    }
+
+    #[test]
+    fn moves_that_keep_directions_keep_them() {
+        let s = strip([0.0, 0.0], [0.1, 0.05]);
+        let dir = |t: &Strip| (t.b[1] - t.a[1]).atan2(t.b[0] - t.a[0]);
+        let kept = moved(&s, 0.01, true);
+        assert!(!kept.is_empty());
+        assert!(
+            kept.iter().all(|t| (dir(t) - dir(&s)).abs() < 1e-9),
+            "{kept:?}"
+        );
+        assert!(
+            moved(&s, 0.01, false)
+                .iter()
+                .any(|t| (dir(t) - dir(&s)).abs() > 1e-3)
+        );
+    }
+
+    #[test]
+    fn a_back_left_inside_the_arms_ends_is_moved_out_to_them() {
+        // An E whose back a start puts 4 cm inside the arms' ends: refining's steps do
+        // not carry it there, the sideways tries do.
+        let truth = [
+            strip([-0.15, -0.1], [-0.15, 0.1]),
+            strip([-0.15, 0.1], [0.12, 0.1]),
+            strip([-0.15, 0.0], [0.08, 0.0]),
+            strip([-0.15, -0.1], [0.12, -0.1]),
+        ];
+        let grid = scan_of(&truth);
+        let cfg = StripConfig {
+            keep_directions: true,
+            ..StripConfig::default()
+        };
+        let mut domain = Domain::new(&grid, 0.1, MODEL, cfg.kernel_floor, 0);
+        domain.union_half = Some(0.015);
+        let mut start = truth.to_vec();
+        start[0] = strip([-0.11, -0.1], [-0.11, 0.1]);
+        let responses = start
+            .iter()
+            .map(|s| domain.own_response(s, 0.015))
+            .collect();
+        let refined = refine(
+            &domain,
+            Model::solve(&domain, start, responses),
+            0.015,
+            &cfg,
+        );
+        let before = (refined.misfit, refined.strips.clone());
+        let polished = polish(&domain, refined, 0.015, &cfg);
+        let x = |m: &Model| (m.strips[0].a[0] + m.strips[0].b[0]) / 2.0;
+        assert!(
+            polished.misfit < before.0,
+            "{:?} from {:?}",
+            polished.strips,
+            before.1
+        );
+        assert!(
+            (x(&polished) + 0.15).abs() < 0.011,
+            "back at x = {:.3}",
+            x(&polished)
+        );
     }
 
     #[test]
@@ -1628,7 +1903,12 @@ mod tests {
             width_m: 0.03,
             misfit_rel: 0.0,
         };
-        let drawn = rasterise(&fit, &Grid::zeros(20, 20, 0.0, 0.0, 0.01), 0.25, 0.0);
+        let drawn = rasterise(
+            &fit,
+            &Grid::zeros(20, 20, 0.0, 0.0, 0.01),
+            0.25,
+            Joints::default(),
+        );
         let at = |x: f64, y: f64| drawn.values[drawn.cell_of(x, y).expect("inside")];
         assert!(at(0.10, 0.10) > 0.99 && at(0.06, 0.11) > 0.99);
         assert!(at(0.10, 0.13) < 0.01 && at(0.18, 0.10) < 0.01);
