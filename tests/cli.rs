@@ -131,7 +131,7 @@ fn the_strip_fit_draws_the_es_three_arms() {
     // exactly three ends), and so does `--strips` (strips on bars too). Its back lies
     // 3 cm inside its arms' ends until the fit tries moving strips sideways. Over the
     // robot's own E scans (E-0 and E-90, seeds 1-3, 2026-12-21) the default method
-    // resolves 4 of 6 (three ends, each arm tip within 5 cm; 1 of 6 with the sheet
+    // resolves 5 of 6 (three ends, each arm tip within 5 cm; 1 of 6 with the sheet
     // estimate alone), so this is one scan it resolves, not a promise for every scan
     // (docs/reconstruction.md).
     let dir = common::temp_dir("cli-strips");

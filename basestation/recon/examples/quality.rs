@@ -17,7 +17,8 @@
 //! `--strips` (the strip-primitive fit on bars too; the default skips bars), `--no-strips`
 //! (the sheet estimate alone, the default before 2026-12-21), with `--strip-gate G`,
 //! `--strip-gain G`, `--strip-width M`, `--strip-base N`, `--strip-starts N`, `--strip-no-union`,
-//! `--strip-no-square`, `--strip-no-seed`, `--strip-join M`,
+//! `--strip-no-square`, `--strip-no-seed`, `--strip-join M`, `--strip-stub M`,
+//! `--strip-square-allowance A`, `--strip-jumps M,M..`,
 //! `--strip-max N`, `--strip-min-ends N`, `--strip-skip-bars` override the best method's settings,
 //! `--no-skimage` skips the Python comparison, `--only NAME` runs one scenario.
 
@@ -462,6 +463,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         if let Some(v) = arg("--strip-join") {
             prior.join_gap_m = v.parse()?;
+        }
+        if let Some(v) = arg("--strip-stub") {
+            prior.stub_m = v.parse()?;
+        }
+        if let Some(v) = arg("--strip-square-allowance") {
+            prior.fit.square_allowance = v.parse()?;
+        }
+        if let Some(v) = arg("--strip-jumps") {
+            prior.fit.jumps_m = v.split(',').map(str::parse).collect::<Result<_, _>>()?;
         }
         if args.iter().any(|a| a == "--strip-no-seed") {
             prior.seed_from_sheet = false;

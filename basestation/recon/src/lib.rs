@@ -172,7 +172,7 @@ impl Default for StripPrior {
             min_share: 0.25,
             seed_from_sheet: true,
             join_gap_m: 0.06,
-            stub_m: 0.04,
+            stub_m: 0.06,
             min_sheet_ends: 0,
             skip_elongated: false,
         }
