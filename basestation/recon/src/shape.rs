@@ -69,9 +69,10 @@ pub struct Features {
     /// Total length of the thinned skeleton (m): each arm stops about half its width
     /// short of the metal's end, which the class rules' thresholds allow for.
     pub skeleton_length_m: f64,
-    /// Area over the skeleton's length with its arms followed on to the outline: the mean
-    /// strip width (m). (Over the thinned length alone a 3 cm bar with a blunt end read
-    /// 6 cm.)
+    /// Area over the skeleton's length with its arms followed on to the outline, or over
+    /// the principal length where that is longer (a compact body's skeleton is a point):
+    /// the mean strip width (m). (Over the thinned length alone a 3 cm bar with a blunt
+    /// end read 6 cm.)
     pub mean_width_m: f64,
     /// Area over the area of the oriented bounding box (0..1).
     pub fill: f64,
@@ -336,7 +337,7 @@ fn describe(mask: &[bool], grid: &Grid, cfg: &ShapeConfig) -> Features {
         skeleton_branches: branches,
         skeleton_ends: ends,
         skeleton_length_m,
-        mean_width_m: area_m2 / ((skeleton_cells + reach) * c).max(c),
+        mean_width_m: area_m2 / ((skeleton_cells + reach) * c).max(pca.length).max(c),
         fill: area_m2 / (pca.length * pca.width).max(c * c),
     }
 }
@@ -949,6 +950,19 @@ mod tests {
             along.min(32.0 - along)
         };
         assert!(tips.iter().all(|t| end(t) < 2.5), "{tips:?}");
+        // A compact 6 x 5 cm body, whose skeleton is about a point, is no wider than it is.
+        let mut blob = vec![false; n * n];
+        for j in 10..15 {
+            for i in 10..16 {
+                blob[j * n + i] = true;
+            }
+        }
+        let f = describe(&blob, &grid, &ShapeConfig::default());
+        assert!(
+            f.mean_width_m <= 0.061,
+            "mean width {:.3} m",
+            f.mean_width_m
+        );
     }
 
     #[test]
