@@ -18,7 +18,7 @@
 //! (the sheet estimate alone, the default before 2026-12-21), with `--strip-gate G`,
 //! `--strip-gain G`, `--strip-width M`, `--strip-base N`, `--strip-starts N`, `--strip-no-union`,
 //! `--strip-no-square`, `--strip-no-seed`, `--strip-join M`, `--strip-stub M`,
-//! `--strip-square-allowance A`, `--strip-jumps M,M..`,
+//! `--strip-square-allowance A`, `--strip-jumps M,M..`, `--strip-one-kernel`,
 //! `--strip-max N`, `--strip-min-ends N`, `--strip-skip-bars` override the best method's settings,
 //! `--no-skimage` skips the Python comparison, `--only NAME` runs one scenario.
 
@@ -463,6 +463,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         if let Some(v) = arg("--strip-join") {
             prior.join_gap_m = v.parse()?;
+        }
+        if args.iter().any(|a| a == "--strip-one-kernel") {
+            prior.follow_heights = false;
         }
         if let Some(v) = arg("--strip-stub") {
             prior.stub_m = v.parse()?;

@@ -145,6 +145,10 @@ pub struct StripPrior {
     /// Drawn, a strip end running on at most this far past a strip across it is cut back
     /// to that strip's edge (m): a stub sticking out of a corner or a T reads as an arm.
     pub stub_m: f64,
+    /// The strips' kernel follows the coil's height over the scan, as the sheet fit's
+    /// does (with `ReconConfig::follow_heights`): over grass the head rides higher and
+    /// the metal answers weaker there, which one kernel cannot fit.
+    pub follow_heights: bool,
     /// Tried only where the sheet estimate's skeleton has at least this many ends (a
     /// branched shape such as an E; 0: everywhere). A plain bar or a bend gains little
     /// from the strips and costs a tenth of a second to seconds.
@@ -173,6 +177,7 @@ impl Default for StripPrior {
             seed_from_sheet: true,
             join_gap_m: 0.06,
             stub_m: 0.06,
+            follow_heights: true,
             min_sheet_ends: 0,
             skip_elongated: false,
         }
@@ -362,11 +367,11 @@ impl Reconstructor {
             Some(ground) => above_object(&raw, &gridded.heights, ground),
             None => gridded.heights,
         };
-        self.deconvolver
-            .set_heights(self.cfg.follow_heights.then_some(HeightField {
-                heights,
-                reference_m: h,
-            }));
+        let field = self.cfg.follow_heights.then_some(HeightField {
+            heights,
+            reference_m: h,
+        });
+        self.deconvolver.set_heights(field.clone());
         let mut misfit_rel = None;
         let mut strip_fit = None;
         let (mut estimate, shape_cfg, z, depth_m) = match method {
@@ -387,7 +392,8 @@ impl Reconstructor {
                 let mut estimate = fit.estimate.upsampled(factor);
                 let mut kept = false;
                 if bounded
-                    && let Some((sf, drawn)) = self.try_strips(&raw, z, &estimate, fit.misfit_rel)
+                    && let Some((sf, drawn)) =
+                        self.try_strips(&raw, z, &estimate, fit.misfit_rel, field.as_ref())
                 {
                     if let Some(drawn) = drawn {
                         estimate = drawn;
@@ -458,6 +464,7 @@ impl Reconstructor {
         z: f64,
         sheet_estimate: &Grid,
         sheet_misfit: f64,
+        heights: Option<&HeightField>,
     ) -> Option<(strips::StripFit, Option<Grid>)> {
         let (prior, sheet) = (self.cfg.strips.as_ref()?, self.cfg.sheet.as_ref()?);
         let sheet_cfg = ShapeConfig {
@@ -483,7 +490,9 @@ impl Reconstructor {
         } else {
             Vec::new()
         };
-        let fit = strips::fit_strips(raw, z, self.cfg.kernel, &prior.fit, &seeds)?;
+        let heights = heights.filter(|_| prior.follow_heights);
+        let fit =
+            strips::fit_strips_following(raw, z, self.cfg.kernel, &prior.fit, &seeds, heights)?;
         let drawn = (fit.misfit_rel <= prior.gate * sheet_misfit).then(|| {
             let joints = strips::Joints {
                 gap_m: prior.join_gap_m,

@@ -13,7 +13,7 @@
 
 use serde::Serialize;
 
-use crate::deconv::kernel_reach_m;
+use crate::deconv::{HeightField, kernel_reach_m};
 use crate::grid::Grid;
 use crate::kernel::KernelModel;
 
@@ -221,13 +221,102 @@ struct Domain {
     energy: f64,
     /// Kernel taps, (2 reach + 1)^2, unit sum.
     kernel: Vec<f64>,
+    /// Where the coil's height over the scan varies: the kernels of the heights met and
+    /// which one each domain cell's data answers through (None: `kernel` everywhere).
+    levels: Option<Levels>,
     /// Baseline terms fitted with the strips (on trusted cells): a constant, then x and y.
     baseline: Vec<Vec<f64>>,
     /// Half width of the strips when they answer as one sheet (their union).
     union_half: Option<f64>,
 }
 
+/// Kernels at the coil heights a scan met, each scaled to its height's strength against
+/// the kernel at the scan's reference height (which has unit sum), and each domain cell's
+/// kernel.
+struct Levels {
+    kernels: Vec<Vec<f64>>,
+    level: Vec<u16>,
+}
+
+/// Coil heights are read to this step when the strips follow them (m).
+const LEVEL_STEP_M: f64 = 0.005;
+
 impl Domain {
+    /// The kernel follows the coil: the data of each cell answer through the kernel at
+    /// `z_m + h(cell) - reference`, scaled to that height's strength, where the heights
+    /// spread over at least [`crate::deconv::MIN_HEIGHT_SPAN_M`] (5th to 95th percentile)
+    /// over the cells holding a tenth of the peak response or more. Measured over the
+    /// whole window, the spread also counts the head's turn-arounds at the window's edges
+    /// on flat ground, and following them there made the strips fit worse.
+    fn follow(&mut self, grid: &Grid, field: &HeightField, z_m: f64, model: KernelModel) {
+        let r = self.reach;
+        let mut zs = vec![z_m; self.w * self.h];
+        let mut seen = Vec::new();
+        // The spread that counts is where the response is (as the sparse solver's box).
+        let peak = self.data.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let floor = 0.1;
+        for j in 0..grid.ny {
+            for i in 0..grid.nx {
+                if !grid.support[grid.index(i, j)] {
+                    continue;
+                }
+                let Some(k) = field.heights.cell_of(grid.x_m(i), grid.y_m(j)) else {
+                    continue;
+                };
+                if field.heights.support[k] {
+                    let z = (z_m + field.heights.values[k] - field.reference_m).max(0.01);
+                    let d = (j + r) * self.w + i + r;
+                    zs[d] = z;
+                    if self.data[d].abs() >= floor * peak {
+                        seen.push(z);
+                    }
+                }
+            }
+        }
+        if seen.len() < 8 {
+            return;
+        }
+        let lo = crate::grid::percentile(&mut seen, 0.05);
+        let hi = crate::grid::percentile(&mut seen, 0.95);
+        if hi - lo < crate::deconv::MIN_HEIGHT_SPAN_M {
+            return;
+        }
+        let side = 2 * r + 1;
+        let taps = |z: f64| -> Vec<f64> {
+            (0..side * side)
+                .map(|t| {
+                    let (di, dj) = ((t % side) as f64 - r as f64, (t / side) as f64 - r as f64);
+                    model.value(di * self.cell, dj * self.cell, z)
+                })
+                .collect()
+        };
+        let reference: f64 = taps(z_m).iter().sum::<f64>().max(f64::MIN_POSITIVE);
+        let mut steps: Vec<i64> = zs
+            .iter()
+            .map(|z| (z / LEVEL_STEP_M).round() as i64)
+            .collect();
+        let mut distinct = steps.clone();
+        distinct.sort_unstable();
+        distinct.dedup();
+        if distinct.len() > usize::from(u16::MAX) {
+            return;
+        }
+        let kernels = distinct
+            .iter()
+            .map(|&n| {
+                taps(n as f64 * LEVEL_STEP_M)
+                    .into_iter()
+                    .map(|v| v / reference)
+                    .collect()
+            })
+            .collect();
+        let level = steps
+            .iter_mut()
+            .map(|n| distinct.partition_point(|d| d < n) as u16)
+            .collect();
+        self.levels = Some(Levels { kernels, level });
+    }
+
     fn new(grid: &Grid, z_m: f64, model: KernelModel, floor: f64, baseline_terms: usize) -> Self {
         let cell = grid.cell_m;
         let reach = (kernel_reach_m(model, z_m, floor) / cell).ceil() as usize;
@@ -292,6 +381,7 @@ impl Domain {
             trusted,
             energy,
             kernel,
+            levels: None,
         }
     }
 
@@ -343,10 +433,12 @@ impl Domain {
 
     /// Adds `share` times the kernel centred on cell (`ci`, `cj`) of an image `pw` x `ph`
     /// cells, clipped at the image's border.
+    /// The image's cell (0, 0) is the domain's cell `(ox, oy)`.
     fn splat(
         &self,
         out: &mut [f64],
         (pw, ph): (usize, usize),
+        (ox, oy): (usize, usize),
         (ci, cj): (isize, isize),
         share: f64,
     ) {
@@ -358,11 +450,21 @@ impl Domain {
         }
         for dj in (-r).max(-cj)..=r.min(ph as isize - 1 - cj) {
             let row = (cj + dj) as usize * pw;
-            let taps =
-                &self.kernel[(dj + r) as usize * side..][(di0 + r) as usize..=(di1 + r) as usize];
             let cells = &mut out[row + (ci + di0) as usize..=row + (ci + di1) as usize];
-            for (o, k) in cells.iter_mut().zip(taps) {
-                *o += share * k;
+            let tap0 = (dj + r) as usize * side + (di0 + r) as usize;
+            match &self.levels {
+                None => {
+                    let taps = &self.kernel[tap0..=tap0 + (di1 - di0) as usize];
+                    for (o, k) in cells.iter_mut().zip(taps) {
+                        *o += share * k;
+                    }
+                }
+                Some(lv) => {
+                    let first = (oy + (cj + dj) as usize) * self.w + ox + (ci + di0) as usize;
+                    for (n, o) in cells.iter_mut().enumerate() {
+                        *o += share * lv.kernels[usize::from(lv.level[first + n])][tap0 + n];
+                    }
+                }
             }
         }
     }
@@ -372,7 +474,7 @@ impl Domain {
         let mut out = vec![0.0; self.w * self.h];
         for &(c, share) in cover {
             let at = ((c % self.w) as isize, (c / self.w) as isize);
-            self.splat(&mut out, (self.w, self.h), at, share);
+            self.splat(&mut out, (self.w, self.h), (0, 0), at, share);
         }
         for (v, t) in out.iter_mut().zip(&self.trusted) {
             *v *= t;
@@ -458,7 +560,7 @@ impl Domain {
                 (k % self.w) as isize - pi0 as isize,
                 (k / self.w) as isize - pj0 as isize,
             );
-            self.splat(&mut du, (pw, ph), at, v - sheet.share[k]);
+            self.splat(&mut du, (pw, ph), (pi0, pj0), at, v - sheet.share[k]);
         }
         let (mut uu, mut ud) = (sheet.uu, sheet.ud);
         for pj in 0..ph {
@@ -492,10 +594,22 @@ impl Domain {
                 let mut acc = 0.0;
                 for dj in (-r).max(-cj)..=r.min(self.h as isize - 1 - cj) {
                     let row = (cj + dj) as usize * self.w;
-                    let taps = &self.kernel[(dj + r) as usize * side..]
-                        [(di0 + r) as usize..=(di1 + r) as usize];
-                    let cells = &image[row + (ci + di0) as usize..=row + (ci + di1) as usize];
-                    acc += cells.iter().zip(taps).map(|(v, k)| v * k).sum::<f64>();
+                    let tap0 = (dj + r) as usize * side + (di0 + r) as usize;
+                    let first = row + (ci + di0) as usize;
+                    let cells = &image[first..=row + (ci + di1) as usize];
+                    acc += match &self.levels {
+                        None => {
+                            let taps = &self.kernel[tap0..=tap0 + (di1 - di0) as usize];
+                            cells.iter().zip(taps).map(|(v, k)| v * k).sum::<f64>()
+                        }
+                        Some(lv) => cells
+                            .iter()
+                            .enumerate()
+                            .map(|(n, v)| {
+                                v * lv.kernels[usize::from(lv.level[first + n])][tap0 + n]
+                            })
+                            .sum::<f64>(),
+                    };
                 }
                 out[j * self.w + i] = acc;
             }
@@ -774,7 +888,23 @@ pub fn fit_strips(
     cfg: &StripConfig,
     seeds: &[Strip],
 ) -> Option<StripFit> {
+    fit_strips_following(grid, z_m, model, cfg, seeds, None)
+}
+
+/// As [`fit_strips`], the kernel following the coil's height over the scan where
+/// `heights` are given (`z_m` stands for their `reference_m`), as the sparse solver's does.
+pub fn fit_strips_following(
+    grid: &Grid,
+    z_m: f64,
+    model: KernelModel,
+    cfg: &StripConfig,
+    seeds: &[Strip],
+    heights: Option<&HeightField>,
+) -> Option<StripFit> {
     let mut domain = Domain::new(grid, z_m, model, cfg.kernel_floor, cfg.baseline_terms);
+    if let Some(field) = heights {
+        domain.follow(grid, field, z_m, model);
+    }
     if domain.energy <= 0.0 {
         return None;
     }
@@ -1765,6 +1895,66 @@ mod tests {
         let bottom = strip([0.0, -0.08], [0.2, -0.08]);
         let out = trimmed(&[short_back, middle, bottom], 0.04, half, 0.06);
         assert_eq!(out[0], short_back);
+    }
+
+    #[test]
+    fn strips_under_a_coil_riding_higher_are_fitted_by_a_kernel_that_follows_it() {
+        // An L whose east half the head passed 4 cm higher (over grass): its response
+        // there is weaker and wider than one kernel can draw.
+        let truth = [
+            strip([-0.15, -0.1], [0.15, -0.1]),
+            strip([-0.15, -0.1], [-0.15, 0.12]),
+        ];
+        let mut grid = Grid::zeros(32, 28, -0.32, -0.28, 0.02);
+        let mut heights = grid.clone();
+        for j in 0..grid.ny {
+            for i in 0..grid.nx {
+                let k = grid.index(i, j);
+                heights.values[k] = if grid.x_m(i) > 0.0 { 0.14 } else { 0.10 };
+            }
+        }
+        let field = HeightField {
+            heights,
+            reference_m: 0.12,
+        };
+        let cfg = StripConfig::default();
+        let mut domain = Domain::new(&grid, 0.12, MODEL, cfg.kernel_floor, 0);
+        domain.follow(&grid, &field, 0.12, MODEL);
+        assert!(domain.levels.is_some());
+        let image = domain.response(&domain.union_cover(&truth, cfg.width_m / 2.0));
+        for j in 0..grid.ny {
+            for i in 0..grid.nx {
+                let k = grid.index(i, j);
+                grid.values[k] = 1000.0 * image[(j + domain.reach) * domain.w + i + domain.reach];
+            }
+        }
+        let one = fit_strips(&grid, 0.12, MODEL, &cfg, &[]).expect("a response");
+        let following =
+            fit_strips_following(&grid, 0.12, MODEL, &cfg, &[], Some(&field)).expect("a response");
+        assert!(
+            following.misfit_rel < 0.01,
+            "misfit {}",
+            following.misfit_rel
+        );
+        assert!(
+            following.misfit_rel < 0.5 * one.misfit_rel,
+            "following {} against one kernel {}",
+            following.misfit_rel,
+            one.misfit_rel
+        );
+        let iou = drawn_iou(&following, &truth);
+        assert!(iou > 0.75, "IoU {iou:.3} of {following:?}");
+        // Flat heights: the same fit as with one kernel.
+        let flat = HeightField {
+            heights: Grid {
+                values: vec![0.12; grid.nx * grid.ny],
+                ..grid.clone()
+            },
+            reference_m: 0.12,
+        };
+        let same =
+            fit_strips_following(&grid, 0.12, MODEL, &cfg, &[], Some(&flat)).expect("a response");
+        assert_eq!(same, one);
     }
 
     #[test]
