@@ -291,7 +291,7 @@ impl Domain {
                 .collect()
         };
         let reference: f64 = taps(z_m).iter().sum::<f64>().max(f64::MIN_POSITIVE);
-        let mut steps: Vec<i64> = zs
+        let steps: Vec<i64> = zs
             .iter()
             .map(|z| (z / LEVEL_STEP_M).round() as i64)
             .collect();
@@ -311,7 +311,7 @@ impl Domain {
             })
             .collect();
         let level = steps
-            .iter_mut()
+            .iter()
             .map(|n| distinct.partition_point(|d| d < n) as u16)
             .collect();
         self.levels = Some(Levels { kernels, level });
