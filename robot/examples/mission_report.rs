@@ -499,11 +499,11 @@ fn print(name: &str, r: &Report) {
 /// `DEMINE_ALARM_THRESHOLD`, `DEMINE_ALARM_RELEASE` (counts), `DEMINE_SHAPE_WINDOW`,
 /// `DEMINE_SHAPE_BEHIND`, `DEMINE_SHAPE_CROSS_MAX`, `DEMINE_SHAPE_STEP` (m),
 /// `DEMINE_SHAPE_SWEEP_SPEED` (rad/s), `DEMINE_SHAPE_EXTEND` (share of the peak), `DEMINE_FILL_GAPS` (0/1),
-/// `DEMINE_FACE_ALARM` (0/1), `DEMINE_SHAPE_QUIET` (quiet sweeps that end a scan, 0 = off),
+/// `DEMINE_FACE_ALARM` (0/1), `DEMINE_STEP_IN_TURN` (0/1: shape-scan steps in the sweep's turn), `DEMINE_SHAPE_QUIET` (quiet sweeps that end a scan, 0 = off),
 /// `DEMINE_SHAPE_QUIET_SHARE`, `DEMINE_SEARCH_SWEEP` (search half arc, rad),
 /// `DEMINE_SEARCH_SWEEP_SPEED` (rad/s), `DEMINE_SWEEP_ACCEL` (rad/s^2), `DEMINE_LANE_MAX` (widest lane spacing, m),
 /// `DEMINE_CONNECTOR_SPEED` (m/s), `DEMINE_GAP_CONNECTOR_SPEED` (m/s), `DEMINE_GAP_TURN_RATE` (rad/s), `DEMINE_TURN_RATE` (rad/s),
-/// `DEMINE_GAP_ROUNDS`, `DEMINE_GAP_MIN_CELLS`, `DEMINE_MAP_AGE` (s a map cell stays known),
+/// `DEMINE_GAP_ROUNDS`, `DEMINE_GAP_MIN_CELLS`, `DEMINE_MAP_AGE` (s a map cell stays known), `DEMINE_LEG_HOLD` (s the base may wait at a leg's start for the map, 0 = never),
 /// `DEMINE_MAP_PROCESS_NOISE` (m^2/s), `DEMINE_CLEARANCE` (the head's least clearance
 /// over the highest ground under it, m), `DEMINE_SIGMA_FACTOR` (map heights read as
 /// h + this x sigma), `DEMINE_MAP_CELL` (the height map's cell, m), `DEMINE_SCAN_TILT_MIN`, `DEMINE_SCAN_TILT_MAX`
@@ -548,6 +548,7 @@ fn config_from_env() -> AgentConfig {
         ("DEMINE_GAP_TURN_RATE", &mut cfg.gap_turn_rate_rad_s),
         ("DEMINE_LANE_MAX", &mut cfg.planner.max_lane_spacing_m),
         ("DEMINE_MAP_AGE", &mut cfg.profile.max_cell_age_s),
+        ("DEMINE_LEG_HOLD", &mut cfg.leg_start_hold_s),
         ("DEMINE_MAP_PROCESS_NOISE", &mut cfg.map.process_noise_m2_s),
         ("DEMINE_CLEARANCE", &mut cfg.clearance_m),
         ("DEMINE_SIGMA_FACTOR", &mut cfg.profile.sigma_factor),
@@ -556,6 +557,9 @@ fn config_from_env() -> AgentConfig {
         if let Some(v) = num(key) {
             *field = v;
         }
+    }
+    if let Some(v) = num("DEMINE_STEP_IN_TURN") {
+        cfg.shape_step_in_turn = v != 0.0;
     }
     if let Some(v) = num("DEMINE_FACE_ALARM") {
         cfg.shape_face_alarm = v != 0.0;

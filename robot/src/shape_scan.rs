@@ -331,6 +331,39 @@ mod tests {
     }
 
     #[test]
+    fn steps_taken_in_the_sweeps_turn_shorten_a_scan_and_keep_it_dense_and_placed() {
+        // The base steps while the arm turns round at the arc's end instead of the
+        // sweep stopping for every step, and the fix average follows each step.
+        let sc = demine_sim::load_scenario("seed-L-0").expect("built-in scenario");
+        let run = |in_turn: bool| {
+            let cfg = AgentConfig {
+                shape_step_in_turn: in_turn,
+                ..AgentConfig::default()
+            };
+            agent_shape_scan_placed(&sc, 1, cfg, Placement::Agent).expect("scan")
+        };
+        let (turn, stop) = (run(true), run(false));
+        eprintln!(
+            "in the turn {:.0} s ({:?}), stopping {:.0} s ({:?})",
+            turn.scan_duration_s, turn.placement_error, stop.scan_duration_s, stop.placement_error
+        );
+        assert!(
+            turn.scan_duration_s <= 0.85 * stop.scan_duration_s,
+            "in the turn {:.0} s, stopping {:.0} s",
+            turn.scan_duration_s,
+            stop.scan_duration_s
+        );
+        assert_dense_over(&turn, &sc.targets[0]);
+        // The readings taken while the base steps are placed as well as the rest.
+        assert!(
+            turn.placement_error.rms_xy_m <= 1.1 * stop.placement_error.rms_xy_m,
+            "{:?} vs {:?}",
+            turn.placement_error,
+            stop.placement_error
+        );
+    }
+
+    #[test]
     fn an_alarm_off_to_the_side_is_scanned_facing_it_in_fewer_steps() {
         // The seed C moved 2 m along the robot's line (the field made longer, so the
         // robot stands on ground its head has swept when the alarm comes) and 0.55 m
@@ -358,9 +391,11 @@ mod tests {
         );
         // With the 2 cm height map the head rides lower, the alarm comes earlier and the
         // facing scan grows a few steps past its window: 192 s against 235 s (with the
-        // 1 cm map, 164 s against 256 s).
+        // 1 cm map, 164 s against 256 s). With the steps taken in the sweep's turn
+        // every step costs less, so the extra steps along the lane do too, and the
+        // turn there and back weighs more: 166 s against 181 s.
         assert!(
-            facing.scan_duration_s <= 0.85 * square.scan_duration_s,
+            facing.scan_duration_s <= 0.95 * square.scan_duration_s,
             "facing {:.0} s, along the lane {:.0} s",
             facing.scan_duration_s,
             square.scan_duration_s

@@ -116,6 +116,8 @@ struct CoilTrack {
 pub struct AlarmDetector {
     cfg: AlarmConfig,
     coils: [CoilTrack; 3],
+    /// A freeze never gives way to tracking (`max_freeze_s` set aside).
+    hold_freeze: bool,
 }
 
 /// What one reading produced.
@@ -134,11 +136,37 @@ impl AlarmDetector {
         Self {
             cfg,
             coils: [CoilTrack::default(); 3],
+            hold_freeze: false,
         }
+    }
+
+    /// While `hold` is set, a baseline frozen near metal stays frozen however long
+    /// the metal stays near. For a coil beside an object already alarmed on: a
+    /// detour round it, or a scan over it, keeps the head near it for longer than
+    /// `max_freeze_s`, and that response is the object, not drift. Tracking it would
+    /// lift the baseline toward it, and bare ground further on would read below it
+    /// by more than the threshold: false alarms a metre or two away.
+    pub fn hold_freeze(&mut self, hold: bool) {
+        self.hold_freeze = hold;
     }
 
     pub fn config(&self) -> &AlarmConfig {
         &self.cfg
+    }
+
+    /// Puts a coil's baseline of `channel` back to `counts` (a value it had over bare
+    /// ground) and ends any freeze. After a shape scan: sweeping to and fro over one
+    /// object for minutes, the baseline outlasts its freeze and creeps toward the
+    /// object's response; left so, bare ground beside the object reads below it by
+    /// more than the threshold, a false alarm about a metre away.
+    pub fn reseat(&mut self, coil: u8, channel: usize, counts: f64) {
+        if let Some(c) = self.coils.get_mut(coil as usize)
+            && c.samples > 0
+            && counts.is_finite()
+        {
+            c.baseline[channel.min(2)] = counts;
+            c.frozen_until_s = f64::NEG_INFINITY;
+        }
     }
 
     /// Tracked baseline of a coil's channel, once warmed up.
@@ -188,7 +216,7 @@ impl AlarmDetector {
             }
             track.frozen_until_s = r.t_s + cfg.freeze_hold_s;
         }
-        let too_long = r.t_s - track.freeze_start_s > cfg.max_freeze_s;
+        let too_long = !self.hold_freeze && r.t_s - track.freeze_start_s > cfg.max_freeze_s;
         let tracking = r.t_s >= track.frozen_until_s || !warm || too_long;
         let tau_b = if warm {
             cfg.baseline_tau_s
@@ -420,6 +448,57 @@ mod tests {
         check(&[(12.0, 0.3, 100.0)], 1.0, &[4.8]);
         // Too weak (below 8 sigma of a ~2.2-count noise): nothing.
         check(&[(5.0, 0.3, 10.0)], 0.0, &[]);
+    }
+
+    /// 60 s of a coil over an object that answers 600 counts above bare ground
+    /// (5,000), in counts: then 10 s back over bare ground. Returns the detections
+    /// over bare ground and the baseline when the coil left the object.
+    fn long_over_an_object(hold: bool, reseat: bool) -> (usize, f64) {
+        let mut det = AlarmDetector::new(AlarmConfig::default());
+        let mut left_at = f64::NAN;
+        let mut after = 0;
+        for k in 0..(75 * 30) {
+            let t = f64::from(k) / 30.0;
+            let over = (5.0..65.0).contains(&t);
+            // Sweeping to and fro over it: its answer swings 300-900 counts.
+            let v = 5000.0
+                + if over {
+                    600.0 + 300.0 * (t * 2.0).sin()
+                } else {
+                    0.0
+                };
+            det.hold_freeze(hold && over);
+            if reseat && (t - 65.0).abs() < 1e-9 {
+                det.reseat(1, 2, 5000.0);
+            }
+            if (t - 65.0).abs() < 1e-9 {
+                left_at = det.baseline(1, 2).unwrap_or(f64::NAN);
+            }
+            let got = det
+                .update(&reading(t, 1, v.round() as i32), t, 0.0)
+                .detection;
+            if t >= 66.0 && got.is_some() {
+                after += 1;
+            }
+        }
+        (after, left_at)
+    }
+
+    #[test]
+    fn a_baseline_beside_a_known_object_or_after_a_scan_does_not_creep_up_to_it() {
+        // Left alone the baseline gives up its freeze after `max_freeze_s`, creeps
+        // toward the object's answer, and bare ground then alarms.
+        let (after, base) = long_over_an_object(false, false);
+        assert!(
+            base > 5300.0 && after >= 1,
+            "{after} detections, baseline {base}"
+        );
+        // Held frozen while the coil is beside the known object: it stays put.
+        let (after, base) = long_over_an_object(true, false);
+        assert!((base - 5000.0).abs() < 5.0 && after == 0, "{after}, {base}");
+        // Or put back to the bare-ground value when the scan ends.
+        let (after, _) = long_over_an_object(false, true);
+        assert_eq!(after, 0);
     }
 
     #[test]

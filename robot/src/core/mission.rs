@@ -55,8 +55,18 @@ pub struct AgentConfig {
     pub shape_sweep_arc_rad: f64,
     /// Shape scan sweep speed (rad/s).
     pub shape_sweep_speed_rad_s: f64,
+    /// At the start of a searched leg (its first 0.5 m), the base waits up to this
+    /// long (s) while the sweep's arc still meets ground the map does not know: after
+    /// a turn in place the laser has only just looked along the new heading, and the
+    /// head, rising over unknown ground while the base drives on, would leave a hole
+    /// where the leg begins. 0: never wait.
+    pub leg_start_hold_s: f64,
     /// Shape scan step (m).
     pub shape_step_m: f64,
+    /// Take each shape-scan step while the sweep turns round at the arc's end,
+    /// instead of stopping the sweep for it: the head is then at the window's
+    /// edge, and a scan's steps no longer each cost a stop and a fresh ramp.
+    pub shape_step_in_turn: bool,
     /// How much of the window lies behind the alarm along the heading (m).
     pub shape_window_behind_m: f64,
     /// Most steps a scan adds past its window while the object still responds.
@@ -178,7 +188,9 @@ impl Default for AgentConfig {
             detour_sweep_half_rad: 1.3,
             shape_sweep_arc_rad: 80f64.to_radians(),
             shape_sweep_speed_rad_s: 0.5,
+            leg_start_hold_s: 5.0,
             shape_step_m: 0.02,
+            shape_step_in_turn: true,
             shape_window_behind_m: 0.15,
             shape_max_extra_steps: 30,
             shape_extend_share: 0.2,
@@ -230,6 +242,11 @@ impl Default for AgentConfig {
 
 /// Keep-out zones with this alarm id are hazards another robot found.
 pub const FOREIGN_ALARM_ID: u64 = 0;
+/// How far from an alarm's place a coil still hears that object (m): a 30 cm
+/// cylinder 10 cm down still reads a third of the threshold 0.5 m away.
+const KNOWN_OBJECT_REACH_M: f64 = 0.75;
+/// How far into a searched leg the base may still wait for the map (m).
+const LEG_START_HOLD_M: f64 = 0.5;
 /// Spacing of the trail of body positions kept for backtracking (m).
 const TRAIL_STEP_M: f64 = 0.05;
 /// Trail length kept (points): 10 m at `TRAIL_STEP_M`.
@@ -482,8 +499,12 @@ enum ScanPhase {
         lo_seen: f64,
         hi_seen: f64,
     },
+    /// Stepping 2 cm; with `shape_step_in_turn` the sweep goes on meanwhile and
+    /// the arc it has covered since the step began is tracked.
     Stepping {
         target_along_m: f64,
+        lo_seen: f64,
+        hi_seen: f64,
     },
     /// Back along the scan's own line to where it began, head raised (turned scans).
     Returning,
@@ -627,6 +648,8 @@ pub struct Agent {
     refused_cmd: Option<(f64, f64)>,
     /// GNSS fixes averaged while the base stands still.
     fix_average: FixAverage,
+    /// The leg whose start the base waited at for the map, and since when (s).
+    leg_hold: Option<(usize, f64)>,
 }
 
 /// A running average of the GNSS fixes taken while the base is still.
@@ -642,7 +665,12 @@ struct FixAverage {
     sin: f64,
     /// A motion was commanded since the last fix.
     moved: bool,
-    /// Consecutive fix intervals with no motion commanded.
+    /// Every motion commanded since the last fix was a shape-scan step, and
+    /// `carried` holds it (field-frame dx, dy in m, and dyaw in rad, from the
+    /// commands): the average is moved with it instead of starting afresh.
+    carry: bool,
+    carried: [f64; 3],
+    /// Consecutive fix intervals with no motion commanded (or only carried steps).
     still_intervals: u32,
 }
 
@@ -650,9 +678,21 @@ impl FixAverage {
     /// Folds in `fix` if it is new; returns the fix to use.
     fn update(&mut self, fix: &PoseFix, max_n: u32) -> PoseFix {
         if self.t_s != Some(fix.t_s) {
-            let still = !self.moved && self.t_s.is_some() && fix.rtk_fixed;
+            // A small step dead-reckoned from its commands keeps the average: it is
+            // moved along with the base, and the new fix folded in as usual.
+            let carried = self.moved && self.carry && self.still_intervals >= 2;
+            if carried {
+                let [dx, dy, dyaw] = self.carried;
+                self.x_m += dx;
+                self.y_m += dy;
+                let (s, c) = dyaw.sin_cos();
+                (self.sin, self.cos) = (self.sin * c + self.cos * s, self.cos * c - self.sin * s);
+            }
+            let still = (!self.moved || carried) && self.t_s.is_some() && fix.rtk_fixed;
             self.still_intervals = if still { self.still_intervals + 1 } else { 0 };
             self.moved = false;
+            self.carry = true;
+            self.carried = [0.0; 3];
             self.t_s = Some(fix.t_s);
             // The first still interval may hold the end of a deceleration.
             if self.still_intervals < 2 || max_n <= 1 {
@@ -677,6 +717,19 @@ impl FixAverage {
                 yaw_rad: self.sin.atan2(self.cos),
             },
             ..*fix
+        }
+    }
+
+    /// Notes a motion of `v_mps`, `omega_rad_s` for `dt_s` at heading `yaw_rad`;
+    /// `carry`: it is a shape-scan step the average may follow.
+    fn note_motion(&mut self, v_mps: f64, omega_rad_s: f64, dt_s: f64, yaw_rad: f64, carry: bool) {
+        self.moved = true;
+        self.carry &= carry;
+        if self.carry {
+            let yaw = yaw_rad + 0.5 * omega_rad_s * dt_s;
+            self.carried[0] += v_mps * yaw.cos() * dt_s;
+            self.carried[1] += v_mps * yaw.sin() * dt_s;
+            self.carried[2] += omega_rad_s * dt_s;
         }
     }
 }
@@ -737,6 +790,7 @@ impl Agent {
             escapes: 0,
             backtrack: VecDeque::new(),
             fix_average: FixAverage::default(),
+            leg_hold: None,
         }
     }
 
@@ -1027,6 +1081,11 @@ impl Agent {
         let h_m = ground_m.map(|g| sz + self.base_z_m - g);
         let ch = self.cfg.alarm.channel;
         let base_before = self.detector.baseline(r.coil, ch);
+        // Beside an object already alarmed on, its response is no drift.
+        let near = |ax: f64, ay: f64| (ax - x).hypot(ay - y) < KNOWN_OBJECT_REACH_M;
+        let near_known = self.book.all().iter().any(|a| near(a.x_m, a.y_m))
+            || self.keep_outs.iter().any(|k| near(k.x_m, k.y_m));
+        self.detector.hold_freeze(near_known);
         let update = self.detector.update(r, x, y);
         if let Activity::Scan(scan) = &mut self.activity
             && let Some(b0) = scan.base0.get_mut(usize::from(r.coil))
@@ -1036,8 +1095,10 @@ impl Agent {
             {
                 *b0 = b;
             }
-            if matches!(scan.phase, ScanPhase::Sweeping { .. })
-                && let Some(&v) = r.counts.get(ch)
+            if matches!(
+                scan.phase,
+                ScanPhase::Sweeping { .. } | ScanPhase::Stepping { .. }
+            ) && let Some(&v) = r.counts.get(ch)
                 && b0.is_finite()
             {
                 let residual = f64::from(v) - *b0;
@@ -1194,7 +1255,15 @@ impl Agent {
         self.last_pose = p;
         self.last_cmd = (v, w);
         if v != 0.0 || w != 0.0 {
-            self.fix_average.moved = true;
+            let step = self.cfg.shape_step_in_turn
+                && matches!(
+                    self.activity,
+                    Activity::Scan(ShapeScan {
+                        phase: ScanPhase::Stepping { .. },
+                        ..
+                    })
+                );
+            self.fix_average.note_motion(v, w, dt, p.yaw_rad, step);
         }
         Actuation {
             v_mps: v,
@@ -2147,6 +2216,12 @@ impl Agent {
 
     /// The scan's samples are all taken: say so, with the square they lie in.
     fn report_scan(&mut self, scan: &ShapeScan) {
+        // The alarm detector's baselines go back to where they were before the
+        // scan (`AlarmDetector::reseat`).
+        let ch = self.cfg.alarm.channel;
+        for (coil, b0) in (0u8..).zip(scan.base0) {
+            self.detector.reseat(coil, ch, b0);
+        }
         let alarm_id = scan.alarm_id;
         let area = self.scan_area(scan);
         self.scanned.push((
@@ -2383,6 +2458,16 @@ impl Agent {
                 ..Intent::still(false)
             };
         }
+        if self.holds_at_leg_start(&leg, pose, limits, gap_connector || cmd.turning) {
+            return Intent {
+                sweep: SweepIntent::Sweep {
+                    limits,
+                    speed_rad_s: fast.sweep_rad_s,
+                },
+                sensing: true,
+                ..Intent::still(false)
+            };
+        }
         Intent {
             v_mps: cmd.v_mps,
             omega_rad_s: cmd.omega_rad_s,
@@ -2395,6 +2480,42 @@ impl Agent {
             sensing: !gap_connector,
             turning: cmd.turning,
         }
+    }
+
+    /// Whether the base waits at the start of `leg` for the map to know the ground
+    /// under the sweep's arc (`leg_start_hold_s`); `exempt`: a leg or a moment that
+    /// never waits (head-up connectors, turns).
+    fn holds_at_leg_start(
+        &mut self,
+        leg: &Leg,
+        pose: &Pose2,
+        limits: (f64, f64),
+        exempt: bool,
+    ) -> bool {
+        let now = self.last_tick_s.unwrap_or(0.0);
+        // Only on the leg's own line where it begins: off it the base is on its way
+        // to the leg or round a keep-out.
+        let (along, cross) = leg.to_leg(pose.x_m, pose.y_m);
+        if exempt
+            || self.cfg.leg_start_hold_s <= 0.0
+            || leg.kind == LegKind::Connector
+            || !(-0.1..=LEG_START_HOLD_M).contains(&along)
+            || cross.abs() > 0.1
+        {
+            return false;
+        }
+        let since = match self.leg_hold {
+            Some((l, t0)) if l == self.leg => t0,
+            _ => {
+                self.leg_hold = Some((self.leg, now));
+                now
+            }
+        };
+        let unknown = self
+            .profile
+            .as_ref()
+            .is_none_or(|p| p.lift_max_over(limits.0, limits.1).is_none());
+        unknown && now - since < self.cfg.leg_start_hold_s
     }
 
     fn fast_speeds(&self, pose: &Pose2) -> SearchSpeeds {
@@ -2672,6 +2793,8 @@ impl Agent {
                             (pose.x_m - scan.origin[0]) * c + (pose.y_m - scan.origin[1]) * s;
                         scan.phase = ScanPhase::Stepping {
                             target_along_m: along + self.cfg.shape_step_m,
+                            lo_seen: joints.sweep_rad,
+                            hi_seen: joints.sweep_rad,
                         };
                     }
                 } else {
@@ -2686,7 +2809,11 @@ impl Agent {
                     ..Intent::still(false)
                 }
             }
-            ScanPhase::Stepping { target_along_m } => {
+            ScanPhase::Stepping {
+                target_along_m,
+                lo_seen,
+                hi_seen,
+            } => {
                 let (v, w, err) = self.straight_to(
                     pose,
                     scan.origin,
@@ -2694,10 +2821,18 @@ impl Agent {
                     target_along_m,
                     self.cfg.step_speed_mps,
                 );
+                // With the step taken in the sweep's turn, the arc swept meanwhile
+                // counts toward the next sweep; otherwise the sweep waits.
+                let in_turn = self.cfg.shape_step_in_turn;
+                let (lo, hi) = if in_turn {
+                    (lo_seen.min(joints.sweep_rad), hi_seen.max(joints.sweep_rad))
+                } else {
+                    (joints.sweep_rad, joints.sweep_rad)
+                };
                 if err.abs() < 0.003 {
                     scan.phase = ScanPhase::Sweeping {
-                        lo_seen: joints.sweep_rad,
-                        hi_seen: joints.sweep_rad,
+                        lo_seen: lo,
+                        hi_seen: hi,
                     };
                     Intent {
                         sweep,
@@ -2705,10 +2840,15 @@ impl Agent {
                         ..Intent::still(false)
                     }
                 } else {
+                    scan.phase = ScanPhase::Stepping {
+                        target_along_m,
+                        lo_seen: lo,
+                        hi_seen: hi,
+                    };
                     Intent {
                         v_mps: v,
                         omega_rad_s: w,
-                        sweep: SweepIntent::Stop,
+                        sweep: if in_turn { sweep } else { SweepIntent::Stop },
                         sensing: true,
                         ..Intent::still(false)
                     }
@@ -2800,7 +2940,7 @@ mod tests {
         // The same fix again (several readings per fix): unchanged.
         assert_eq!(a.update(&fix(0.2 * 19.0, 1.0 - 0.01, -0.01), 50), last);
         // A motion is commanded: the next fix is used as it is.
-        a.moved = true;
+        a.note_motion(0.1, 0.0, 0.1, 0.0, false);
         let moving = a.update(&fix(4.0, 1.3, 0.1), 50);
         assert_eq!(moving.pose.x_m, 1.3);
         assert!((moving.pose.yaw_rad - 0.1).abs() < 1e-12, "{moving:?}");
@@ -2817,6 +2957,47 @@ mod tests {
             f.rtk_fixed = false;
             assert_eq!(float.update(&f, 50).pose.x_m, f.pose.x_m);
         }
+    }
+
+    #[test]
+    fn a_shape_scan_step_carries_the_fix_average_along() {
+        let fix = |t_s: f64, x_m: f64| PoseFix {
+            t_s,
+            pose: Pose2 {
+                x_m,
+                y_m: 2.0,
+                yaw_rad: 0.0,
+            },
+            rtk_fixed: true,
+        };
+        let (mut carried, mut reset) = (FixAverage::default(), FixAverage::default());
+        let (mut worst_carried, mut worst_reset) = (0.0f64, 0.0f64);
+        // The base stands 0.8 s, then steps 2 cm along +x in 0.4 s, again and
+        // again; the fixes (every 0.2 s) scatter 1 cm either side of the truth.
+        let mut x_true = 1.0;
+        for k in 0..200 {
+            let t = 0.2 * f64::from(k);
+            let stepping = k % 6 >= 4;
+            if stepping {
+                // Two command ticks of 0.1 s at 0.05 m/s between these fixes.
+                for _ in 0..2 {
+                    carried.note_motion(0.05, 0.0, 0.1, 0.0, true);
+                    reset.note_motion(0.05, 0.0, 0.1, 0.0, false);
+                }
+                x_true += 0.01;
+            }
+            let off = if k % 2 == 0 { 0.01 } else { -0.01 };
+            let f = fix(t, x_true + off);
+            let (c, r) = (carried.update(&f, 50), reset.update(&f, 50));
+            if k > 20 && !stepping {
+                worst_carried = worst_carried.max((c.pose.x_m - x_true).abs());
+                worst_reset = worst_reset.max((r.pose.x_m - x_true).abs());
+            }
+        }
+        // Carried, the scatter averages out across the steps; restarted at each
+        // step, the first fixes after it pass raw.
+        assert!(worst_carried < 0.003, "{worst_carried}");
+        assert!(worst_reset > 0.009, "{worst_reset}");
     }
 
     #[test]
@@ -3106,9 +3287,10 @@ mod tests {
         // Facing the lane: the lane begins.
         a.run_follow(&at(1.99, 1.0, std::f64::consts::FRAC_PI_2), &joints);
         assert_eq!(a.leg, first_gap + 1);
-        // On the lane: head down and sensing, the sweep held to the band, and the
-        // base faster than with the full arc.
-        let lane = a.run_follow(&at(2.0, 1.05, std::f64::consts::FRAC_PI_2), &joints);
+        // On the lane (past where its start waits for the map): head down and
+        // sensing, the sweep held to the band, and the base faster than with the
+        // full arc.
+        let lane = a.run_follow(&at(2.0, 1.6, std::f64::consts::FRAC_PI_2), &joints);
         let SweepIntent::Sweep { limits, .. } = lane.sweep else {
             panic!("{lane:?}")
         };
@@ -3127,6 +3309,61 @@ mod tests {
         assert!(!lane.raise_head && lane.sensing, "{lane:?}");
         let plain = search_speeds(&g, &a.cfg, full, a.cfg.search_sweep_speed_rad_s).base_mps;
         assert!(lane.v_mps > 1.5 * plain, "{} vs {plain}", lane.v_mps);
+    }
+
+    #[test]
+    fn a_leg_waits_at_its_start_while_the_sweep_meets_unmapped_ground_but_not_for_long() {
+        let (mut a, start) = agent_on_a_field();
+        a.make_plan(&start);
+        let joints = JointReadings {
+            sweep_rad: 0.0,
+            lift_rad: 0.0,
+            tilt_rad: -0.7,
+        };
+        let lane = {
+            let plan = a.plan.as_mut().expect("plan");
+            plan.legs
+                .push(Leg::new(LegKind::Lane, [2.0, 1.0], [2.0, 3.0], 1.0));
+            plan.legs.len() - 1
+        };
+        a.leg = lane;
+        let north = std::f64::consts::FRAC_PI_2;
+        let at = |y_m: f64| Pose2 {
+            x_m: 2.0,
+            y_m,
+            yaw_rad: north,
+        };
+        // Nothing mapped yet: at the lane's start the base waits, sweeping and sensing.
+        a.last_tick_s = Some(100.0);
+        let wait = a.run_follow(&at(1.02), &joints);
+        assert!(wait.v_mps == 0.0 && wait.sensing, "{wait:?}");
+        assert!(matches!(wait.sweep, SweepIntent::Sweep { .. }), "{wait:?}");
+        // Not for longer than `leg_start_hold_s`: then it goes on regardless.
+        a.last_tick_s = Some(100.0 + a.cfg.leg_start_hold_s - 0.1);
+        assert_eq!(a.run_follow(&at(1.02), &joints).v_mps, 0.0);
+        a.last_tick_s = Some(100.0 + a.cfg.leg_start_hold_s + 0.1);
+        let go = a.run_follow(&at(1.02), &joints);
+        assert!(go.v_mps > 0.0, "{go:?}");
+        // Further into a leg, or off its line, it never waits.
+        let mut fresh = a.clone();
+        fresh.leg_hold = None;
+        assert!(fresh.run_follow(&at(1.7), &joints).v_mps > 0.0);
+        let mut beside = a.clone();
+        beside.leg_hold = None;
+        let off = Pose2 {
+            x_m: 2.15,
+            ..at(1.02)
+        };
+        let b = beside.run_follow(&off, &joints);
+        assert!(
+            beside.leg_hold.is_none() && (b.v_mps > 0.0 || b.turning),
+            "{b:?}"
+        );
+        // Nor with the wait turned off.
+        let mut off_cfg = a.clone();
+        off_cfg.leg_hold = None;
+        off_cfg.cfg.leg_start_hold_s = 0.0;
+        assert!(off_cfg.run_follow(&at(1.02), &joints).v_mps > 0.0);
     }
 
     #[test]
