@@ -2445,28 +2445,23 @@ impl Agent {
                 };
             }
         }
+        // Standing, sweeping and sensing: between legs, or waiting at a leg's start.
+        let sweep_in_place = Intent {
+            sweep: SweepIntent::Sweep {
+                limits,
+                speed_rad_s: fast.sweep_rad_s,
+            },
+            sensing: true,
+            ..Intent::still(false)
+        };
         if cmd.done || aligned {
             self.done_length_m += leg.length_m();
             self.leg += 1;
             self.restart_trail();
-            return Intent {
-                sweep: SweepIntent::Sweep {
-                    limits,
-                    speed_rad_s: fast.sweep_rad_s,
-                },
-                sensing: true,
-                ..Intent::still(false)
-            };
+            return sweep_in_place;
         }
         if self.holds_at_leg_start(&leg, pose, limits, gap_connector || cmd.turning) {
-            return Intent {
-                sweep: SweepIntent::Sweep {
-                    limits,
-                    speed_rad_s: fast.sweep_rad_s,
-                },
-                sensing: true,
-                ..Intent::still(false)
-            };
+            return sweep_in_place;
         }
         Intent {
             v_mps: cmd.v_mps,
@@ -3035,6 +3030,18 @@ mod tests {
         (a, pose)
     }
 
+    /// An agent on `agent_on_a_field`'s field with its plan made, and the arm at rest.
+    fn planned_agent() -> (Agent, JointReadings) {
+        let (mut a, start) = agent_on_a_field();
+        a.make_plan(&start);
+        let joints = JointReadings {
+            sweep_rad: 0.0,
+            lift_rad: 0.0,
+            tilt_rad: -0.7,
+        };
+        (a, joints)
+    }
+
     /// Raises an alarm at (`x_m`, 1.0) and queues it for its scan.
     fn raise_alarm(a: &mut Agent, x_m: f64) -> u64 {
         let d = crate::core::alarm::Detection {
@@ -3247,13 +3254,7 @@ mod tests {
 
     #[test]
     fn gap_lanes_sweep_only_their_band_and_their_connectors_run_head_up_facing_the_next_lane() {
-        let (mut a, start) = agent_on_a_field();
-        a.make_plan(&start);
-        let joints = JointReadings {
-            sweep_rad: 0.0,
-            lift_rad: 0.0,
-            tilt_rad: -0.7,
-        };
+        let (mut a, joints) = planned_agent();
         // After the plan's legs: a gap connector east from (1, 1) to (2, 1), then a
         // gap lane north from there whose head need only sweep 0.33 m to either side.
         let first_gap = {
@@ -3313,13 +3314,7 @@ mod tests {
 
     #[test]
     fn a_leg_waits_at_its_start_while_the_sweep_meets_unmapped_ground_but_not_for_long() {
-        let (mut a, start) = agent_on_a_field();
-        a.make_plan(&start);
-        let joints = JointReadings {
-            sweep_rad: 0.0,
-            lift_rad: 0.0,
-            tilt_rad: -0.7,
-        };
+        let (mut a, joints) = planned_agent();
         let lane = {
             let plan = a.plan.as_mut().expect("plan");
             plan.legs
