@@ -256,14 +256,14 @@ fn the_strips_corner_beside_avoided_alarms_is_passed_without_stopping() {
     corner_runs(as_when_the_corner_was_fixed());
 }
 
-/// Not fixed (docs/field-guide.md, "2026-12-21, fifth stop"): with today's agent
-/// (shape-scan steps in the sweep's turn, the wait at a leg's start, the alarm
-/// baselines held beside known objects) at least 2 of these 12 runs (seeds 2 and 3,
-/// decided at once) stop themselves in the corner beside M4: near the west perimeter
-/// leg's start, squeezed between the keep-outs of C8 and M4, every way on is
-/// refused. Run with `--ignored`.
+/// With today's agent (shape-scan steps in the sweep's turn, the wait at a leg's
+/// start, the alarm baselines held beside known objects) seeds 2 and 3, decided at
+/// once, used to stop themselves in the corner beside M4: near the west perimeter
+/// leg's start, squeezed between the keep-outs of C8 and M4, every way on refused.
+/// Seed 2 needed an escape of more than one motion (`escape::find_escape_route`);
+/// seed 3 stood with a wheel outside the field, where the agent knew no ground as
+/// safe (`safe_ground_margin_m`).
 #[test]
-#[ignore = "known corner stop with today's timings: seeds 2 and 3, decided at once"]
 fn the_strips_corner_with_todays_timings() {
     corner_runs(AgentConfig::default());
 }
@@ -340,11 +340,16 @@ fn a_robot_boxed_in_beside_a_keep_out_gets_out_and_goes_on() {
     let strip = demine_common::geometry::split_field(&s.field, 3)[1].clone();
     s.robot_start = demine_common::geometry::strip_start(&strip);
     s.field = strip;
-    // The sequence of run 37 (as_when_the_corner_was_fixed): with today's timings the
-    // robot does not get boxed in here, and no escape is called for.
+    // The sequence of run 37 (as_when_the_corner_was_fixed), with safe ground known
+    // only inside the field, as then: with today's timings, or with the ground
+    // outside the field known too, the robot does not get boxed in here, and no
+    // escape is called for.
     let out = run_with(
         &s,
-        as_when_the_corner_was_fixed(),
+        AgentConfig {
+            safe_ground_margin_m: 0.0,
+            ..as_when_the_corner_was_fixed()
+        },
         1500.0,
         4,
         0.0,

@@ -126,14 +126,7 @@ pub fn find_escape(
     pose: &Pose2,
     on_swept: impl Fn(&[f64; 2]) -> bool,
 ) -> Option<EscapeMove> {
-    let mut motions: Vec<(f64, f64)> = Vec::new();
-    for v in [-p.speed_mps, p.speed_mps] {
-        for s in TURN_SHARES {
-            motions.push((v, s * p.turn_rate_rad_s));
-        }
-    }
-    motions.push((0.0, p.turn_rate_rad_s));
-    motions.push((0.0, -p.turn_rate_rad_s));
+    let motions = motions(p);
     for duration_s in DURATIONS_S {
         for &(v, w) in &motions {
             let Some(end) = drive(p, pose, v, w, duration_s, &on_swept) else {
@@ -150,6 +143,100 @@ pub fn find_escape(
         }
     }
     None
+}
+
+/// Most motions in a row the route search chains (see [`find_escape_route`]).
+const ROUTE_DEPTH: usize = 3;
+/// Poses kept to extend at each depth of the route search, nearest the leg first.
+const ROUTE_FRONTIER: usize = 60;
+/// Poses closer than this (m, rad) count as one in the route search.
+const ROUTE_CELL_M: f64 = 0.05;
+const ROUTE_CELL_RAD: f64 = 0.15;
+
+/// Where no single motion gets the robot out (a corner between two keep-outs, every
+/// turn swinging a wheel toward one of them), a short route of such motions: up to
+/// `ROUTE_DEPTH` in a row, each under the same wheel check on swept ground, after the
+/// last of which following the leg goes on. Breadth first, so the route with the
+/// fewest motions is chosen, and among those the shortest in time. Poses reached
+/// twice are extended once; at each depth only the `ROUTE_FRONTIER` poses nearest
+/// the leg's path are extended, which bounds the work to a few thousand short
+/// simulated motions. None when no such route exists.
+pub fn find_escape_route(
+    p: &EscapeParams,
+    pose: &Pose2,
+    on_swept: impl Fn(&[f64; 2]) -> bool,
+) -> Option<Vec<EscapeMove>> {
+    let motions = motions(p);
+    let key = |q: &Pose2| {
+        (
+            (q.x_m / ROUTE_CELL_M).round() as i64,
+            (q.y_m / ROUTE_CELL_M).round() as i64,
+            (q.yaw_rad.sin().atan2(q.yaw_rad.cos()) / ROUTE_CELL_RAD).round() as i64,
+        )
+    };
+    let mut seen = std::collections::HashSet::new();
+    seen.insert(key(pose));
+    let mut frontier: Vec<(Pose2, Vec<EscapeMove>, f64)> = vec![(*pose, Vec::new(), 0.0)];
+    for _ in 0..ROUTE_DEPTH {
+        let mut next: Vec<(Pose2, Vec<EscapeMove>, f64)> = Vec::new();
+        let mut best: Option<(Vec<EscapeMove>, f64)> = None;
+        for (from, route, spent) in &frontier {
+            for duration_s in DURATIONS_S {
+                for &(v, w) in &motions {
+                    let Some(end) = drive(p, from, v, w, duration_s, &on_swept) else {
+                        continue;
+                    };
+                    if !seen.insert(key(&end)) {
+                        continue;
+                    }
+                    let mut longer = route.clone();
+                    longer.push(EscapeMove {
+                        v_mps: v,
+                        omega_rad_s: w,
+                        duration_s,
+                        end,
+                    });
+                    let total = spent + duration_s;
+                    if best.as_ref().is_some_and(|b| b.1 <= total) {
+                        continue;
+                    }
+                    if follow_goes_on(p, &end) {
+                        best = Some((longer, total));
+                    } else {
+                        next.push((end, longer, total));
+                    }
+                }
+            }
+        }
+        if let Some((route, _)) = best {
+            return Some(route);
+        }
+        let off_path = |q: &Pose2| {
+            let (a, c) = p.leg.to_leg(q.x_m, q.y_m);
+            (c - p.leg.offset_at(a)).abs()
+        };
+        next.sort_by(|a, b| off_path(&a.0).total_cmp(&off_path(&b.0)));
+        next.truncate(ROUTE_FRONTIER);
+        if next.is_empty() {
+            return None;
+        }
+        frontier = next;
+    }
+    None
+}
+
+/// The motions an escape tries: forward and reverse, straight and arced both ways,
+/// and turning in place both ways.
+fn motions(p: &EscapeParams) -> Vec<(f64, f64)> {
+    let mut motions: Vec<(f64, f64)> = Vec::new();
+    for v in [-p.speed_mps, p.speed_mps] {
+        for s in TURN_SHARES {
+            motions.push((v, s * p.turn_rate_rad_s));
+        }
+    }
+    motions.push((0.0, p.turn_rate_rad_s));
+    motions.push((0.0, -p.turn_rate_rad_s));
+    motions
 }
 
 #[cfg(test)]
@@ -206,6 +293,50 @@ mod tests {
         assert_eq!(end, Some(m.end));
         // Nothing to go on with if the ground around it is not swept.
         assert_eq!(find_escape(&p, &pose, |_| false), None);
+    }
+
+    #[test]
+    fn a_corridor_between_keep_outs_longer_than_one_motion_is_left_by_a_route() {
+        // Facing north in a corridor between two pairs of keep-outs, 0.62 m each side:
+        // every turn in place swings a wheel toward one of them, and the leg begins
+        // past the corridor's far end, heading east. No single motion gets far enough
+        // up the corridor for the turn onto the leg; two in a row do.
+        let g = RobotGeometry::default();
+        let pose = Pose2 {
+            x_m: 0.0,
+            y_m: 0.0,
+            yaw_rad: std::f64::consts::FRAC_PI_2,
+        };
+        let hazards = [[-0.62, 0.0], [0.62, 0.0], [-0.62, 0.8], [0.62, 0.8]];
+        let leg = leg([0.0, 1.8], [2.0, 1.8]);
+        let planner = PlannerConfig::default();
+        let p = params(&g, &hazards, &leg, &planner);
+        assert!(
+            !follow_goes_on(&p, &pose),
+            "the plan's own move should be refused here"
+        );
+        assert_eq!(
+            find_escape(&p, &pose, |_| true),
+            None,
+            "one motion should not do"
+        );
+        let route = find_escape_route(&p, &pose, |_| true).expect("a route out");
+        assert!(route.len() >= 2, "{route:?}");
+        // Each motion, driven from where the last one ended, passes the wheel check
+        // and ends where the route says; the leg goes on from the last.
+        let mut at = pose;
+        for m in &route {
+            let end = drive(&p, &at, m.v_mps, m.omega_rad_s, m.duration_s, &|_| true);
+            assert_eq!(end, Some(m.end), "{route:?}");
+            at = m.end;
+        }
+        assert!(follow_goes_on(&p, &at), "{route:?}");
+        // A route where one motion does is that motion.
+        let open = params(&g, &[], &leg, &planner);
+        let short = find_escape_route(&open, &pose, |_| true).expect("a move");
+        assert_eq!(short.len(), 1);
+        // No ground swept, no route.
+        assert_eq!(find_escape_route(&p, &pose, |_| false), None);
     }
 
     #[test]

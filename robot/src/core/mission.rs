@@ -165,6 +165,13 @@ pub struct AgentConfig {
     pub gap_connector_speed_mps: f64,
     /// Turn rate on those connectors, head raised (rad/s).
     pub gap_turn_rate_rad_s: f64,
+    /// How far around the field's bounding box the agent keeps track of the ground
+    /// its wheels have rolled over and its head has swept (m). The robot drives
+    /// outside its field too (the approach, a perimeter leg shifted past a keep-out
+    /// at the field's edge), and the checks on turns and escapes accept a wheel only
+    /// on ground known to be safe: with that known only inside the field (0), a
+    /// robot whose wheels stood just outside it could find no way on.
+    pub safe_ground_margin_m: f64,
     /// Detector samples taken while the base is commanded still are placed
     /// with the GNSS fixes averaged, up to this many (then a running average
     /// of that length): a 1 cm fix noise falls to a few millimetres over a
@@ -189,6 +196,7 @@ impl Default for AgentConfig {
             shape_sweep_arc_rad: 80f64.to_radians(),
             shape_sweep_speed_rad_s: 0.5,
             leg_start_hold_s: 5.0,
+            safe_ground_margin_m: 2.0,
             shape_step_m: 0.02,
             shape_step_in_turn: true,
             shape_window_behind_m: 0.15,
@@ -264,6 +272,32 @@ const RETREATS_PER_LEG: u32 = 3;
 /// Escapes (see [`super::escape`]) tried on one leg once backing out no longer helps,
 /// before the robot stops itself.
 const ESCAPES_PER_LEG: u32 = 3;
+/// Margin over the wheel check's radius that an escape's simulated motions keep
+/// (m): they are driven open-loop, and the body drifts a few centimetres off the
+/// simulated path over a route of them.
+const ESCAPE_MARGIN_M: f64 = 0.05;
+/// The rectangle `margin_m` around the bounding box of `poly`.
+fn grown_box(poly: &[[f64; 2]], margin_m: f64) -> Vec<[f64; 2]> {
+    let (lo, hi) = poly.iter().fold(
+        ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]),
+        |(lo, hi), p| {
+            (
+                [lo[0].min(p[0]), lo[1].min(p[1])],
+                [hi[0].max(p[0]), hi[1].max(p[1])],
+            )
+        },
+    );
+    if !(lo[0].is_finite() && hi[0].is_finite()) {
+        return poly.to_vec();
+    }
+    let (x0, y0, x1, y1) = (
+        lo[0] - margin_m,
+        lo[1] - margin_m,
+        hi[0] + margin_m,
+        hi[1] + margin_m,
+    );
+    vec![[x0, y0], [x1, y0], [x1, y1], [x0, y1]]
+}
 
 pub use demine_common::geometry::ScanArea;
 
@@ -600,8 +634,10 @@ pub struct Agent {
     keep_outs: Vec<KeepOut>,
     events: Vec<AgentEvent>,
     coverage: Option<CoverageGrid>,
-    /// Cells the wheels have rolled over on this field: as safe to drive on again
-    /// as swept ground (the coverage grid has pinholes where the head was raised).
+    /// Cells the wheels have rolled over or the head has swept, on this field and up
+    /// to `safe_ground_margin_m` around it: ground as safe to drive on as the
+    /// field's swept ground (the coverage grid has pinholes where the head was
+    /// raised, and ends at the field's edge).
     driven: Option<CoverageGrid>,
     head_height: Stats,
     metrics: MissionMetrics,
@@ -650,6 +686,8 @@ pub struct Agent {
     fix_average: FixAverage,
     /// The leg whose start the base waited at for the map, and since when (s).
     leg_hold: Option<(usize, f64)>,
+    /// The motions of an escape route still to drive after the current one.
+    escape_route: VecDeque<super::escape::EscapeMove>,
 }
 
 /// A running average of the GNSS fixes taken while the base is still.
@@ -791,6 +829,7 @@ impl Agent {
             backtrack: VecDeque::new(),
             fix_average: FixAverage::default(),
             leg_hold: None,
+            escape_route: VecDeque::new(),
         }
     }
 
@@ -922,7 +961,10 @@ impl Agent {
             self.earlier_m2[1] += c.covered_area_m2();
         }
         self.coverage = Some(CoverageGrid::new(&poly, self.cfg.coverage_cell_m));
-        self.driven = Some(CoverageGrid::new(&poly, self.cfg.coverage_cell_m));
+        self.driven = Some(CoverageGrid::new(
+            &grown_box(&poly, self.cfg.safe_ground_margin_m.max(0.0)),
+            self.cfg.coverage_cell_m,
+        ));
         self.field = poly;
         self.plan = plan;
         self.leg = 0;
@@ -1415,6 +1457,9 @@ impl Agent {
     }
 
     fn set_activity(&mut self, a: Activity) {
+        if !matches!(a, Activity::Escape { .. }) {
+            self.escape_route.clear();
+        }
         self.activity = a;
         if self.is_running() {
             let m = self.activity_mode();
@@ -2044,10 +2089,11 @@ impl Agent {
         let found = (self.escapes < ESCAPES_PER_LEG)
             .then(|| self.find_escape(pose))
             .flatten();
-        let Some(m) = found else {
+        let Some(mut route) = found.filter(|r| !r.is_empty()) else {
             self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm));
             return;
         };
+        let m = route.remove(0);
         self.escapes += 1;
         self.metrics.escapes += 1;
         self.retreats = 0;
@@ -2058,16 +2104,18 @@ impl Agent {
             omega_rad_s: m.omega_rad_s,
             until_s: t_s + m.duration_s,
         });
+        self.escape_route = route.into();
     }
 
-    fn find_escape(&self, pose: &Pose2) -> Option<super::escape::EscapeMove> {
+    /// The fewest motions out of the corner (often one) after which the leg goes on.
+    fn find_escape(&self, pose: &Pose2) -> Option<Vec<super::escape::EscapeMove>> {
         let leg = self.plan.as_ref()?.legs.get(self.leg)?;
         let hazards = self.wheel_hazards();
         let (cruise_mps, planner) = self.follow_settings(leg, &self.fast_speeds(pose));
         let params = super::escape::EscapeParams {
             geometry: &self.geometry,
             hazards: &hazards,
-            radius_m: self.cfg.wheel_safety_radius_m + 0.02,
+            radius_m: self.cfg.wheel_safety_radius_m + ESCAPE_MARGIN_M,
             horizon_s: self.cfg.safety_horizon_s,
             speed_mps: self.cfg.reposition_speed_mps,
             turn_rate_rad_s: self.cfg.planner.turn_rate_rad_s,
@@ -2075,7 +2123,7 @@ impl Agent {
             cruise_mps,
             planner: &planner,
         };
-        super::escape::find_escape(&params, pose, |w| self.on_swept_ground(w))
+        super::escape::find_escape_route(&params, pose, |w| self.on_swept_ground(w))
     }
 
     /// Reverses up to `RETREAT_RUN_M` along the recent forward path; false when
@@ -2314,7 +2362,14 @@ impl Agent {
                 until_s,
             } => {
                 if t_s >= until_s {
-                    self.set_activity(Activity::Follow);
+                    match self.escape_route.pop_front() {
+                        Some(m) => self.set_activity(Activity::Escape {
+                            v_mps: m.v_mps,
+                            omega_rad_s: m.omega_rad_s,
+                            until_s: t_s + m.duration_s,
+                        }),
+                        None => self.set_activity(Activity::Follow),
+                    }
                     return Intent::still(true);
                 }
                 Intent {
@@ -2888,12 +2943,15 @@ impl Agent {
         if !self.sensing {
             return;
         }
-        if let Some(cov) = self.coverage.as_mut() {
-            for coil in 0..3u8 {
-                let (x, y, _) =
-                    self.geometry
-                        .coil_in_field(pose, joints.sweep_rad, joints.lift_rad, coil);
-                cov.mark_disk(x, y, self.cfg.coverage_footprint_m);
+        for coil in 0..3u8 {
+            let (x, y, _) =
+                self.geometry
+                    .coil_in_field(pose, joints.sweep_rad, joints.lift_rad, coil);
+            for grid in [self.coverage.as_mut(), self.driven.as_mut()]
+                .into_iter()
+                .flatten()
+            {
+                grid.mark_disk(x, y, self.cfg.coverage_footprint_m);
             }
         }
         let (x, y, z) = self
