@@ -6,8 +6,8 @@
 //! being recorded, "avoid" passed at once to a robot alarming on another robot's
 //! target, to a later alarm on an avoided target, to one raised inside that
 //! target's scan and to one near its reconstructed outline (however far from its
-//! alarms), login and roles, the GeoJSON
-//! export, and JSON errors.
+//! alarms), a strip fit under way not holding back the next scan's decision,
+//! login and roles, the GeoJSON export, and JSON errors.
 
 mod common;
 
@@ -341,6 +341,62 @@ async fn an_e_is_decided_on_its_first_shape_and_redrawn_by_its_strips() {
             .len(),
         1
     );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_strip_fit_under_way_does_not_hold_back_the_next_scans_decision() {
+    // Two robots finish their scans at once: an E (whose strip fit, after its sheet
+    // estimate and decision, takes a good part of a second) and then an I three
+    // metres away. The I's sheet estimate and decision must not wait for the E's
+    // strip fit: they used to, and in the field a robot then stood waiting for the
+    // fit of another robot's scan (demo run 52: holds of 75 and 151 s at ten times
+    // real time).
+    let mut cfg = test_config("accept-strips-queue");
+    cfg.auto_decision = Some(Decision::Avoid);
+    let h = Harness::start(cfg).await;
+    let cmd = h
+        .robot
+        .declare_subscriber(keys::robot_key("r2", RobotTopic::Cmd))
+        .await
+        .expect("cmd subscriber");
+    let e = scripted_scan("seed-E-90", 1, 0);
+    let mut i = scripted_scan("seed-I-0", 1, 0);
+    for sample in i.samples.iter_mut() {
+        sample.x_m += 3.0;
+    }
+    i.x_m += 3.0;
+    h.send("r1", RobotTopic::Alarm, &alarm("r1", 1, e.x_m, e.y_m))
+        .await;
+    h.send("r2", RobotTopic::Alarm, &alarm("r2", 1, i.x_m, i.y_m))
+        .await;
+    h.wait_metric("demine_alarms_filed_total", 2).await;
+    for (robot, scan) in [("r1", &e), ("r2", &i)] {
+        for chunk in scan.samples.chunks(100) {
+            h.send(
+                robot,
+                RobotTopic::Detector,
+                &Message::DetectorBatch(DetectorBatch {
+                    robot_id: robot.into(),
+                    samples: chunk.to_vec(),
+                }),
+            )
+            .await;
+        }
+    }
+    h.send("r1", RobotTopic::Scan, &e.status("r1", 1)).await;
+    h.send("r2", RobotTopic::Scan, &i.status("r2", 1)).await;
+    next_matching(&cmd, "the I's decision", |m| match m {
+        Message::Command(c) => {
+            matches!(c.action, CommandAction::Decision { alarm_id: 1, .. }).then_some(())
+        }
+        _ => None,
+    })
+    .await;
+    // Decided on its sheet estimate while the E's strips were still being fitted:
+    // two shapes stored so far, the E's and the I's first ones.
+    assert_eq!(h.metric("demine_reconstructions_total").await, 2);
+    // The E's drawing by its strips still comes.
+    h.wait_metric("demine_reconstructions_total", 3).await;
 }
 
 fn check_geometry(g: &Value, lon0: f64, lat0: f64) {

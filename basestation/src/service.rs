@@ -1022,16 +1022,32 @@ async fn reconstruct_scan(
         .await?;
     }
     if refine {
-        let result = tokio::task::spawn_blocking(move || {
-            crate::reconstruct::reconstruct_samples(&samples, cx, cy, half, full)
-        })
-        .await
-        .map_err(|e| ServiceError::Task(e.to_string()))?;
-        match result {
-            Ok(o) if o.strips_drawn => store_reconstruction(state, target_id, method, &o).await?,
-            Ok(_) => {}
-            Err(e) => return Err(ServiceError::Task(format!("reconstruction: {e}"))),
-        }
+        // The strip fit runs beside the loop, not in it: a fit of seconds would
+        // otherwise hold the next scan's quick shape and decision back, and with
+        // it a robot waiting in the field (demo run 52: holds of 75 and 151 s at
+        // ten times real time, where the sheet estimate takes milliseconds). It
+        // counts as pending until stored, so `settle` still waits for it.
+        state.pending_recons.fetch_add(1, Ordering::SeqCst);
+        let st = Arc::clone(state);
+        tokio::spawn(async move {
+            let result = tokio::task::spawn_blocking(move || {
+                crate::reconstruct::reconstruct_samples(&samples, cx, cy, half, full)
+            })
+            .await;
+            let stored = match result {
+                Ok(Ok(o)) if o.strips_drawn => {
+                    store_reconstruction(&st, target_id, method, &o).await
+                }
+                Ok(Ok(_)) => Ok(()),
+                Ok(Err(e)) => Err(ServiceError::Task(format!("reconstruction: {e}"))),
+                Err(e) => Err(ServiceError::Task(e.to_string())),
+            };
+            if let Err(e) = stored {
+                Metrics::inc(&st.metrics.reconstruction_failures);
+                tracing::warn!(target = target_id, error = %e, "strip fit failed");
+            }
+            st.pending_recons.fetch_sub(1, Ordering::SeqCst);
+        });
     }
     Ok(())
 }

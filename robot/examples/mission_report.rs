@@ -484,19 +484,22 @@ fn print(name: &str, r: &Report) {
     }
     let m = &r.metrics;
     println!(
-        "  time per mode         search {:.0} s, shape scan {:.0} s, hold {:.0} s, turning {:.0} s; distance {:.1} m; safety refusals {}, escapes {}",
+        "  time per mode         search {:.0} s, shape scan {:.0} s, hold {:.0} s, turning {:.0} s; distance {:.1} m; safety refusals {}, escapes {}, suspect slow-downs {}",
         m.time_search_s,
         m.time_shape_scan_s,
         m.time_hold_s,
         m.time_turning_s,
         m.distance_m,
         m.safety_refusals,
-        m.escapes
+        m.escapes,
+        m.suspect_slowdowns
     );
 }
 
 /// The default agent settings, with the alarm levels overridable for trials:
 /// `DEMINE_ALARM_THRESHOLD`, `DEMINE_ALARM_RELEASE` (counts), `DEMINE_SHAPE_WINDOW`,
+/// `DEMINE_SUSPECT` (share of the alarm threshold that slows the search, 0 = never),
+/// `DEMINE_SUSPECT_SPEED` (share of the search speed then), `DEMINE_SUSPECT_SLOW` (m),
 /// `DEMINE_SHAPE_BEHIND`, `DEMINE_SHAPE_CROSS_MAX`, `DEMINE_SHAPE_STEP` (m),
 /// `DEMINE_SHAPE_SWEEP_SPEED` (rad/s), `DEMINE_SHAPE_EXTEND` (share of the peak), `DEMINE_FILL_GAPS` (0/1),
 /// `DEMINE_FACE_ALARM` (0/1), `DEMINE_STEP_IN_TURN` (0/1: shape-scan steps in the sweep's turn), `DEMINE_SHAPE_QUIET` (quiet sweeps that end a scan, 0 = off),
@@ -522,6 +525,9 @@ fn config_from_env() -> AgentConfig {
         ("DEMINE_ALARM_THRESHOLD", &mut cfg.alarm.threshold),
         ("DEMINE_ALARM_RELEASE", &mut cfg.alarm.release),
         ("DEMINE_SHAPE_WINDOW", &mut cfg.shape_window_m),
+        ("DEMINE_SUSPECT", &mut cfg.suspect_share),
+        ("DEMINE_SUSPECT_SPEED", &mut cfg.suspect_speed_share),
+        ("DEMINE_SUSPECT_SLOW", &mut cfg.suspect_slow_m),
         ("DEMINE_SHAPE_BEHIND", &mut cfg.shape_window_behind_m),
         ("DEMINE_SHAPE_CROSS_MAX", &mut cfg.shape_cross_max_m),
         ("DEMINE_SHAPE_EXTEND", &mut cfg.shape_extend_share),

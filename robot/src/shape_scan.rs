@@ -335,9 +335,14 @@ mod tests {
         // The base steps while the arm turns round at the arc's end instead of the
         // sweep stopping for every step, and the fix average follows each step.
         let sc = demine_sim::load_scenario("seed-L-0").expect("built-in scenario");
+        // The approach at full speed (no slow-down near the threshold): slowed, the
+        // alarm comes from a denser pass and this scan's far edge stays above the
+        // extension's share of its peak for 21 extra steps instead of 9, which both
+        // ways of stepping pay alike (191 s and 212 s instead of 155 s and 188 s).
         let run = |in_turn: bool| {
             let cfg = AgentConfig {
                 shape_step_in_turn: in_turn,
+                suspect_share: 0.0,
                 ..AgentConfig::default()
             };
             agent_shape_scan_placed(&sc, 1, cfg, Placement::Agent).expect("scan")

@@ -71,6 +71,10 @@ pub struct MissionMetrics {
     /// (`core::escape`).
     #[serde(default)]
     pub escapes: u64,
+    /// Searched stretches driven slower because a reading rose toward the alarm
+    /// threshold without reaching it (`AgentConfig::suspect_share`).
+    #[serde(default)]
+    pub suspect_slowdowns: u64,
 }
 
 #[cfg(test)]

@@ -104,6 +104,15 @@ pub struct AgentConfig {
     pub sweep_overlap_m: f64,
     /// Cap of the search speed (m/s).
     pub search_speed_max_mps: f64,
+    /// A reading in the search that reaches this share of the alarm threshold
+    /// without reaching the threshold, away from any object the robot knows, slows
+    /// the base to `suspect_speed_share` of its search speed for the next
+    /// `suspect_slow_m`. The sweeps then pass the spot at half their spacing: a
+    /// small object met only by the edge of a pass (a thin wire, a coil passing
+    /// 8 cm to its side) is met again nearer and raises its alarm. 0: never.
+    pub suspect_share: f64,
+    pub suspect_speed_share: f64,
+    pub suspect_slow_m: f64,
     /// Speed of repositioning moves with the head raised (m/s).
     pub reposition_speed_mps: f64,
     /// Speed of the 2 cm steps (m/s).
@@ -212,6 +221,9 @@ impl Default for AgentConfig {
             coil_coverage_m: 0.2,
             sweep_overlap_m: 0.03,
             search_speed_max_mps: 0.3,
+            suspect_share: 0.4,
+            suspect_speed_share: 0.5,
+            suspect_slow_m: 0.4,
             reposition_speed_mps: 0.1,
             step_speed_mps: 0.05,
             profile_timeout_s: 0.5,
@@ -688,6 +700,9 @@ pub struct Agent {
     leg_hold: Option<(usize, f64)>,
     /// The motions of an escape route still to drive after the current one.
     escape_route: VecDeque<super::escape::EscapeMove>,
+    /// The search runs slower until the base has driven this far (m, on the
+    /// mission's distance count): a reading came near the alarm threshold.
+    slow_until_m: f64,
 }
 
 /// A running average of the GNSS fixes taken while the base is still.
@@ -830,6 +845,7 @@ impl Agent {
             fix_average: FixAverage::default(),
             leg_hold: None,
             escape_route: VecDeque::new(),
+            slow_until_m: 0.0,
         }
     }
 
@@ -1129,6 +1145,19 @@ impl Agent {
             || self.keep_outs.iter().any(|k| near(k.x_m, k.y_m));
         self.detector.hold_freeze(near_known);
         let update = self.detector.update(r, x, y);
+        let suspect = self.cfg.suspect_share * self.cfg.alarm.threshold;
+        if suspect > 0.0
+            && self.activity == Activity::Follow
+            && self.sensing
+            && !near_known
+            && update.statistic >= suspect
+            && update.statistic < self.cfg.alarm.threshold
+        {
+            if self.metrics.distance_m >= self.slow_until_m {
+                self.metrics.suspect_slowdowns += 1;
+            }
+            self.slow_until_m = self.metrics.distance_m + self.cfg.suspect_slow_m.max(0.0);
+        }
         if let Activity::Scan(scan) = &mut self.activity
             && let Some(b0) = scan.base0.get_mut(usize::from(r.coil))
         {
@@ -2569,12 +2598,16 @@ impl Agent {
     }
 
     fn fast_speeds(&self, pose: &Pose2) -> SearchSpeeds {
-        search_speeds(
+        let mut speeds = search_speeds(
             &self.geometry,
             &self.cfg,
             self.search_limits_width(pose) / 2.0,
             self.cfg.search_sweep_speed_rad_s,
-        )
+        );
+        if self.metrics.distance_m < self.slow_until_m {
+            speeds.base_mps *= self.cfg.suspect_speed_share.clamp(0.05, 1.0);
+        }
+        speeds
     }
 
     /// Between gap lanes the robot drives over searched ground only: head up, faster.
@@ -3114,6 +3147,78 @@ mod tests {
         };
         a.pending.push_back(alarm.id);
         alarm.id
+    }
+
+    #[test]
+    fn a_reading_near_the_threshold_slows_the_search_for_a_while_but_not_beside_a_known_object() {
+        let (mut a, joints) = planned_agent();
+        let pose = Pose2 {
+            x_m: 1.0,
+            y_m: 1.0,
+            yaw_rad: 0.0,
+        };
+        a.sensing = true;
+        let fix = PoseFix {
+            t_s: 0.0,
+            pose,
+            rtk_fixed: true,
+        };
+        let threshold = a.cfg.alarm.threshold;
+        let mut t = 0.0;
+        let mut read = |a: &mut Agent, residual: f64| {
+            for coil in 0..3u8 {
+                t += 0.01;
+                let r = DetectorReading {
+                    t_s: t,
+                    coil,
+                    counts: [0, 0, -50_000 + residual as i32],
+                };
+                a.on_detector(&r, &joints, &PoseFix { t_s: t, ..fix });
+            }
+        };
+        // Bare ground: the baselines settle.
+        for _ in 0..60 {
+            read(&mut a, 0.0);
+        }
+        let full = a.fast_speeds(&pose).base_mps;
+        assert_eq!(a.metrics.suspect_slowdowns, 0);
+        // A reading at 0.7 of the threshold: half speed for the next 0.4 m.
+        read(&mut a, 0.7 * threshold);
+        assert_eq!(a.metrics.suspect_slowdowns, 1);
+        let slow = a.fast_speeds(&pose).base_mps;
+        assert!(
+            (slow - a.cfg.suspect_speed_share * full).abs() < 1e-9,
+            "{slow} vs {full}"
+        );
+        a.metrics.distance_m += 0.3;
+        assert!(a.fast_speeds(&pose).base_mps < full);
+        a.metrics.distance_m += 0.2;
+        assert_eq!(a.fast_speeds(&pose).base_mps, full);
+        // Noise well under it changes nothing.
+        read(&mut a, 0.2 * threshold);
+        assert_eq!(a.fast_speeds(&pose).base_mps, full);
+        // Beside an object the robot knows, its response is no cause to slow.
+        let coil = a.geometry.coil_in_field(&pose, 0.0, 0.0, 1);
+        let d = crate::core::alarm::Detection {
+            x_m: coil.0 + 0.3,
+            y_m: coil.1,
+            strength: 900.0,
+            t_s: 0.0,
+            coil: 1,
+        };
+        assert!(matches!(a.book.add(&d, 0.2), BookEntry::Raised(_)));
+        read(&mut a, 0.7 * threshold);
+        assert_eq!(a.metrics.suspect_slowdowns, 1);
+        assert_eq!(a.fast_speeds(&pose).base_mps, full);
+        // Off: never.
+        let (mut off, _) = planned_agent();
+        off.cfg.suspect_share = 0.0;
+        off.sensing = true;
+        for _ in 0..60 {
+            read(&mut off, 0.0);
+        }
+        read(&mut off, 0.7 * threshold);
+        assert_eq!(off.metrics.suspect_slowdowns, 0);
     }
 
     #[test]
