@@ -370,19 +370,8 @@ async fn a_strip_fit_under_way_does_not_hold_back_the_next_scans_decision() {
     h.send("r2", RobotTopic::Alarm, &alarm("r2", 1, i.x_m, i.y_m))
         .await;
     h.wait_metric("demine_alarms_filed_total", 2).await;
-    for (robot, scan) in [("r1", &e), ("r2", &i)] {
-        for chunk in scan.samples.chunks(100) {
-            h.send(
-                robot,
-                RobotTopic::Detector,
-                &Message::DetectorBatch(DetectorBatch {
-                    robot_id: robot.into(),
-                    samples: chunk.to_vec(),
-                }),
-            )
-            .await;
-        }
-    }
+    e.publish_samples(&h, "r1").await;
+    i.publish_samples(&h, "r2").await;
     h.send("r1", RobotTopic::Scan, &e.status("r1", 1)).await;
     h.send("r2", RobotTopic::Scan, &i.status("r2", 1)).await;
     next_matching(&cmd, "the I's decision", |m| match m {

@@ -247,6 +247,13 @@ pub fn scripted_scan(scenario: &str, seed: u64, first_seq: u64) -> ScanFixture {
 impl ScanFixture {
     /// Publishes the scan as a robot does: samples in batches, then `Done`.
     pub async fn publish(&self, h: &Harness, robot_id: &str, alarm_id: u64) {
+        self.publish_samples(h, robot_id).await;
+        h.send(robot_id, RobotTopic::Scan, &self.status(robot_id, alarm_id))
+            .await;
+    }
+
+    /// Publishes the scan's samples in batches of 100, without its `Done`.
+    pub async fn publish_samples(&self, h: &Harness, robot_id: &str) {
         for chunk in self.samples.chunks(100) {
             h.send(
                 robot_id,
@@ -258,8 +265,6 @@ impl ScanFixture {
             )
             .await;
         }
-        h.send(robot_id, RobotTopic::Scan, &self.status(robot_id, alarm_id))
-            .await;
     }
 
     pub fn status(&self, robot_id: &str, alarm_id: u64) -> Message {
