@@ -484,7 +484,7 @@ fn print(name: &str, r: &Report) {
     }
     let m = &r.metrics;
     println!(
-        "  time per mode         search {:.0} s, shape scan {:.0} s, hold {:.0} s, turning {:.0} s; distance {:.1} m; safety refusals {}, escapes {}, suspect slow-downs {}",
+        "  time per mode         search {:.0} s, shape scan {:.0} s, hold {:.0} s, turning {:.0} s; distance {:.1} m; safety refusals {}, escapes {}, suspect slow-downs {}, legs given up {}",
         m.time_search_s,
         m.time_shape_scan_s,
         m.time_hold_s,
@@ -492,7 +492,8 @@ fn print(name: &str, r: &Report) {
         m.distance_m,
         m.safety_refusals,
         m.escapes,
-        m.suspect_slowdowns
+        m.suspect_slowdowns,
+        m.legs_skipped
     );
 }
 

@@ -264,6 +264,7 @@ pub async fn run<H: Hardware>(
     // Whether the agent's own safe stop has been reported (once per stop).
     let mut safe_stop_logged = false;
     let mut escapes_logged = agent.escapes();
+    let mut skips_logged = agent.metrics().legs_skipped;
     let mut stopped_s = 0.0;
     let real_time = hw.real_time();
     let mut ticker = tokio::time::interval(Duration::from_secs_f64(dt));
@@ -345,6 +346,15 @@ pub async fn run<H: Hardware>(
                     t = frame.t_s,
                     state = agent.describe(),
                     "every move of the plan refused beside an alarm: escaping the corner"
+                );
+            }
+            if agent.metrics().legs_skipped > skips_logged {
+                skips_logged = agent.metrics().legs_skipped;
+                tracing::warn!(
+                    robot = %id,
+                    t = frame.t_s,
+                    state = agent.describe(),
+                    "a leg of the plan cannot be driven beside an alarm: given up, its ground left to the gap lanes"
                 );
             }
             match agent.mode() {

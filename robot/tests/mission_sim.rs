@@ -29,6 +29,8 @@ struct Outcome {
     progress: f64,
     /// Motions out of a corner where every other move was refused.
     escapes: u64,
+    /// Legs given up because no escape let the robot drive them.
+    legs_skipped: u64,
 }
 
 fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Outcome {
@@ -155,6 +157,7 @@ fn run_with(
         height_max_m: hmax,
         progress: agent.progress(),
         escapes: agent.metrics().escapes,
+        legs_skipped: agent.metrics().legs_skipped,
     }
 }
 
@@ -262,14 +265,12 @@ fn the_strips_corner_beside_avoided_alarms_is_passed_without_stopping() {
 /// leg's start, squeezed between the keep-outs of C8 and M4, every way on refused.
 /// Seed 2 needed an escape of more than one motion (`escape::find_escape_route`);
 /// seed 3 stood with a wheel outside the field, where the agent knew no ground as
-/// safe (`safe_ground_margin_m`). Built with `--release` all 12 runs now finish.
-/// Not fixed: in the test profile's build the runs take other ways (the same seeds
-/// give other trajectories there), and seed 3 decided at once and 8 s late
-/// still stop there, where the west perimeter leg's detour past C8 runs within a
-/// wheel's width of M4 and no escape can make that leg drivable. Run with
-/// `--ignored` (and `--release` for the 12 of 12).
+/// safe (`safe_ground_margin_m`). With the faint-reading slow-down, seed 3 decided
+/// at once and 8 s late met the corner once more, at the west perimeter leg whose
+/// detour past C8 runs within a wheel's width of M4: no escape makes that leg
+/// drivable, so the agent now gives it up for a later leg it can reach (both runs
+/// then finish, every target found) instead of stopping there.
 #[test]
-#[ignore = "known corner stop in the test profile's build: seed 3, decided at once or 8 s late"]
 fn the_strips_corner_with_todays_timings() {
     corner_runs(AgentConfig::default());
 }
@@ -323,6 +324,8 @@ fn corner_runs(cfg: AgentConfig) {
         eprintln!("seed {seed}, decisions after {delay_s} s: {out:?}");
         assert!(out.complete, "mission did not finish: {out:?}");
         assert_eq!(out.incursions, 0, "wheel incursions: {out:?}");
+        // A leg given up is a last resort: at most the two legs of one corner.
+        assert!(out.legs_skipped <= 2, "legs given up: {out:?}");
         all_found += usize::from(out.targets_missed.is_empty());
     }
     assert!(

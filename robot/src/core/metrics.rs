@@ -75,6 +75,10 @@ pub struct MissionMetrics {
     /// threshold without reaching it (`AgentConfig::suspect_share`).
     #[serde(default)]
     pub suspect_slowdowns: u64,
+    /// Legs of the plan given up because no escape let the robot drive them (their
+    /// ground left to the gap lanes).
+    #[serde(default)]
+    pub legs_skipped: u64,
 }
 
 #[cfg(test)]

@@ -284,6 +284,9 @@ const RETREATS_PER_LEG: u32 = 3;
 /// Escapes (see [`super::escape`]) tried on one leg once backing out no longer helps,
 /// before the robot stops itself.
 const ESCAPES_PER_LEG: u32 = 3;
+/// Legs ahead the robot may give up at once where no escape lets the current leg go
+/// on (see `Agent::skip_route`).
+const SKIP_LEGS_MAX: usize = 2;
 /// Margin over the wheel check's radius that an escape's simulated motions keep
 /// (m): they are driven open-loop, and the body drifts a few centimetres off the
 /// simulated path over a route of them.
@@ -2112,22 +2115,33 @@ impl Agent {
     }
 
     /// Out of other moves: a short motion out of the corner after which the leg can be
-    /// followed again (see [`super::escape`]), while this leg has escapes left; else
+    /// followed again (see [`super::escape`]), while this leg has escapes left; where
+    /// no such motion lets this leg go on, the leg is given up for one of the next
+    /// `SKIP_LEGS_MAX` that can be reached (its ground is left to the gap lanes); else
     /// the robot stops itself and waits for the operator.
     fn escape_or_stop(&mut self, pose: &Pose2, t_s: f64) {
         let found = (self.escapes < ESCAPES_PER_LEG)
-            .then(|| self.find_escape(pose))
-            .flatten();
-        let Some(mut route) = found.filter(|r| !r.is_empty()) else {
+            .then(|| self.find_escape(pose, self.leg))
+            .flatten()
+            .filter(|r| !r.is_empty())
+            .map(|r| (0, r));
+        let Some((skip, mut route)) = found.or_else(|| self.skip_route(pose)) else {
             self.set_mode(Mode::SafeStop(SafeStopReason::WheelNearAlarm));
             return;
         };
-        let m = route.remove(0);
-        self.escapes += 1;
-        self.metrics.escapes += 1;
         self.retreats = 0;
         self.retreating = false;
         self.backtrack.clear();
+        if skip > 0 {
+            self.skip_legs(skip);
+        }
+        if route.is_empty() {
+            self.set_activity(Activity::Follow);
+            return;
+        }
+        let m = route.remove(0);
+        self.escapes += 1;
+        self.metrics.escapes += 1;
         self.set_activity(Activity::Escape {
             v_mps: m.v_mps,
             omega_rad_s: m.omega_rad_s,
@@ -2136,9 +2150,24 @@ impl Agent {
         self.escape_route = route.into();
     }
 
-    /// The fewest motions out of the corner (often one) after which the leg goes on.
-    fn find_escape(&self, pose: &Pose2) -> Option<Vec<super::escape::EscapeMove>> {
-        let leg = self.plan.as_ref()?.legs.get(self.leg)?;
+    /// The fewest motions out of the corner (often one) after which leg `leg` of the
+    /// plan goes on.
+    fn find_escape(&self, pose: &Pose2, leg: usize) -> Option<Vec<super::escape::EscapeMove>> {
+        self.with_escape_params(pose, leg, |params| {
+            super::escape::find_escape_route(params, pose, |w| self.on_swept_ground(w))
+        })
+        .flatten()
+    }
+
+    /// Runs `f` with the escape search's parameters for leg `leg` of the plan, the
+    /// robot at `pose`; None when there is no such leg.
+    fn with_escape_params<R>(
+        &self,
+        pose: &Pose2,
+        leg: usize,
+        f: impl FnOnce(&super::escape::EscapeParams) -> R,
+    ) -> Option<R> {
+        let leg = self.plan.as_ref()?.legs.get(leg)?;
         let hazards = self.wheel_hazards();
         let (cruise_mps, planner) = self.follow_settings(leg, &self.fast_speeds(pose));
         let params = super::escape::EscapeParams {
@@ -2152,7 +2181,52 @@ impl Agent {
             cruise_mps,
             planner: &planner,
         };
-        super::escape::find_escape_route(&params, pose, |w| self.on_swept_ground(w))
+        Some(f(&params))
+    }
+
+    /// Where the current leg cannot be driven from here by any escape (its detour
+    /// past a keep-out runs within a wheel's width of another): the nearest of the
+    /// next `SKIP_LEGS_MAX` legs that following goes on with, from here or after an
+    /// escape route, as (legs to give up, route). Past the plan's last leg the gap
+    /// lanes are planned from here, so that needs no route. None when no later leg
+    /// can be reached either.
+    fn skip_route(&self, pose: &Pose2) -> Option<(usize, Vec<super::escape::EscapeMove>)> {
+        let legs = self.plan.as_ref()?.legs.len();
+        for k in 1..=SKIP_LEGS_MAX {
+            let target = self.leg + k;
+            if target >= legs {
+                return (target == legs).then(|| (k, Vec::new()));
+            }
+            let here = self
+                .with_escape_params(pose, target, |params| {
+                    super::escape::follow_goes_on(params, pose)
+                })
+                .unwrap_or(false);
+            if here {
+                return Some((k, Vec::new()));
+            }
+            if let Some(route) = self.find_escape(pose, target).filter(|r| !r.is_empty()) {
+                return Some((k, route));
+            }
+        }
+        None
+    }
+
+    /// Gives up the current leg and the `n - 1` after it: counted as done for the
+    /// progress shown, and in the metrics; their ground is left unswept for the gap
+    /// lanes to find.
+    fn skip_legs(&mut self, n: usize) {
+        let Some(plan) = self.plan.as_ref() else {
+            return;
+        };
+        let end = (self.leg + n).min(plan.legs.len());
+        self.done_length_m += plan.legs[self.leg.min(end)..end]
+            .iter()
+            .map(|l| l.length_m())
+            .sum::<f64>();
+        self.metrics.legs_skipped += (end - self.leg.min(end)) as u64;
+        self.leg = end;
+        self.restart_trail();
     }
 
     /// Reverses up to `RETREAT_RUN_M` along the recent forward path; false when
@@ -3678,7 +3752,8 @@ mod tests {
     }
 
     #[test]
-    fn out_of_ways_back_it_escapes_the_corner_and_stops_only_when_no_escape_is_left() {
+    fn out_of_ways_back_it_escapes_the_corner_gives_up_an_undrivable_leg_and_stops_only_when_hemmed_in()
+     {
         let (mut a, pose) = agent_on_a_field();
         // The first tick plans; the ground round the robot has been swept.
         let fix = PoseFix {
@@ -3702,11 +3777,33 @@ mod tests {
         // An escape runs its time, then the leg is followed again.
         a.tick(until_s + 0.01, &fix, &JointReadings::default());
         assert_eq!(a.activity, Activity::Follow);
-        // Escapes on this leg used up: the robot stops itself and waits.
+        // Escapes on this leg used up, but a later leg goes on from here: this leg
+        // is given up for it (its ground left to the gap lanes), and the robot goes
+        // on with a new leg's escapes.
         a.retreats = RETREATS_PER_LEG;
         a.escapes = ESCAPES_PER_LEG;
+        let (leg, legs) = (a.leg, a.plan.as_ref().map_or(0, |p| p.legs.len()));
+        assert!(legs > leg + SKIP_LEGS_MAX + 1, "{legs} legs");
         a.on_refused(&pose, 20.0);
+        assert_eq!(a.mode(), Mode::Search);
+        assert!(a.leg > leg && a.leg <= leg + SKIP_LEGS_MAX, "leg {}", a.leg);
+        assert_eq!(a.metrics().legs_skipped, (a.leg - leg) as u64);
+        assert!(a.escapes <= 1, "{}", a.escapes);
+        // Hemmed in on every side, no later leg within reach either: the robot stops
+        // itself and waits.
+        let ring: Vec<[f64; 2]> = (0..72)
+            .map(|k| {
+                let b = f64::from(k) * 5f64.to_radians();
+                [pose.x_m + 0.62 * b.cos(), pose.y_m + 0.62 * b.sin()]
+            })
+            .collect();
+        a.set_foreign_hazards(&ring);
+        a.retreats = RETREATS_PER_LEG;
+        a.escapes = ESCAPES_PER_LEG;
+        let leg = a.leg;
+        a.on_refused(&pose, 30.0);
         assert_eq!(a.mode(), Mode::SafeStop(SafeStopReason::WheelNearAlarm));
+        assert_eq!(a.leg, leg);
         // A new leg has its escapes again.
         a.restart_trail();
         assert_eq!(a.escapes, 0);
