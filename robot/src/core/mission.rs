@@ -3752,8 +3752,7 @@ mod tests {
     }
 
     #[test]
-    fn out_of_ways_back_it_escapes_the_corner_gives_up_an_undrivable_leg_and_stops_only_when_hemmed_in()
-     {
+    fn out_of_ways_back_it_escapes_gives_up_an_undrivable_leg_or_stops_hemmed_in() {
         let (mut a, pose) = agent_on_a_field();
         // The first tick plans; the ground round the robot has been swept.
         let fix = PoseFix {
