@@ -23,6 +23,20 @@ use demine_common::protocol::{
 };
 use serde_json::Value;
 
+/// Matches a decision command for the robot's alarm `robot_alarm`, for
+/// [`next_matching`]: its command id, decision and who issued it.
+fn decision_of(robot_alarm: u64) -> impl FnMut(Message) -> Option<(u64, Decision, String)> {
+    move |m: Message| match m {
+        Message::Command(c) => match c.action {
+            CommandAction::Decision { alarm_id, decision } if alarm_id == robot_alarm => {
+                Some((c.cmd_id, decision, c.issued_by))
+            }
+            _ => None,
+        },
+        _ => None,
+    }
+}
+
 /// Waits for the next message on a subscriber that satisfies `want`.
 async fn next_matching<T>(
     sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
@@ -105,17 +119,6 @@ async fn ingest_merge_reconstruct_decide_and_ack() {
     assert!(robots.contains(&"r1".into()) && robots.contains(&"r2".into()));
     // r2 alarmed on an object r1 alarmed on first: r2 keeps clear at once instead of
     // scanning it too.
-    let decision_of = |robot_alarm: u64| {
-        move |m: Message| match m {
-            Message::Command(c) => match c.action {
-                CommandAction::Decision { alarm_id, decision } if alarm_id == robot_alarm => {
-                    Some((c.cmd_id, decision, c.issued_by))
-                }
-                _ => None,
-            },
-            _ => None,
-        }
-    };
     let (_, d, by) = next_matching(&cmd_r2, "r2's keep-clear", decision_of(4)).await;
     assert_eq!((d, by.as_str()), (Decision::Avoid, "another robot's alarm"));
 
@@ -313,17 +316,7 @@ async fn an_e_is_decided_on_its_first_shape_and_redrawn_by_its_strips() {
         .await;
     h.wait_metric("demine_alarms_filed_total", 1).await;
     scan.publish(&h, "r1", 1).await;
-    let decided = next_matching(&cmd, "the auto-policy's decision", |m| match m {
-        Message::Command(c) => match c.action {
-            CommandAction::Decision {
-                alarm_id: 1,
-                decision,
-            } => Some(decision),
-            _ => None,
-        },
-        _ => None,
-    })
-    .await;
+    let (_, decided, _) = next_matching(&cmd, "the auto-policy's decision", decision_of(1)).await;
     assert_eq!(decided, Decision::Avoid);
     h.wait_metric("demine_reconstructions_total", 2).await;
     let reader = Store::open(&h.data_dir.join("base.sqlite")).expect("open the store");
@@ -374,13 +367,7 @@ async fn a_strip_fit_under_way_does_not_hold_back_the_next_scans_decision() {
     i.publish_samples(&h, "r2").await;
     h.send("r1", RobotTopic::Scan, &e.status("r1", 1)).await;
     h.send("r2", RobotTopic::Scan, &i.status("r2", 1)).await;
-    next_matching(&cmd, "the I's decision", |m| match m {
-        Message::Command(c) => {
-            matches!(c.action, CommandAction::Decision { alarm_id: 1, .. }).then_some(())
-        }
-        _ => None,
-    })
-    .await;
+    next_matching(&cmd, "the I's decision", decision_of(1)).await;
     // Decided on its sheet estimate while the E's strips were still being fitted:
     // two shapes stored so far, the E's and the I's first ones.
     assert_eq!(h.metric("demine_reconstructions_total").await, 2);
