@@ -30,6 +30,9 @@ struct Report {
     height_max_m: f64,
     /// True middle-coil heights while the search and the shape scans sense, sorted.
     sensing_heights_m: [Vec<f64>; 2],
+    /// Per shape scan: the target nearest its alarm and the share of that target's
+    /// outline a coil passed within 3 cm of, head down, during the scan.
+    scan_reach: Vec<(String, f64)>,
     metrics: MissionMetrics,
 }
 
@@ -75,6 +78,13 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         .and_then(|v| v.parse::<f64>().ok());
     // Per alarm: when its shape scan started and ended, and when its decision asked.
     let mut timeline: std::collections::BTreeMap<u64, [Option<f64>; 3]> = Default::default();
+    // Per scan: what its coils reached of its target; the scan under way.
+    let mut reach: Vec<ScanReach> = Vec::new();
+    // `DEMINE_SCAN_POSES=1`: where each scan's robot stood when its alarm came and when
+    // its first sweep began.
+    let scan_poses = std::env::var_os("DEMINE_SCAN_POSES").is_some();
+    let mut first_sweep = false;
+    let mut scanning: Option<usize> = None;
     // When the field's truth coverage first reached each milestone, and when the
     // plan grew its gap legs (the lanes and perimeter done).
     let mut milestones: Vec<(f64, Option<f64>)> =
@@ -159,6 +169,34 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         agent.set_head_contacts(truth.head_contacts);
         for e in agent.drain_events() {
             let now = hw.sim().time_s();
+            // `DEMINE_ALARM_OFFSETS=1`: each alarm against the target nearest it, in
+            // the robot's frame then (the object lies "outward" of an alarm off the line).
+            if let AgentEvent::AlarmRaised { id, x_m, y_m, .. } = &e
+                && std::env::var_os("DEMINE_ALARM_OFFSETS").is_some()
+            {
+                let p = hw.sim().truth().pose;
+                if let Some(t) = scenario.targets.iter().min_by(|a, b| {
+                    (a.x_m - x_m)
+                        .hypot(a.y_m - y_m)
+                        .total_cmp(&(b.x_m - x_m).hypot(b.y_m - y_m))
+                }) {
+                    let (s, c) = p.yaw_rad.sin_cos();
+                    let fr = |x: f64, y: f64| {
+                        (
+                            (x - p.x_m) * c + (y - p.y_m) * s,
+                            -(x - p.x_m) * s + (y - p.y_m) * c,
+                        )
+                    };
+                    let (aa, ac) = fr(*x_m, *y_m);
+                    let (ta, tc) = fr(t.x_m, t.y_m);
+                    eprintln!(
+                        "alarm {id} ({}) at {now:.0} s: alarm along {aa:.2} cross {ac:.2}; target along {ta:.2} cross {tc:.2}; off along {:.2} outward {:.2}",
+                        t.id,
+                        ta - aa,
+                        (tc - ac) * ac.signum()
+                    );
+                }
+            }
             match e {
                 AgentEvent::AwaitingDecision { alarm_id } => {
                     due.push((now + decision_delay_s, alarm_id));
@@ -166,7 +204,40 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
                 }
                 AgentEvent::ShapeScanStarted { alarm_id } => {
                     timeline.entry(alarm_id).or_default()[0].get_or_insert(now);
+                    let at = agent.alarms().iter().find(|a| a.id == alarm_id);
+                    let nearest = at.and_then(|a| {
+                        scenario
+                            .targets
+                            .iter()
+                            .enumerate()
+                            .map(|(k, t)| (k, (t.x_m - a.x_m).hypot(t.y_m - a.y_m)))
+                            .filter(|(_, d)| *d < 0.5)
+                            .min_by(|a, b| a.1.total_cmp(&b.1))
+                    });
+                    if scan_poses {
+                        let p = hw.sim().truth().pose;
+                        eprintln!(
+                            "scan of alarm {alarm_id} begins at {now:.0} s, robot at ({:.2}, {:.2}) facing {:.0} deg",
+                            p.x_m,
+                            p.y_m,
+                            p.yaw_rad.to_degrees()
+                        );
+                    }
+                    first_sweep = true;
+                    scanning = nearest.map(|(k, _)| {
+                        let pts = outline_points(&scenario.targets[k]);
+                        let n = pts.len();
+                        reach.push(ScanReach {
+                            alarm_id,
+                            target: k,
+                            points: pts,
+                            hit: vec![false; n],
+                            swept: false,
+                        });
+                        reach.len() - 1
+                    });
                 }
+                AgentEvent::ShapeScanCancelled { .. } => scanning = None,
                 // `DEMINE_OTHERS_SCAN_X=x`: an alarm within 0.45 m of the line x = `x`
                 // (a strip's edge) is decided "avoid" at once, as the base station does
                 // when the robot beside alarmed on it first and scans it.
@@ -201,6 +272,7 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
                 }
                 AgentEvent::ShapeScanDone { alarm_id, .. } => {
                     timeline.entry(alarm_id).or_default()[1] = Some(now);
+                    scanning = None;
                 }
                 _ => {}
             }
@@ -224,6 +296,33 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         });
         incursions += u64::from(close && !near);
         near = close;
+        if let Some(k) = scanning
+            && agent.mode() == Mode::ShapeScan
+            && agent.sensing()
+        {
+            let r = &mut reach[k];
+            r.swept = true;
+            if first_sweep && scan_poses {
+                let p = truth.pose;
+                let tg = &scenario.targets[r.target];
+                let (s, c) = p.yaw_rad.sin_cos();
+                let cross = -(tg.x_m - p.x_m) * s + (tg.y_m - p.y_m) * c;
+                eprintln!(
+                    "  scan of alarm {} ({}) sweeps from ({:.2}, {:.2}) facing {:.0} deg, the target {cross:.2} m to the side",
+                    r.alarm_id,
+                    tg.id,
+                    p.x_m,
+                    p.y_m,
+                    p.yaw_rad.to_degrees()
+                );
+            }
+            first_sweep = false;
+            for c in truth.coils {
+                for (p, h) in r.points.iter().zip(r.hit.iter_mut()) {
+                    *h |= (p[0] - c.0).hypot(p[1] - c.1) < 0.03;
+                }
+            }
+        }
         if agent.sensing() {
             match agent.mode() {
                 Mode::Search => sensing_heights_m[0].push(truth.coils[1].2),
@@ -439,7 +538,49 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
             v
         }),
         metrics: agent.metrics(),
+        scan_reach: reach
+            .iter()
+            .filter(|r| r.swept)
+            .map(|r| {
+                let share = r.hit.iter().filter(|h| **h).count() as f64 / r.hit.len().max(1) as f64;
+                (scenario.targets[r.target].id.clone(), share)
+            })
+            .collect(),
     }
+}
+
+/// One shape scan's reach: the target nearest its alarm (an index into the
+/// scenario's), that target's outline points 1 cm apart, which of them a coil passed
+/// within 3 cm of, head down, and whether the scan swept at all (a scan ended or
+/// decided before its first sweep is not scored).
+struct ScanReach {
+    alarm_id: u64,
+    target: usize,
+    points: Vec<[f64; 2]>,
+    hit: Vec<bool>,
+    swept: bool,
+}
+
+/// A target's footprint outline (every ring), points about 1 cm apart.
+fn outline_points(t: &demine_sim::TargetSpec) -> Vec<[f64; 2]> {
+    let mut out = Vec::new();
+    for poly in demine_sim::targets::footprint(t) {
+        for ring in poly {
+            for w in ring.windows(2) {
+                let n = ((w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]) / 0.01)
+                    .ceil()
+                    .max(1.0);
+                for i in 0..n as usize {
+                    let f = i as f64 / n;
+                    out.push([
+                        w[0][0] + f * (w[1][0] - w[0][0]),
+                        w[0][1] + f * (w[1][1] - w[0][1]),
+                    ]);
+                }
+            }
+        }
+    }
+    out
 }
 
 fn print(name: &str, r: &Report) {
@@ -495,13 +636,23 @@ fn print(name: &str, r: &Report) {
         m.suspect_slowdowns,
         m.legs_skipped
     );
+    let reach: Vec<String> = r
+        .scan_reach
+        .iter()
+        .map(|(id, share)| format!("{id} {share:.2}"))
+        .collect();
+    let mean = r.scan_reach.iter().map(|s| s.1).sum::<f64>() / r.scan_reach.len().max(1) as f64;
+    println!(
+        "  scans' reach          {} (mean {mean:.2}: share of the target's outline a coil passed within 3 cm of)",
+        reach.join(", ")
+    );
 }
 
 /// The default agent settings, with the alarm levels overridable for trials:
 /// `DEMINE_ALARM_THRESHOLD`, `DEMINE_ALARM_RELEASE` (counts), `DEMINE_SHAPE_WINDOW`,
 /// `DEMINE_SUSPECT` (share of the alarm threshold that slows the search, 0 = never),
 /// `DEMINE_SUSPECT_SPEED` (share of the search speed then), `DEMINE_SUSPECT_SLOW` (m),
-/// `DEMINE_SHAPE_BEHIND`, `DEMINE_SHAPE_CROSS_MAX`, `DEMINE_SHAPE_STEP` (m),
+/// `DEMINE_SHAPE_BEHIND`, `DEMINE_SHAPE_CROSS_MAX`, `DEMINE_SHAPE_START_CUT`, `DEMINE_SHAPE_STEP` (m),
 /// `DEMINE_SHAPE_SWEEP_SPEED` (rad/s), `DEMINE_SHAPE_EXTEND` (share of the peak), `DEMINE_FILL_GAPS` (0/1),
 /// `DEMINE_FACE_ALARM` (0/1), `DEMINE_STEP_IN_TURN` (0/1: shape-scan steps in the sweep's turn), `DEMINE_SHAPE_QUIET` (quiet sweeps that end a scan, 0 = off),
 /// `DEMINE_SHAPE_QUIET_SHARE`, `DEMINE_SEARCH_SWEEP` (search half arc, rad),
@@ -531,6 +682,7 @@ fn config_from_env() -> AgentConfig {
         ("DEMINE_SUSPECT_SLOW", &mut cfg.suspect_slow_m),
         ("DEMINE_SHAPE_BEHIND", &mut cfg.shape_window_behind_m),
         ("DEMINE_SHAPE_CROSS_MAX", &mut cfg.shape_cross_max_m),
+        ("DEMINE_SHAPE_START_CUT", &mut cfg.shape_start_cut_max_m),
         ("DEMINE_SHAPE_EXTEND", &mut cfg.shape_extend_share),
         ("DEMINE_SHAPE_STEP", &mut cfg.shape_step_m),
         ("DEMINE_SHAPE_SWEEP_SPEED", &mut cfg.shape_sweep_speed_rad_s),

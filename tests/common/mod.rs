@@ -23,16 +23,43 @@ pub fn free_addr() -> SocketAddr {
     SocketAddr::from(([127, 0, 0, 1], free_port()))
 }
 
-/// A fresh folder under the system temp dir.
+/// A fresh folder under the system temp dir, in `demine-tests/{pid}/`. A test run
+/// keeps its folders (a failed test's store stays there to be looked at); the first
+/// call in a run removes the folders of earlier runs whose process has ended, so the
+/// temp dir does not fill up run after run.
 pub fn temp_dir(tag: &str) -> PathBuf {
+    static SWEPT: std::sync::Once = std::sync::Once::new();
+    let root = std::env::temp_dir().join("demine-tests");
+    SWEPT.call_once(|| remove_ended_runs(&root));
     let nanos = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_nanos())
         .unwrap_or(0);
-    let dir =
-        std::env::temp_dir().join(format!("demine-test-{tag}-{}-{nanos}", std::process::id()));
+    let dir = root
+        .join(std::process::id().to_string())
+        .join(format!("{tag}-{nanos}"));
     std::fs::create_dir_all(&dir).expect("temp dir");
     dir
+}
+
+/// Removes `root/{pid}` for every pid no longer running (where `/proc` tells).
+fn remove_ended_runs(root: &std::path::Path) {
+    let proc_fs = std::path::Path::new("/proc/self");
+    let Ok(entries) = std::fs::read_dir(root) else {
+        return;
+    };
+    if !proc_fs.exists() {
+        return;
+    }
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let Some(pid) = name.to_str().and_then(|n| n.parse::<u32>().ok()) else {
+            continue;
+        };
+        if pid != std::process::id() && !std::path::Path::new(&format!("/proc/{pid}")).exists() {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
 }
 
 /// Polls `f` until it returns Some, or panics after `timeout`.

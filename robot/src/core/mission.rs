@@ -91,6 +91,12 @@ pub struct AgentConfig {
     /// Turn to face an alarm off to one side before its shape scan, where the wheels
     /// may (fewer steps: the window then lies square across the sweep's arc).
     pub shape_face_alarm: bool,
+    /// A scan turned toward its alarm whose way back to its start is refused may
+    /// start up to this much nearer its window (m), in three tries: the window's
+    /// near edge is then met later in its sweeps, far better than a scan from
+    /// beside (an alarm 0.75 m off the line leaves the far third of its object
+    /// past the arm's reach). 0: the whole way back or no turn.
+    pub shape_start_cut_max_m: f64,
     /// An alarm raised inside the window of a shape scan already made waits this long
     /// (s) for its decision before it gets a scan of its own: the window's samples
     /// already show it, and the base station passes a standing "avoid" of the target
@@ -216,6 +222,7 @@ impl Default for AgentConfig {
             shape_window_m: 0.6,
             shape_cross_max_m: 1.0,
             shape_face_alarm: true,
+            shape_start_cut_max_m: 0.3,
             shape_reuse_wait_s: 20.0,
             detector_response_s: 0.1,
             coil_coverage_m: 0.2,
@@ -1768,9 +1775,28 @@ impl Agent {
         }
         let turned = self.shape_scan_toward(alarm_id, ax, ay, from, bearing, t_s);
         let robot_start = turned.pivot_start_m - self.geometry.arm_base_x_m;
-        (turned.steps_total < plain.steps_total
-            && self.may_turn_and_back(from, bearing, robot_start))
-        .then_some(turned)
+        if turned.steps_total >= plain.steps_total {
+            return None;
+        }
+        // Where the way back to the scan's start is refused, start up to
+        // `shape_start_cut_max_m` nearer.
+        let step = self.cfg.shape_step_m.max(0.005);
+        let cut_max = self.cfg.shape_start_cut_max_m.max(0.0);
+        let tries = if cut_max > 0.0 { 3 } else { 0 };
+        (0..=tries).find_map(|k| {
+            let cut = cut_max * f64::from(k) / 3.0;
+            if k > 0 && robot_start + cut > 0.0 {
+                return None;
+            }
+            self.may_turn_and_back(from, bearing, robot_start + cut)
+                .then(|| {
+                    let mut t = turned;
+                    t.pivot_start_m += cut;
+                    t.steps_total =
+                        (((t.pivot_end_m - t.pivot_start_m) / step).ceil().max(0.0) as u32) + 1;
+                    t
+                })
+        })
     }
 
     /// The shape scan of the alarm at (`ax`, `ay`) with its steps along `heading_rad`.
@@ -3730,6 +3756,68 @@ mod tests {
         assert!(matches!(scan.phase, ScanPhase::Settle { .. }), "{scan:?}");
         assert_eq!(scan.origin, [pose.x_m, pose.y_m]);
         assert_eq!(scan.turned_from_rad, Some(pose.yaw_rad));
+    }
+
+    #[test]
+    fn a_turned_scan_whose_way_back_is_refused_starts_nearer_its_window() {
+        // Run 56's C6: the turn toward an alarm 0.75 m off the line was allowed, but
+        // backing to the turned scan's start would put a wheel on ground no head had
+        // swept, so the scan ran from beside and its far third lay past the arm.
+        let (mut a, pose) = agent_on_a_field();
+        let (ax, ay) = (1.9, 1.6);
+        let d = crate::core::alarm::Detection {
+            x_m: ax,
+            y_m: ay,
+            strength: 900.0,
+            t_s: 0.0,
+            coil: 1,
+        };
+        let BookEntry::Raised(alarm) = a.book.add(&d, 0.2) else {
+            panic!("not raised");
+        };
+        let bearing = (ay - pose.y_m).atan2(ax - pose.x_m);
+        let full = a.shape_scan_toward(alarm.id, ax, ay, &pose, bearing, 0.0);
+        let back = full.pivot_start_m - a.geometry.arm_base_x_m;
+        assert!(back < -0.1, "the full scan backs {back} m");
+        // Swept everywhere but behind the line the rear wheels reach 2 cm short of
+        // the full way back (in the turned heading's frame).
+        let (s, c) = bearing.sin_cos();
+        let along = |x: f64, y: f64| (x - pose.x_m) * c + (y - pose.y_m) * s;
+        let at_start = Pose2 {
+            x_m: pose.x_m + back * c,
+            y_m: pose.y_m + back * s,
+            yaw_rad: bearing,
+        };
+        let rear = crate::core::safety::wheel_points(&a.geometry, &at_start)
+            .iter()
+            .map(|w| along(w[0], w[1]))
+            .fold(f64::INFINITY, f64::min);
+        let edge = rear + 0.02;
+        let cov = a.coverage.as_mut().expect("coverage");
+        for i in 0..120 {
+            for j in 0..80 {
+                let (x, y) = (0.025 + 0.05 * f64::from(i), 0.025 + 0.05 * f64::from(j));
+                if along(x, y) > edge + 0.03 {
+                    cov.mark_disk(x, y, 0.01);
+                }
+            }
+        }
+        assert!(!a.may_turn_and_back(&pose, bearing, back));
+        let plain = a.shape_scan_toward(alarm.id, ax, ay, &pose, pose.yaw_rad, 0.0);
+        let scan = a.plan_shape_scan(alarm.id, ax, ay, &pose, 0.0);
+        assert_eq!(scan.turned_from_rad, Some(pose.yaw_rad), "{scan:?}");
+        assert_eq!(scan.origin, [pose.x_m, pose.y_m]);
+        let cut = scan.pivot_start_m - full.pivot_start_m;
+        assert!(cut > 0.05 && cut <= 0.3 + 1e-9, "{cut}");
+        assert!(scan.steps_total < full.steps_total && scan.steps_total < plain.steps_total);
+        assert!(a.may_turn_and_back(&pose, bearing, scan.pivot_start_m - a.geometry.arm_base_x_m));
+        // Not allowed to start nearer: no turn from here.
+        a.cfg.shape_start_cut_max_m = 0.0;
+        let scan = a.plan_shape_scan(alarm.id, ax, ay, &pose, 0.0);
+        assert!(
+            scan.turned_from_rad.is_none() || scan.origin != [pose.x_m, pose.y_m],
+            "{scan:?}"
+        );
     }
 
     #[test]
