@@ -153,6 +153,13 @@ pub async fn run(
             ..RobotConfig::default()
         };
         cfg.agent.slow_only = opts.slow_only;
+        // Each strip's robot is set down 1.5 m outside the field (`strip_start`), on
+        // ground clear of metal: 1.3 m round it is its staging area, so a shape scan
+        // of an alarm raised on the approach may turn toward it. (A lone robot starts
+        // inside the field, where no ground is known clear.)
+        if opts.robots > 1 {
+            cfg.agent.staging_clear_m = 1.3;
+        }
         // Lanes north-south in every cell, as on a whole strip.
         if rows > 1 {
             cfg.agent.planner.lane_heading_deg = Some(90.0);

@@ -47,8 +47,19 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         Err(e) => panic!("simulator: {e}"),
     };
     let mut agent = Agent::new(cfg.clone(), *hw.sim().geometry());
-    if let Err(e) = agent.start_mission(scenario.field.clone(), 0.0) {
-        panic!("mission: {e}");
+    // `DEMINE_START_DELAY=s`: the mission starts s seconds in, as in the demo, where
+    // the base station's start command reaches a robot a few seconds after it runs.
+    let start_delay_s = std::env::var("DEMINE_START_DELAY")
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok())
+        .unwrap_or(0.0)
+        .max(0.0);
+    let mut started = false;
+    if start_delay_s == 0.0 {
+        if let Err(e) = agent.start_mission(scenario.field.clone(), 0.0) {
+            panic!("mission: {e}");
+        }
+        started = true;
     }
     let mut cov = CoverageGrid::new(&scenario.field, 0.05);
     let (mut incursions, mut near) = (0u64, false);
@@ -120,6 +131,12 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
         }
         if first_plan_legs.is_none() {
             first_plan_legs = agent.plan().map(|p| p.legs.len());
+        }
+        if !started && hw.sim().time_s() >= start_delay_s {
+            if let Err(e) = agent.start_mission(scenario.field.clone(), hw.sim().time_s()) {
+                panic!("mission: {e}");
+            }
+            started = true;
         }
         let frame = hw.poll();
         let (f, j) = (frame.pose, frame.joints);
@@ -652,7 +669,7 @@ fn print(name: &str, r: &Report) {
 /// `DEMINE_ALARM_THRESHOLD`, `DEMINE_ALARM_RELEASE` (counts), `DEMINE_SHAPE_WINDOW`,
 /// `DEMINE_SUSPECT` (share of the alarm threshold that slows the search, 0 = never),
 /// `DEMINE_SUSPECT_SPEED` (share of the search speed then), `DEMINE_SUSPECT_SLOW` (m),
-/// `DEMINE_SHAPE_BEHIND`, `DEMINE_SHAPE_CROSS_MAX`, `DEMINE_SHAPE_START_CUT`, `DEMINE_SHAPE_STEP` (m),
+/// `DEMINE_SHAPE_BEHIND`, `DEMINE_SHAPE_CROSS_MAX`, `DEMINE_SHAPE_START_CUT`, `DEMINE_STAGING` (clear ground round the start), `DEMINE_SHAPE_STEP` (m),
 /// `DEMINE_SHAPE_SWEEP_SPEED` (rad/s), `DEMINE_SHAPE_EXTEND` (share of the peak), `DEMINE_FILL_GAPS` (0/1),
 /// `DEMINE_FACE_ALARM` (0/1), `DEMINE_STEP_IN_TURN` (0/1: shape-scan steps in the sweep's turn), `DEMINE_SHAPE_QUIET` (quiet sweeps that end a scan, 0 = off),
 /// `DEMINE_SHAPE_QUIET_SHARE`, `DEMINE_SEARCH_SWEEP` (search half arc, rad),
@@ -683,6 +700,7 @@ fn config_from_env() -> AgentConfig {
         ("DEMINE_SHAPE_BEHIND", &mut cfg.shape_window_behind_m),
         ("DEMINE_SHAPE_CROSS_MAX", &mut cfg.shape_cross_max_m),
         ("DEMINE_SHAPE_START_CUT", &mut cfg.shape_start_cut_max_m),
+        ("DEMINE_STAGING", &mut cfg.staging_clear_m),
         ("DEMINE_SHAPE_EXTEND", &mut cfg.shape_extend_share),
         ("DEMINE_SHAPE_STEP", &mut cfg.shape_step_m),
         ("DEMINE_SHAPE_SWEEP_SPEED", &mut cfg.shape_sweep_speed_rad_s),

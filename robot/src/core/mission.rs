@@ -187,6 +187,14 @@ pub struct AgentConfig {
     /// on ground known to be safe: with that known only inside the field (0), a
     /// robot whose wheels stood just outside it could find no way on.
     pub safe_ground_margin_m: f64,
+    /// Ground within this distance of where the robot stands when its first mission
+    /// is started is clear (m): the staging area the team set the robot down on,
+    /// taken only where it lies wholly outside the field (the field is the ground
+    /// suspected of holding metal) and never for a robot restored mid-mission. With
+    /// it the robot may turn where its wheels have not rolled yet (a shape scan
+    /// turned toward an alarm raised on the approach, before anything is swept).
+    /// 0 (the default): none.
+    pub staging_clear_m: f64,
     /// Detector samples taken while the base is commanded still are placed
     /// with the GNSS fixes averaged, up to this many (then a running average
     /// of that length): a 1 cm fix noise falls to a few millimetres over a
@@ -212,6 +220,7 @@ impl Default for AgentConfig {
             shape_sweep_speed_rad_s: 0.5,
             leg_start_hold_s: 5.0,
             safe_ground_margin_m: 2.0,
+            staging_clear_m: 0.0,
             shape_step_m: 0.02,
             shape_step_in_turn: true,
             shape_window_behind_m: 0.15,
@@ -343,6 +352,23 @@ const LANE_FACING_RAD: f64 = 0.05;
 /// further along the lane (m), up to `SCAN_ADVANCE_TRIES` times.
 const SCAN_ADVANCE_STEP_M: f64 = 0.1;
 const SCAN_ADVANCE_TRIES: u32 = 6;
+
+/// Distance from (`x`, `y`) to the nearest edge of the closed ring `poly` (m).
+fn distance_to_ring(poly: &[[f64; 2]], x: f64, y: f64) -> f64 {
+    (0..poly.len())
+        .map(|i| {
+            let (a, b) = (poly[i], poly[(i + 1) % poly.len()]);
+            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+            let len2 = dx * dx + dy * dy;
+            let t = if len2 > 0.0 {
+                (((x - a[0]) * dx + (y - a[1]) * dy) / len2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            (x - a[0] - t * dx).hypot(y - a[1] - t * dy)
+        })
+        .fold(f64::INFINITY, f64::min)
+}
 
 /// Appends `p` to a path of body positions once it is `TRAIL_STEP_M` from the
 /// last, keeping at most `max` points.
@@ -710,6 +736,12 @@ pub struct Agent {
     leg_hold: Option<(usize, f64)>,
     /// The motions of an escape route still to drive after the current one.
     escape_route: VecDeque<super::escape::EscapeMove>,
+    /// A mission was just started: the next tick marks the staging area around the
+    /// robot as clear (`staging_clear_m`).
+    staging_pending: bool,
+    /// No mission started yet by this agent and none restored into it: only then
+    /// does the robot stand where the team set it down.
+    fresh: bool,
     /// The search runs slower until the base has driven this far (m, on the
     /// mission's distance count): a reading came near the alarm threshold.
     slow_until_m: f64,
@@ -856,6 +888,8 @@ impl Agent {
             leg_hold: None,
             escape_route: VecDeque::new(),
             slow_until_m: 0.0,
+            staging_pending: false,
+            fresh: true,
         }
     }
 
@@ -886,6 +920,7 @@ impl Agent {
             return Err(PlanError::TooSmall { inset_m: inset }.into());
         }
         self.begin(poly, None, t_s);
+        self.staging_pending = std::mem::take(&mut self.fresh);
         Ok(())
     }
 
@@ -1009,6 +1044,7 @@ impl Agent {
         self.gap_from = None;
         // Scanned windows stay: an alarm on the new field inside one reuses its scan.
         self.reuse_until = None;
+        self.staging_pending = false;
         self.set_mode(Mode::Search);
     }
 
@@ -1234,6 +1270,17 @@ impl Agent {
         self.last_tick_s = Some(t_s);
         let p = self.predict(pose, t_s);
         self.update_datum(&p);
+        // The staging area is taken for clear only where it lies wholly outside
+        // the field: the field is the ground suspected of holding metal.
+        let r = self.cfg.staging_clear_m;
+        if std::mem::take(&mut self.staging_pending)
+            && r > 0.0
+            && !super::planner::contains(&self.field, p.x_m, p.y_m)
+            && distance_to_ring(&self.field, p.x_m, p.y_m) >= r
+            && let Some(driven) = self.driven.as_mut()
+        {
+            driven.mark_disk(p.x_m, p.y_m, r);
+        }
         if self.is_running() && self.plan.is_none() {
             self.make_plan(&p);
         }
@@ -3756,6 +3803,63 @@ mod tests {
         assert!(matches!(scan.phase, ScanPhase::Settle { .. }), "{scan:?}");
         assert_eq!(scan.origin, [pose.x_m, pose.y_m]);
         assert_eq!(scan.turned_from_rad, Some(pose.yaw_rad));
+    }
+
+    #[test]
+    fn the_staging_area_round_the_start_is_clear_ground_but_not_after_a_restore() {
+        // The demo's robots start 1.5 m outside their strips; C8's alarm came on the
+        // approach, where no turn toward it was allowed: no wheel had rolled and no
+        // head had swept behind the robot.
+        let field = vec![[0.0, 0.0], [6.0, 0.0], [6.0, 4.0], [0.0, 4.0]];
+        let fix = |x_m: f64| PoseFix {
+            t_s: 0.0,
+            pose: Pose2 {
+                x_m,
+                y_m: -1.2,
+                yaw_rad: std::f64::consts::FRAC_PI_2,
+            },
+            rtk_fixed: true,
+        };
+        let joints = JointReadings::default();
+        let behind = [1.0, -1.9];
+        let started = |clear_m: f64| {
+            let mut a = Agent::new(
+                AgentConfig {
+                    staging_clear_m: clear_m,
+                    ..AgentConfig::default()
+                },
+                RobotGeometry::default(),
+            );
+            a.start_mission(field.clone(), 0.0).expect("start");
+            let _ = a.tick(0.0, &fix(1.0), &joints);
+            a
+        };
+        assert!(!started(0.0).on_swept_ground(&behind));
+        let a = started(1.2);
+        assert!(a.on_swept_ground(&behind));
+        assert!(!a.on_swept_ground(&[2.6, -1.2]), "1.6 m from the start");
+        // A robot restored mid-mission has not just been set down, nor has one given
+        // its next mission: where it stands is not taken for a staging area.
+        let mut b = Agent::restore(a.cfg.clone(), a.geometry, a.snapshot());
+        let _ = b.tick(0.1, &fix(4.0), &joints);
+        assert!(!b.on_swept_ground(&[4.0, -1.9]));
+        let mut c = started(1.2);
+        c.abort();
+        c.start_mission(field.clone(), 1.0)
+            .expect("the next mission");
+        let _ = c.tick(1.0, &fix(4.0), &joints);
+        assert!(!c.on_swept_ground(&[4.0, -1.9]));
+        // Nor where the staging area would reach into the field.
+        let mut d = Agent::new(
+            AgentConfig {
+                staging_clear_m: 1.5,
+                ..AgentConfig::default()
+            },
+            RobotGeometry::default(),
+        );
+        d.start_mission(field.clone(), 0.0).expect("start");
+        let _ = d.tick(0.0, &fix(1.0), &joints);
+        assert!(!d.on_swept_ground(&behind));
     }
 
     #[test]

@@ -141,6 +141,8 @@ impl Agent {
     /// that was under way is queued again, first.
     pub fn restore(cfg: AgentConfig, geometry: RobotGeometry, snap: MissionSnapshot) -> Self {
         let mut agent = Agent::new(cfg, geometry);
+        // Restored mid-mission: not where the team set the robot down.
+        agent.fresh = false;
         agent.field = snap.field.clone();
         agent.plan = snap.legs.map(|legs| CoveragePlan {
             field: snap.field,
