@@ -100,19 +100,7 @@ pub fn distance_to_outline(x_m: f64, y_m: f64, polygons: &[Vec<Vec<[f64; 2]>>]) 
     let rings: Vec<&Vec<[f64; 2]>> = polygons.iter().flatten().filter(|r| r.len() >= 3).collect();
     let nearest = rings
         .iter()
-        .flat_map(|ring| {
-            ring.iter().enumerate().map(|(k, a)| {
-                let b = ring[(k + 1) % ring.len()];
-                let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-                let len2 = dx * dx + dy * dy;
-                let t = if len2 > 0.0 {
-                    (((x_m - a[0]) * dx + (y_m - a[1]) * dy) / len2).clamp(0.0, 1.0)
-                } else {
-                    0.0
-                };
-                (x_m - a[0] - t * dx).hypot(y_m - a[1] - t * dy)
-            })
-        })
+        .map(|ring| demine_common::geometry::distance_to_ring(ring, x_m, y_m))
         .reduce(f64::min)?;
     // Even-odd over every ring: a hole's inside is outside the shape.
     let inside = demine_common::geometry::inside_rings(&rings, x_m, y_m);

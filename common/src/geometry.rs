@@ -252,6 +252,25 @@ pub fn inside_rings<R: AsRef<[[f64; 2]]>>(rings: &[R], x: f64, y: f64) -> bool {
     odd
 }
 
+/// Distance (m) from a point to the nearest edge of a closed ring (its last corner
+/// joined to its first); infinite for a ring without corners.
+pub fn distance_to_ring(ring: &[[f64; 2]], x: f64, y: f64) -> f64 {
+    ring.iter()
+        .enumerate()
+        .map(|(k, a)| {
+            let b = ring[(k + 1) % ring.len()];
+            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+            let len2 = dx * dx + dy * dy;
+            let t = if len2 > 0.0 {
+                (((x - a[0]) * dx + (y - a[1]) * dy) / len2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            (x - a[0] - t * dx).hypot(y - a[1] - t * dy)
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
 /// Splits a field polygon into `n` strips of equal width across x, each clipped to the
 /// field: how the demo shares a field between robots (and how a single robot's run on
 /// one strip is reproduced).
@@ -357,6 +376,20 @@ mod tests {
     }
 
     use super::*;
+
+    #[test]
+    fn distance_to_a_ring_is_to_its_nearest_edge_or_corner() {
+        let square = [[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]];
+        assert!((distance_to_ring(&square, 1.0, -1.5) - 1.5).abs() < 1e-12);
+        assert!(
+            (distance_to_ring(&square, 0.5, 1.0) - 0.5).abs() < 1e-12,
+            "inside"
+        );
+        assert!((distance_to_ring(&square, 3.0, 3.0) - 2f64.sqrt()).abs() < 1e-12);
+        // The closing edge, last corner to first, counts.
+        assert!((distance_to_ring(&square, -0.25, 1.0) - 0.25).abs() < 1e-12);
+        assert_eq!(distance_to_ring(&[], 0.0, 0.0), f64::INFINITY);
+    }
 
     #[test]
     fn a_grid_of_cells_tiles_the_field_column_by_column() {

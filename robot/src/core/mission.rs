@@ -353,23 +353,6 @@ const LANE_FACING_RAD: f64 = 0.05;
 const SCAN_ADVANCE_STEP_M: f64 = 0.1;
 const SCAN_ADVANCE_TRIES: u32 = 6;
 
-/// Distance from (`x`, `y`) to the nearest edge of the closed ring `poly` (m).
-fn distance_to_ring(poly: &[[f64; 2]], x: f64, y: f64) -> f64 {
-    (0..poly.len())
-        .map(|i| {
-            let (a, b) = (poly[i], poly[(i + 1) % poly.len()]);
-            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-            let len2 = dx * dx + dy * dy;
-            let t = if len2 > 0.0 {
-                (((x - a[0]) * dx + (y - a[1]) * dy) / len2).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            (x - a[0] - t * dx).hypot(y - a[1] - t * dy)
-        })
-        .fold(f64::INFINITY, f64::min)
-}
-
 /// Appends `p` to a path of body positions once it is `TRAIL_STEP_M` from the
 /// last, keeping at most `max` points.
 fn push_spaced(path: &mut VecDeque<[f64; 2]>, p: [f64; 2], max: usize) {
@@ -1276,7 +1259,7 @@ impl Agent {
         if std::mem::take(&mut self.staging_pending)
             && r > 0.0
             && !super::planner::contains(&self.field, p.x_m, p.y_m)
-            && distance_to_ring(&self.field, p.x_m, p.y_m) >= r
+            && demine_common::geometry::distance_to_ring(&self.field, p.x_m, p.y_m) >= r
             && let Some(driven) = self.driven.as_mut()
         {
             driven.mark_disk(p.x_m, p.y_m, r);
@@ -3280,6 +3263,21 @@ mod tests {
         (a, joints)
     }
 
+    /// Books an alarm at (`x_m`, `y_m`) without queueing it.
+    fn booked_alarm(a: &mut Agent, x_m: f64, y_m: f64) -> crate::core::alarm::Alarm {
+        let d = crate::core::alarm::Detection {
+            x_m,
+            y_m,
+            strength: 900.0,
+            t_s: 0.0,
+            coil: 1,
+        };
+        let BookEntry::Raised(alarm) = a.book.add(&d, 0.2) else {
+            panic!("not raised");
+        };
+        alarm
+    }
+
     /// Raises an alarm at (`x_m`, 1.0) and queues it for its scan.
     fn raise_alarm(a: &mut Agent, x_m: f64) -> u64 {
         let d = crate::core::alarm::Detection {
@@ -3735,16 +3733,7 @@ mod tests {
     fn a_scan_that_may_not_turn_where_its_alarm_came_drives_on_and_turns_there() {
         let (mut a, pose) = agent_on_a_field();
         let (ax, ay) = (2.3, 1.7);
-        let d = crate::core::alarm::Detection {
-            x_m: ax,
-            y_m: ay,
-            strength: 900.0,
-            t_s: 0.0,
-            coil: 1,
-        };
-        let BookEntry::Raised(alarm) = a.book.add(&d, 0.2) else {
-            panic!("not raised");
-        };
+        let alarm = booked_alarm(&mut a, ax, ay);
         // Swept everywhere but a patch the right rear wheel would swing over as the
         // robot turns left toward the alarm where it stands.
         let hole = [pose.x_m - 0.14, pose.y_m - 0.35];
@@ -3869,16 +3858,7 @@ mod tests {
         // swept, so the scan ran from beside and its far third lay past the arm.
         let (mut a, pose) = agent_on_a_field();
         let (ax, ay) = (1.9, 1.6);
-        let d = crate::core::alarm::Detection {
-            x_m: ax,
-            y_m: ay,
-            strength: 900.0,
-            t_s: 0.0,
-            coil: 1,
-        };
-        let BookEntry::Raised(alarm) = a.book.add(&d, 0.2) else {
-            panic!("not raised");
-        };
+        let alarm = booked_alarm(&mut a, ax, ay);
         let bearing = (ay - pose.y_m).atan2(ax - pose.x_m);
         let full = a.shape_scan_toward(alarm.id, ax, ay, &pose, bearing, 0.0);
         let back = full.pivot_start_m - a.geometry.arm_base_x_m;
