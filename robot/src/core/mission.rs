@@ -1810,7 +1810,6 @@ impl Agent {
         }
         // Where the way back to the scan's start is refused, start up to
         // `shape_start_cut_max_m` nearer.
-        let step = self.cfg.shape_step_m.max(0.005);
         let cut_max = self.cfg.shape_start_cut_max_m.max(0.0);
         let tries = if cut_max > 0.0 { 3 } else { 0 };
         (0..=tries).find_map(|k| {
@@ -1822,11 +1821,19 @@ impl Agent {
                 .then(|| {
                     let mut t = turned;
                     t.pivot_start_m += cut;
-                    t.steps_total =
-                        (((t.pivot_end_m - t.pivot_start_m) / step).ceil().max(0.0) as u32) + 1;
+                    t.steps_total = self.scan_steps(t.pivot_start_m, t.pivot_end_m);
                     t
                 })
         })
+    }
+
+    /// Sweeps a scan takes with its pivot going from `start_m` to `end_m`, one
+    /// `shape_step_m` apart, both ends swept.
+    fn scan_steps(&self, start_m: f64, end_m: f64) -> u32 {
+        (((end_m - start_m) / self.cfg.shape_step_m.max(0.005))
+            .ceil()
+            .max(0.0) as u32)
+            + 1
     }
 
     /// The shape scan of the alarm at (`ax`, `ay`) with its steps along `heading_rad`.
@@ -1858,10 +1865,7 @@ impl Agent {
         let max_abs = c_lo.abs().max(c_hi.abs()).min(r - 0.01);
         let pivot_start_m = (along - behind) - (r * r - min_abs * min_abs).sqrt();
         let pivot_end_m = (along - behind + 2.0 * half) - (r * r - max_abs * max_abs).sqrt();
-        let steps_total = (((pivot_end_m - pivot_start_m) / self.cfg.shape_step_m.max(0.005))
-            .ceil()
-            .max(0.0) as u32)
-            + 1;
+        let steps_total = self.scan_steps(pivot_start_m, pivot_end_m);
         ShapeScan {
             alarm_id,
             origin: [pose.x_m, pose.y_m],
