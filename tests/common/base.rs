@@ -121,11 +121,14 @@ impl Harness {
             .expect("put");
     }
 
-    /// Publishes raw bytes on a robot key.
+    /// Publishes raw bytes on a robot key, waiting rather than dropping when the
+    /// link is busy, as `send` does: the bad-input test counts every message it
+    /// sends, and a dropped put left it waiting for a count that never came.
     pub async fn send_raw(&self, robot_id: &str, topic: RobotTopic, bytes: Vec<u8>) {
         self.robot
             .put(keys::robot_key(robot_id, topic), bytes)
             .encoding(demine_link::cbor())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
             .await
             .expect("put raw");
     }
