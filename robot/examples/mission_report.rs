@@ -49,18 +49,8 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
     let mut agent = Agent::new(cfg.clone(), *hw.sim().geometry());
     // `DEMINE_START_DELAY=s`: the mission starts s seconds in, as in the demo, where
     // the base station's start command reaches a robot a few seconds after it runs.
-    let start_delay_s = std::env::var("DEMINE_START_DELAY")
-        .ok()
-        .and_then(|v| v.parse::<f64>().ok())
-        .unwrap_or(0.0)
-        .max(0.0);
+    let start_delay_s = seconds_from_env("DEMINE_START_DELAY");
     let mut started = false;
-    if start_delay_s == 0.0 {
-        if let Err(e) = agent.start_mission(scenario.field.clone(), 0.0) {
-            panic!("mission: {e}");
-        }
-        started = true;
-    }
     let mut cov = CoverageGrid::new(&scenario.field, 0.05);
     let (mut incursions, mut near) = (0u64, false);
     let (mut hsum, mut hn, mut hmin, mut hmax) = (0.0, 0u64, f64::INFINITY, 0.0f64);
@@ -77,11 +67,7 @@ fn run(scenario: &Scenario, cfg: AgentConfig, max_s: f64) -> Report {
     let mut first_plan_legs: Option<usize> = None;
     // `DEMINE_DECISION_DELAY`: seconds between an alarm awaiting its decision and the
     // decision (avoid); 0 by default.
-    let decision_delay_s = std::env::var("DEMINE_DECISION_DELAY")
-        .ok()
-        .and_then(|v| v.parse::<f64>().ok())
-        .unwrap_or(0.0)
-        .max(0.0);
+    let decision_delay_s = seconds_from_env("DEMINE_DECISION_DELAY");
     let mut due: Vec<(f64, u64)> = Vec::new();
     let mut filed_with: Vec<(u64, u64)> = Vec::new();
     let others_scan_x = std::env::var("DEMINE_OTHERS_SCAN_X")
@@ -576,6 +562,16 @@ struct ScanReach {
     points: Vec<[f64; 2]>,
     hit: Vec<bool>,
     swept: bool,
+}
+
+/// A number of seconds from the environment variable `name`: 0 when unset or not a
+/// number, never negative.
+fn seconds_from_env(name: &str) -> f64 {
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok())
+        .unwrap_or(0.0)
+        .max(0.0)
 }
 
 /// A target's footprint outline (every ring), points about 1 cm apart.
