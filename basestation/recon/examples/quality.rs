@@ -8,7 +8,8 @@
 //! `--inputs DIR` reads the robot agent's own scans (`DIR/{scenario}.csv` and `.json`, as
 //! `demine simulate` writes them) instead of the scripted scan.
 //! `--misfit F`, `--lambda L`, `--threshold T`, `--dz D[,D..]` (kernel depth offsets),
-//! `--iterations N`, `--floor F` (kernel cut), `--wire W` (band half-width, 0: off),
+//! `--iterations N`, `--z-coarsening N`, `--z-iterations N` (the depth search's grid and
+//! iterations), `--floor F` (kernel cut), `--wire W` (band half-width, 0: off),
 //! `--loop W` (closed loops' band, -1: as wires), `--lag N`, `--taper N`, `--ridge`,
 //! `--ridge-floor F`, `--ridge-arm M`, `--offset`, `--trust-window`, `--no-trust`,
 //! `--lag-shift`, `--work-cell M` (the sparse path's cell), `--upper C`, `--no-sheet`, `--sheet-caps C,C..`, `--sheet-factor F`,
@@ -351,6 +352,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     if let Some(v) = arg("--iterations") {
         best_cfg.sparse.iterations = v.parse()?;
+    }
+    if let Some(v) = arg("--z-coarsening") {
+        best_cfg.z_search_coarsening = v.parse()?;
+    }
+    if let Some(v) = arg("--z-iterations") {
+        best_cfg.z_search_iterations = v.parse()?;
     }
     if let Some(v) = arg("--floor") {
         best_cfg.sparse.kernel_floor = v.parse()?;

@@ -71,6 +71,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let _ = parse_samples_csv(&csv).and_then(|s| plain.reconstruct(&s));
     });
     println!("Best without the sheet prior: {unbounded:.2} ms per window");
+    // The depth search's share: Best with the kernel at the coil's height only.
+    let mut surface = Reconstructor::new(ReconConfig {
+        z_offsets_m: vec![0.0],
+        ..ReconConfig::default()
+    });
+    let no_search = time_ms(runs, || {
+        let _ = parse_samples_csv(&csv).and_then(|s| surface.reconstruct(&s));
+    });
+    println!("Best without the depth search: {no_search:.2} ms per window");
     // Stages of the best method, as it runs them.
     let cfg = ReconConfig::default();
     let gridding = GriddingConfig {

@@ -111,11 +111,14 @@ pub struct ReconConfig {
     /// first being the surface calibration (default 0: with the detector's lag undone in
     /// time, the kernel at the measured coil height explains a simulated scan of the true
     /// shape to within its noise; a 2 cm shallower kernel once made up for a lag undone
-    /// only by moving samples back along their track); the deepest
-    /// one that still explains the data is kept (burial widens the response). One entry:
-    /// no search (the default; a coarse search measured worse on the seed table).
+    /// only by moving samples back along their track). With more than one, the
+    /// shallowest whose misfit stays within `z_misfit_factor` of the best is kept: burial
+    /// widens the response, and a kernel too shallow for it spreads the metal into a
+    /// shape too fat (the demo's L 2 cm down came out 7-8 cm wide for its 3 cm strips).
+    /// One entry: no search.
     pub z_offsets_m: Vec<f64>,
-    /// A kernel depth explains the data while its misfit stays within this factor of the best.
+    /// A deeper kernel is chosen only where no shallower one's misfit is within this
+    /// factor of the best: burial is claimed where it explains the scan clearly better.
     pub z_misfit_factor: f64,
     /// The depth search runs on the working grid coarsened this many times...
     pub z_search_coarsening: usize,
@@ -252,8 +255,11 @@ impl Default for ReconConfig {
             },
             wire_half_width_m: Some(0.01),
             loop_half_width_m: Some(0.0),
-            z_offsets_m: vec![0.0],
-            z_misfit_factor: 1.45,
+            // Measured on the demo's recorded scans and the seed tables (docs/
+            // reconstruction.md, "a depth search that prefers the surface"): 0-6 cm,
+            // deeper only where it fits 5 % better.
+            z_offsets_m: vec![0.0, 0.02, 0.04, 0.06],
+            z_misfit_factor: 1.05,
             z_search_coarsening: 2,
             z_search_iterations: 40,
             sheet: Some(SheetPrior::default()),
@@ -505,9 +511,11 @@ impl Reconstructor {
 }
 
 impl Reconstructor {
-    /// Sparse fit at the deepest kernel depth whose misfit stays within `z_misfit_factor`
-    /// of the best: a kernel that is too shallow still fits (by spreading the metal), one
-    /// that is too deep cannot reproduce the response's sharpness. Then, with a sheet
+    /// Sparse fit at the shallowest kernel depth whose misfit stays within
+    /// `z_misfit_factor` of the best: a kernel too shallow for a buried object still fits
+    /// by spreading the metal, so a deeper one that fits clearly better is taken; where
+    /// the depths fit about equally (a shape at the surface, whose coarse search may
+    /// favour a deeper kernel by a few per cent) the surface stands. Then, with a sheet
     /// prior, the bounded fit where the prior is trusted (the flag says which came back).
     fn fit_kernel_depth(&mut self, raw: &Grid, h_m: f64) -> (f64, SparseFit, bool) {
         let (model, cfg) = (self.cfg.kernel, self.cfg.sparse);
@@ -538,7 +546,7 @@ impl Reconstructor {
             fits.iter()
                 .filter(|f| f.1 <= best * self.cfg.z_misfit_factor)
                 .map(|f| f.0)
-                .fold(f64::MIN, f64::max)
+                .fold(f64::INFINITY, f64::min)
         };
         let Some(sheet) = self.cfg.sheet.clone() else {
             return (z, self.deconvolver.sparse(raw, z, model, &cfg), false);

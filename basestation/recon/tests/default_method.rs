@@ -1,11 +1,24 @@
 //! The default method on the simulator's scripted scans: the strip primitives are fitted
 //! on a branched shape and resolve the E's middle bar, and are skipped on a bar, where
-//! they would cost a tenth of a second for nothing.
+//! they would cost a tenth of a second for nothing; a buried shape gets a deeper kernel.
 
-use demine_recon::{ReconConfig, Reconstructor, Sample, ShapeClass};
+use demine_recon::{ReconConfig, Reconstructor, Sample, ShapeClass, metrics};
 
 fn reconstruct(name: &str, cfg: ReconConfig) -> demine_recon::Reconstruction {
-    let scenario = demine_sim::load_scenario(name).expect("built-in scenario");
+    reconstruct_at(name, 0.0, cfg).0
+}
+
+/// The scripted scan of a seed scenario with its target `depth_m` down: the
+/// reconstruction and its IoU against the true footprint.
+fn reconstruct_at(
+    name: &str,
+    depth_m: f64,
+    cfg: ReconConfig,
+) -> (demine_recon::Reconstruction, f64) {
+    let mut scenario = demine_sim::load_scenario(name).expect("built-in scenario");
+    for t in &mut scenario.targets {
+        t.depth_m = depth_m;
+    }
     let scan = demine_sim::scripted_shape_scan(&scenario, 1).expect("scripted scan");
     let mut coils: Vec<Vec<Sample>> = vec![Vec::new(); 3];
     for s in &scan.samples {
@@ -18,9 +31,17 @@ fn reconstruct(name: &str, cfg: ReconConfig) -> demine_recon::Reconstruction {
         });
     }
     let refs: Vec<&[Sample]> = coils.iter().map(Vec::as_slice).collect();
-    Reconstructor::new(cfg)
+    let r = Reconstructor::new(cfg)
         .reconstruct_coils(&refs)
-        .expect("scan reconstructs")
+        .expect("scan reconstructs");
+    let truth = demine_sim::truth_geojson(&scenario);
+    let (x0, y0, x1, y1) = metrics::bbox(&[&r.shape, &truth]).expect("shapes");
+    let mut a = metrics::Raster::empty(x0 - 0.05, y0 - 0.05, x1 + 0.05, y1 + 0.05, 0.005);
+    let mut b = a.clone();
+    a.fill_geojson(&r.shape);
+    b.fill_geojson(&truth);
+    let iou = metrics::iou(&a, &b);
+    (r, iou)
 }
 
 #[test]
@@ -45,4 +66,28 @@ fn the_default_method_draws_the_es_three_arms_and_skips_the_strips_on_a_bar() {
     let bar = reconstruct("seed-I-0", ReconConfig::default());
     assert_eq!(bar.class, ShapeClass::Elongated, "{}", bar.reason);
     assert!(bar.strip_fit.is_none(), "strips fitted on a bar");
+}
+
+#[test]
+fn a_buried_shape_gets_a_deeper_kernel_and_one_at_the_surface_keeps_the_surface() {
+    let no_search = || ReconConfig {
+        z_offsets_m: vec![0.0],
+        ..ReconConfig::default()
+    };
+    for name in ["seed-L-0", "seed-E-90"] {
+        let (surface, _) = reconstruct_at(name, 0.0, ReconConfig::default());
+        assert_eq!(surface.depth_m, Some(0.0), "{name} at the surface");
+        let (buried, searched) = reconstruct_at(name, 0.05, ReconConfig::default());
+        let (_, fixed) = reconstruct_at(name, 0.05, no_search());
+        assert!(
+            buried.depth_m.is_some_and(|d| d >= 0.015),
+            "{name} 5 cm down read at {:?}",
+            buried.depth_m
+        );
+        // Measured: the L 5 cm down 0.074 without the search, 0.176 with it.
+        assert!(
+            searched > fixed + 0.02,
+            "{name} 5 cm down: IoU {searched:.3} with the depth search, {fixed:.3} without"
+        );
+    }
 }
