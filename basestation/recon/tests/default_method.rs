@@ -34,13 +34,7 @@ fn reconstruct_at(
     let r = Reconstructor::new(cfg)
         .reconstruct_coils(&refs)
         .expect("scan reconstructs");
-    let truth = demine_sim::truth_geojson(&scenario);
-    let (x0, y0, x1, y1) = metrics::bbox(&[&r.shape, &truth]).expect("shapes");
-    let mut a = metrics::Raster::empty(x0 - 0.05, y0 - 0.05, x1 + 0.05, y1 + 0.05, 0.005);
-    let mut b = a.clone();
-    a.fill_geojson(&r.shape);
-    b.fill_geojson(&truth);
-    let iou = metrics::iou(&a, &b);
+    let (iou, _) = metrics::footprint_scores(&r.shape, &demine_sim::truth_geojson(&scenario));
     (r, iou)
 }
 
