@@ -205,6 +205,19 @@ pub fn orientation_error_deg(a: f64, b: f64) -> f64 {
     d.min(180.0 - d)
 }
 
+/// IoU of two GeoJSON areas on a 5 mm raster over their joint bounding box, plain and
+/// forgiving the estimate's outline by 2 cm ([`tolerant_iou`]); 0 without vertices.
+pub fn footprint_scores(estimate: &Value, truth: &Value) -> (f64, f64) {
+    let Some((x0, y0, x1, y1)) = bbox(&[estimate, truth]) else {
+        return (0.0, 0.0);
+    };
+    let mut a = Raster::empty(x0 - 0.05, y0 - 0.05, x1 + 0.05, y1 + 0.05, 0.005);
+    let mut b = a.clone();
+    a.fill_geojson(estimate);
+    b.fill_geojson(truth);
+    (iou(&a, &b), tolerant_iou(&a, &b, 0.02))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -262,17 +275,4 @@ mod tests {
             assert!((orientation_error_deg(a, b) - want).abs() < 1e-9);
         }
     }
-}
-
-/// IoU of two GeoJSON areas on a 5 mm raster over their joint bounding box, plain and
-/// forgiving the estimate's outline by 2 cm ([`tolerant_iou`]); 0 without vertices.
-pub fn footprint_scores(estimate: &Value, truth: &Value) -> (f64, f64) {
-    let Some((x0, y0, x1, y1)) = bbox(&[estimate, truth]) else {
-        return (0.0, 0.0);
-    };
-    let mut a = Raster::empty(x0 - 0.05, y0 - 0.05, x1 + 0.05, y1 + 0.05, 0.005);
-    let mut b = a.clone();
-    a.fill_geojson(estimate);
-    b.fill_geojson(truth);
-    (iou(&a, &b), tolerant_iou(&a, &b, 0.02))
 }
