@@ -356,6 +356,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     if let Some(v) = arg("--z-coarsening") {
         best_cfg.z_search_coarsening = v.parse()?;
     }
+    if let Some(v) = arg("--z-full-misfit") {
+        best_cfg.z_full_misfit_factor = v.parse()?;
+    }
+    if let Some(v) = arg("--z-full") {
+        best_cfg.z_full_factor = v.parse()?;
+    }
     if let Some(v) = arg("--z-iterations") {
         best_cfg.z_search_iterations = v.parse()?;
     }

@@ -80,6 +80,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let _ = parse_samples_csv(&csv).and_then(|s| surface.reconstruct(&s));
     });
     println!("Best without the depth search: {no_search:.2} ms per window");
+    // The full fits at the deeper depths near the coarse best: Best on the coarse choice.
+    let mut coarse_only = Reconstructor::new(ReconConfig {
+        z_full_factor: 0.0,
+        ..ReconConfig::default()
+    });
+    let coarse = time_ms(runs, || {
+        let _ = parse_samples_csv(&csv).and_then(|s| coarse_only.reconstruct(&s));
+    });
+    println!("Best on the coarse depth choice alone: {coarse:.2} ms per window");
     // Stages of the best method, as it runs them.
     let cfg = ReconConfig::default();
     let gridding = GriddingConfig {

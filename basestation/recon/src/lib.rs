@@ -124,6 +124,19 @@ pub struct ReconConfig {
     pub z_search_coarsening: usize,
     /// ...with this many iterations per candidate depth.
     pub z_search_iterations: usize,
+    /// Depths deeper than the coarse choice whose coarse misfit is within this factor of
+    /// the coarse best are fitted in full beside it (the sheet prior's fit where it is
+    /// on), and the depth is chosen again on the full misfits (`z_full_misfit_factor`).
+    /// 0: the coarse choice stands.
+    /// The coarse grid tells a kernel far too deep, but over rough ground it no longer
+    /// tells a strip L 2 cm down from one at the surface (misfits within 0-1.5 % of each
+    /// other), and the kernel at the surface draws each of its strips twice.
+    pub z_full_factor: f64,
+    /// Among the depths fitted in full, the shallowest whose misfit is within this factor
+    /// of the lowest is kept (1.0: the lowest). On the demo's rough ground the L 2 cm down
+    /// fits 1-10 % better in full at 2 cm than at the surface; 1.02 kept the surface on
+    /// one of seven such scans.
+    pub z_full_misfit_factor: f64,
     /// The uniform-sheet prior of the sparse path (None: unbounded only).
     pub sheet: Option<SheetPrior>,
     /// Strip primitives tried where the sheet prior is trusted (None: not tried).
@@ -262,6 +275,8 @@ impl Default for ReconConfig {
             z_misfit_factor: 1.05,
             z_search_coarsening: 2,
             z_search_iterations: 40,
+            z_full_factor: 1.2,
+            z_full_misfit_factor: 1.0,
             sheet: Some(SheetPrior::default()),
             // Measured on the seed tables (docs/reconstruction.md, 2026-12-21): the
             // strips lift every input's strips mean (scripted 0.634 -> 0.721, the agent's
@@ -515,41 +530,77 @@ impl Reconstructor {
     /// `z_misfit_factor` of the best: a kernel too shallow for a buried object still fits
     /// by spreading the metal, so a deeper one that fits clearly better is taken; where
     /// the depths fit about equally (a shape at the surface, whose coarse search may
-    /// favour a deeper kernel by a few per cent) the surface stands. Then, with a sheet
-    /// prior, the bounded fit where the prior is trusted (the flag says which came back).
+    /// favour a deeper kernel by a few per cent) the surface stands. The deeper depths
+    /// near the coarse best (`z_full_factor`) are then fitted in full beside that choice,
+    /// and the shallowest within `z_full_misfit_factor` of the lowest full misfit is kept:
+    /// over rough ground only the full fit tells a shallow burial. The fit returned is
+    /// [`Reconstructor::fit_at`]'s at the depth kept.
     fn fit_kernel_depth(&mut self, raw: &Grid, h_m: f64) -> (f64, SparseFit, bool) {
         let (model, cfg) = (self.cfg.kernel, self.cfg.sparse);
         let offsets = self.cfg.z_offsets_m.clone();
-        let z = if offsets.len() < 2 {
-            h_m + offsets.first().copied().unwrap_or(0.0)
-        } else {
-            // The search runs on a coarser grid with fewer iterations: the misfit's rise
-            // for a too-deep kernel shows there already.
-            let coarse = raw.downsampled(self.cfg.z_search_coarsening.max(1));
-            let quick = SparseConfig {
-                iterations: self.cfg.z_search_iterations,
-                ..cfg
-            };
-            let fits: Vec<(f64, f64)> = offsets
-                .iter()
-                .map(|dz| {
-                    let z = (h_m + dz).max(0.01);
-                    (
-                        z,
-                        self.deconvolver
-                            .sparse(&coarse, z, model, &quick)
-                            .misfit_rel,
-                    )
-                })
-                .collect();
-            let best = fits.iter().map(|f| f.1).fold(f64::INFINITY, f64::min);
-            fits.iter()
-                .filter(|f| f.1 <= best * self.cfg.z_misfit_factor)
-                .map(|f| f.0)
-                .fold(f64::INFINITY, f64::min)
+        if offsets.len() < 2 {
+            let z = h_m + offsets.first().copied().unwrap_or(0.0);
+            let (fit, bounded) = self.fit_at(raw, z);
+            return (z, fit, bounded);
+        }
+        // The search runs on a coarser grid with fewer iterations: the misfit's rise
+        // for a too-deep kernel shows there already.
+        let coarse = raw.downsampled(self.cfg.z_search_coarsening.max(1));
+        let quick = SparseConfig {
+            iterations: self.cfg.z_search_iterations,
+            ..cfg
         };
+        let fits: Vec<(f64, f64)> = offsets
+            .iter()
+            .map(|dz| {
+                let z = (h_m + dz).max(0.01);
+                (
+                    z,
+                    self.deconvolver
+                        .sparse(&coarse, z, model, &quick)
+                        .misfit_rel,
+                )
+            })
+            .collect();
+        let factor = self.cfg.z_misfit_factor;
+        let shallowest_near_best = |fits: &[(f64, f64)]| -> Option<usize> {
+            let best = fits.iter().map(|f| f.1).fold(f64::INFINITY, f64::min);
+            (0..fits.len())
+                .filter(|&k| fits[k].1 <= best * factor)
+                .min_by(|&a, &b| fits[a].0.total_cmp(&fits[b].0))
+        };
+        let coarse_pick = shallowest_near_best(&fits).unwrap_or(0);
+        if self.cfg.z_full_factor <= 0.0 {
+            let z = fits[coarse_pick].0;
+            let (fit, bounded) = self.fit_at(raw, z);
+            return (z, fit, bounded);
+        }
+        // The coarse choice and the deeper depths near the coarse best, fitted in full:
+        // a deeper one is taken where its full misfit is the lower.
+        let best = fits.iter().map(|f| f.1).fold(f64::INFINITY, f64::min);
+        let mut full: Vec<(f64, SparseFit, bool)> = Vec::new();
+        for (k, &(z, m)) in fits.iter().enumerate() {
+            if k == coarse_pick || (z > fits[coarse_pick].0 && m <= best * self.cfg.z_full_factor) {
+                let (fit, bounded) = self.fit_at(raw, z);
+                full.push((z, fit, bounded));
+            }
+        }
+        let misfits: Vec<(f64, f64)> = full.iter().map(|f| (f.0, f.1.misfit_rel)).collect();
+        let full_best = misfits.iter().map(|f| f.1).fold(f64::INFINITY, f64::min);
+        let k = (0..misfits.len())
+            .filter(|&k| misfits[k].1 <= full_best * self.cfg.z_full_misfit_factor)
+            .min_by(|&a, &b| misfits[a].0.total_cmp(&misfits[b].0))
+            .unwrap_or(0);
+        let (z, fit, bounded) = full.swap_remove(k);
+        (z, fit, bounded)
+    }
+
+    /// The full fit at kernel height `z`: with a sheet prior, the bounded fit where the
+    /// prior is trusted (the flag says which came back), else the free one.
+    fn fit_at(&mut self, raw: &Grid, z: f64) -> (SparseFit, bool) {
+        let (model, cfg) = (self.cfg.kernel, self.cfg.sparse);
         let Some(sheet) = self.cfg.sheet.clone() else {
-            return (z, self.deconvolver.sparse(raw, z, model, &cfg), false);
+            return (self.deconvolver.sparse(raw, z, model, &cfg), false);
         };
         let mut caps = sheet.caps.clone();
         caps.sort_by(|a, b| b.total_cmp(a));
@@ -560,7 +611,7 @@ impl Reconstructor {
             ..cfg
         };
         let Some(&loosest) = caps.first() else {
-            return (z, self.deconvolver.sparse(raw, z, model, &cfg), false);
+            return (self.deconvolver.sparse(raw, z, model, &cfg), false);
         };
         let first = SparseConfig {
             give_up: (sheet.give_up_after > 0).then_some((
@@ -571,7 +622,7 @@ impl Reconstructor {
         };
         let mut chosen = self.deconvolver.sparse(raw, z, model, &first);
         if chosen.misfit_rel > sheet.trust_misfit {
-            return (z, self.deconvolver.sparse(raw, z, model, &cfg), false);
+            return (self.deconvolver.sparse(raw, z, model, &cfg), false);
         }
         let limit = chosen.misfit_rel * sheet.misfit_factor;
         for &u in &caps[1..] {
@@ -584,7 +635,7 @@ impl Reconstructor {
             }
             chosen = fit;
         }
-        (z, chosen, true)
+        (chosen, true)
     }
 }
 

@@ -1,6 +1,7 @@
 //! The default method on the simulator's scripted scans: the strip primitives are fitted
 //! on a branched shape and resolve the E's middle bar, and are skipped on a bar, where
-//! they would cost a tenth of a second for nothing; a buried shape gets a deeper kernel.
+//! they would cost a tenth of a second for nothing; a buried shape gets a deeper kernel,
+//! also over rough ground, where only the full fit tells its depth.
 
 use demine_recon::{ReconConfig, Reconstructor, Sample, ShapeClass, metrics};
 
@@ -19,6 +20,15 @@ fn reconstruct_at(
     for t in &mut scenario.targets {
         t.depth_m = depth_m;
     }
+    reconstruct_scenario(&scenario, cfg)
+}
+
+/// The scripted scan of `scenario`'s target: the reconstruction and its IoU.
+fn reconstruct_scenario(
+    scenario: &demine_sim::Scenario,
+    cfg: ReconConfig,
+) -> (demine_recon::Reconstruction, f64) {
+    let scenario = scenario.clone();
     let scan = demine_sim::scripted_shape_scan(&scenario, 1).expect("scripted scan");
     let mut coils: Vec<Vec<Sample>> = vec![Vec::new(); 3];
     for s in &scan.samples {
@@ -84,4 +94,35 @@ fn a_buried_shape_gets_a_deeper_kernel_and_one_at_the_surface_keeps_the_surface(
             "{name} 5 cm down: IoU {searched:.3} with the depth search, {fixed:.3} without"
         );
     }
+}
+
+#[test]
+fn over_rough_ground_a_buried_l_is_drawn_with_the_kernel_its_full_fit_prefers() {
+    // The L 2 cm down on the demo field's rough ground: short-wave roughness, slope and
+    // stones. The coarse search cannot tell 2 cm down from the surface there (misfits
+    // within 0-1.5 % of each other on the agent's scans); at the surface kernel the
+    // strips fit draws each arm twice, at half the amplitude.
+    let mut scenario = demine_sim::load_scenario("seed-L-0").expect("built-in scenario");
+    for t in &mut scenario.targets {
+        t.depth_m = 0.02;
+    }
+    scenario.terrain.roughness_m = 0.008;
+    scenario.terrain.slope = [0.01, -0.005];
+    scenario.terrain.stones = 250;
+    let coarse_only = ReconConfig {
+        z_full_factor: 0.0,
+        ..ReconConfig::default()
+    };
+    let (full, full_iou) = reconstruct_scenario(&scenario, ReconConfig::default());
+    let (_, coarse_iou) = reconstruct_scenario(&scenario, coarse_only);
+    // Measured: depth 2 cm and IoU 0.701 with the full fit, the surface and 0.218 without.
+    assert!(
+        full.depth_m.is_some_and(|d| d >= 0.015),
+        "the L 2 cm down over rough ground read at {:?}",
+        full.depth_m
+    );
+    assert!(
+        full_iou > coarse_iou + 0.1,
+        "IoU {full_iou:.3} with the full fit's depth, {coarse_iou:.3} with the coarse search's"
+    );
 }
