@@ -83,16 +83,8 @@ fn a_buried_shape_gets_a_deeper_kernel_and_one_at_the_surface_keeps_the_surface(
         assert_eq!(surface.depth_m, Some(0.0), "{name} at the surface");
         let (buried, searched) = reconstruct_at(name, 0.05, ReconConfig::default());
         let (_, fixed) = reconstruct_at(name, 0.05, no_search());
-        assert!(
-            buried.depth_m.is_some_and(|d| d >= 0.015),
-            "{name} 5 cm down read at {:?}",
-            buried.depth_m
-        );
         // Measured: the L 5 cm down 0.074 without the search, 0.176 with it.
-        assert!(
-            searched > fixed + 0.02,
-            "{name} 5 cm down: IoU {searched:.3} with the depth search, {fixed:.3} without"
-        );
+        read_deeper_and_better(&format!("{name} 5 cm down"), &buried, searched, fixed, 0.02);
     }
 }
 
@@ -116,13 +108,31 @@ fn over_rough_ground_a_buried_l_is_drawn_with_the_kernel_its_full_fit_prefers() 
     let (full, full_iou) = reconstruct_scenario(&scenario, ReconConfig::default());
     let (_, coarse_iou) = reconstruct_scenario(&scenario, coarse_only);
     // Measured: depth 2 cm and IoU 0.701 with the full fit, the surface and 0.218 without.
+    read_deeper_and_better(
+        "the L 2 cm down over rough ground",
+        &full,
+        full_iou,
+        coarse_iou,
+        0.1,
+    );
+}
+
+/// `buried` read at least 1.5 cm down, and its IoU `with` the rule under test above the
+/// IoU `without` it by more than `margin`.
+fn read_deeper_and_better(
+    what: &str,
+    buried: &demine_recon::Reconstruction,
+    with: f64,
+    without: f64,
+    margin: f64,
+) {
     assert!(
-        full.depth_m.is_some_and(|d| d >= 0.015),
-        "the L 2 cm down over rough ground read at {:?}",
-        full.depth_m
+        buried.depth_m.is_some_and(|d| d >= 0.015),
+        "{what} read at {:?}",
+        buried.depth_m
     );
     assert!(
-        full_iou > coarse_iou + 0.1,
-        "IoU {full_iou:.3} with the full fit's depth, {coarse_iou:.3} with the coarse search's"
+        with > without + margin,
+        "{what}: IoU {with:.3} with the rule, {without:.3} without"
     );
 }
