@@ -562,14 +562,15 @@ impl Reconstructor {
                 )
             })
             .collect();
-        let factor = self.cfg.z_misfit_factor;
-        let shallowest_near_best = |fits: &[(f64, f64)]| -> Option<usize> {
+        // The shallowest of (depth, misfit) pairs whose misfit is within `factor` of the lowest.
+        let shallowest_within = |fits: &[(f64, f64)], factor: f64| -> usize {
             let best = fits.iter().map(|f| f.1).fold(f64::INFINITY, f64::min);
             (0..fits.len())
                 .filter(|&k| fits[k].1 <= best * factor)
                 .min_by(|&a, &b| fits[a].0.total_cmp(&fits[b].0))
+                .unwrap_or(0)
         };
-        let coarse_pick = shallowest_near_best(&fits).unwrap_or(0);
+        let coarse_pick = shallowest_within(&fits, self.cfg.z_misfit_factor);
         if self.cfg.z_full_factor <= 0.0 {
             let z = fits[coarse_pick].0;
             let (fit, bounded) = self.fit_at(raw, z);
@@ -586,13 +587,7 @@ impl Reconstructor {
             }
         }
         let misfits: Vec<(f64, f64)> = full.iter().map(|f| (f.0, f.1.misfit_rel)).collect();
-        let full_best = misfits.iter().map(|f| f.1).fold(f64::INFINITY, f64::min);
-        let k = (0..misfits.len())
-            .filter(|&k| misfits[k].1 <= full_best * self.cfg.z_full_misfit_factor)
-            .min_by(|&a, &b| misfits[a].0.total_cmp(&misfits[b].0))
-            .unwrap_or(0);
-        let (z, fit, bounded) = full.swap_remove(k);
-        (z, fit, bounded)
+        full.swap_remove(shallowest_within(&misfits, self.cfg.z_full_misfit_factor))
     }
 
     /// The full fit at kernel height `z`: with a sheet prior, the bounded fit where the
