@@ -20,7 +20,8 @@
 //! `--strip-gain G`, `--strip-width M`, `--strip-base N`, `--strip-starts N`, `--strip-no-union`,
 //! `--strip-no-square`, `--strip-no-seed`, `--strip-join M`, `--strip-stub M`,
 //! `--strip-square-allowance A`, `--strip-jumps M,M..`, `--strip-one-kernel`,
-//! `--strip-max N`, `--strip-min-ends N`, `--strip-skip-bars` override the best method's settings,
+//! `--strip-max N`, `--strip-min-ends N`, `--strip-skip-bars`, `--strip-doubled-gap M` (0:
+//! off), `--strip-doubled-misfit F` override the best method's settings,
 //! `--no-skimage` skips the Python comparison, `--only NAME` runs one scenario.
 
 use std::path::{Path, PathBuf};
@@ -504,6 +505,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if args.iter().any(|a| a == "--strip-skip-bars") {
             prior.skip_elongated = true;
         }
+        if let Some(v) = arg("--strip-doubled-gap") {
+            prior.doubled_gap_m = v.parse()?;
+        }
+        if let Some(v) = arg("--strip-doubled-misfit") {
+            prior.doubled_misfit_factor = v.parse()?;
+        }
     }
     if let Some(v) = arg("--upper") {
         best_cfg.sparse.upper_rel = v.parse()?;
@@ -553,6 +560,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let paper = paper_r.reconstruct_coils(&refs)?;
         let paper_ms = t.elapsed().as_secs_f64() * 1e3;
         eprintln!("{name}: best {best_ms:.1} ms, paper {paper_ms:.1} ms");
+        eprintln!(
+            "{name}: best depth {:.1} cm, kernel z {:.1} cm, misfit {:.5}, threshold {:.3}",
+            best.depth_m.unwrap_or(f64::NAN) * 100.0,
+            best.kernel_z_m * 100.0,
+            best.misfit_rel.unwrap_or(f64::NAN),
+            best.threshold
+        );
         if let Some((sf, kept)) = &best.strip_fit {
             eprintln!(
                 "{name}: strips misfit {:.5} vs sheet {:.5} ({}): {}",

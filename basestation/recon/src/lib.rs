@@ -146,6 +146,9 @@ pub struct ReconConfig {
     pub follow_heights: bool,
 }
 
+/// Two strips drawn within this angle of parallel may be one strip drawn twice (degrees).
+const DOUBLED_MAX_ANGLE_DEG: f64 = 15.0;
+
 /// Strip primitives in place of the sheet estimate: tried where the sheet prior is
 /// trusted, kept when their misfit stays within `gate` times the sheet fit's.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -172,6 +175,17 @@ pub struct StripPrior {
     /// Not tried where the sheet estimate reads as elongated (a bar: one strip, which
     /// the sheet already draws).
     pub skip_elongated: bool,
+    /// Where the strips drawn at the depth chosen run side by side in pairs (centre
+    /// lines at most this far apart, see [`strips::StripFit::doubled`]; 0: not
+    /// checked), the kernel is too shallow for them: the deeper depths fitted in full
+    /// are tried, shallowest first, and the first whose strips are not doubled and fit
+    /// within `doubled_misfit_factor` of the doubled ones is kept. Over rough ground the
+    /// L 2 cm down fits as well at the surface, as each strip drawn twice 4-6 cm apart.
+    pub doubled_gap_m: f64,
+    /// Two strips fit a little better than one where the kernel is too shallow: on the
+    /// scripted L 2 cm down over the demo's ground the strips at 2 cm fit within
+    /// 1.06-1.24x of the doubled ones' misfit at the surface.
+    pub doubled_misfit_factor: f64,
 }
 
 impl StripPrior {
@@ -196,6 +210,8 @@ impl Default for StripPrior {
             follow_heights: true,
             min_sheet_ends: 0,
             skip_elongated: false,
+            doubled_gap_m: 0.07,
+            doubled_misfit_factor: 1.3,
         }
     }
 }
@@ -403,25 +419,33 @@ impl Reconstructor {
                 None,
             ),
             _ => {
-                let (z, fit, bounded) = self.fit_kernel_depth(&raw, h);
+                let ((mut z, mut fit, bounded), deeper) = self.fit_kernel_depth(&raw, h);
                 let factor = (raw.cell_m / self.cfg.shape_cell_m).round().max(1.0) as usize;
+                let mut estimate = fit.estimate.upsampled(factor);
+                let mut kept = false;
+                if bounded
+                    && let Some((mut sf, mut drawn)) =
+                        self.try_strips(&raw, z, &estimate, fit.misfit_rel, field.as_ref())
+                {
+                    if drawn.is_some()
+                        && let Some((dz, dfit, dsf, ddrawn)) =
+                            self.undoubled(&raw, &sf, deeper, factor, field.as_ref())
+                    {
+                        (z, fit, sf, drawn) = (dz, dfit, dsf, Some(ddrawn));
+                    }
+                    if let Some(drawn) = drawn {
+                        estimate = drawn;
+                        kept = true;
+                    } else {
+                        estimate = fit.estimate.upsampled(factor);
+                    }
+                    strip_fit = Some((sf, kept));
+                }
                 // The first offset is the surface calibration of the kernel; only deeper
                 // fits read as burial.
                 let surface = h + self.cfg.z_offsets_m.first().copied().unwrap_or(0.0);
                 let depth = (z - surface).max(0.0);
                 misfit_rel = Some(fit.misfit_rel);
-                let mut estimate = fit.estimate.upsampled(factor);
-                let mut kept = false;
-                if bounded
-                    && let Some((sf, drawn)) =
-                        self.try_strips(&raw, z, &estimate, fit.misfit_rel, field.as_ref())
-                {
-                    if let Some(drawn) = drawn {
-                        estimate = drawn;
-                        kept = true;
-                    }
-                    strip_fit = Some((sf, kept));
-                }
                 (
                     estimate,
                     match (&self.cfg.sheet, bounded) {
@@ -475,7 +499,36 @@ impl Reconstructor {
     }
 }
 
+/// A kernel height, the full fit there, and whether it is the sheet prior's bounded fit.
+type DepthFit = (f64, SparseFit, bool);
+
 impl Reconstructor {
+    /// Where the strips kept at the depth chosen are doubled (`StripPrior::doubled_gap_m`),
+    /// the first deeper full fit (bounded) whose strips are kept, not doubled, and fit
+    /// within `doubled_misfit_factor` of `doubled`'s: its height, fit, strips and drawing.
+    fn undoubled(
+        &self,
+        raw: &Grid,
+        doubled: &strips::StripFit,
+        deeper: Vec<DepthFit>,
+        factor: usize,
+        heights: Option<&HeightField>,
+    ) -> Option<(f64, SparseFit, strips::StripFit, Grid)> {
+        let prior = self.cfg.strips.as_ref()?;
+        let is_doubled =
+            |f: &strips::StripFit| f.doubled(prior.doubled_gap_m, DOUBLED_MAX_ANGLE_DEG);
+        if prior.doubled_gap_m <= 0.0 || !is_doubled(doubled) {
+            return None;
+        }
+        let limit = doubled.misfit_rel * prior.doubled_misfit_factor;
+        deeper.into_iter().filter(|d| d.2).find_map(|(z, fit, _)| {
+            let estimate = fit.estimate.upsampled(factor);
+            let (sf, drawn) = self.try_strips(raw, z, &estimate, fit.misfit_rel, heights)?;
+            let drawn = drawn.filter(|_| sf.misfit_rel <= limit && !is_doubled(&sf))?;
+            Some((z, fit, sf, drawn))
+        })
+    }
+
     /// The strip fit, where the strip prior is on, and its drawing when it is kept (its
     /// misfit within the gate of the sheet fit's). Not tried on a closed loop: a wire is
     /// drawn by its centre line, and 3 cm strips would only approximate it.
@@ -534,14 +587,15 @@ impl Reconstructor {
     /// near the coarse best (`z_full_factor`) are then fitted in full beside that choice,
     /// and the shallowest within `z_full_misfit_factor` of the lowest full misfit is kept:
     /// over rough ground only the full fit tells a shallow burial. The fit returned is
-    /// [`Reconstructor::fit_at`]'s at the depth kept.
-    fn fit_kernel_depth(&mut self, raw: &Grid, h_m: f64) -> (f64, SparseFit, bool) {
+    /// [`Reconstructor::fit_at`]'s at the depth kept, with the other full fits deeper
+    /// than it, shallowest first (for the strips' check of a doubled drawing).
+    fn fit_kernel_depth(&mut self, raw: &Grid, h_m: f64) -> (DepthFit, Vec<DepthFit>) {
         let (model, cfg) = (self.cfg.kernel, self.cfg.sparse);
         let offsets = self.cfg.z_offsets_m.clone();
         if offsets.len() < 2 {
             let z = h_m + offsets.first().copied().unwrap_or(0.0);
             let (fit, bounded) = self.fit_at(raw, z);
-            return (z, fit, bounded);
+            return ((z, fit, bounded), Vec::new());
         }
         // The search runs on a coarser grid with fewer iterations: the misfit's rise
         // for a too-deep kernel shows there already.
@@ -574,12 +628,12 @@ impl Reconstructor {
         if self.cfg.z_full_factor <= 0.0 {
             let z = fits[coarse_pick].0;
             let (fit, bounded) = self.fit_at(raw, z);
-            return (z, fit, bounded);
+            return ((z, fit, bounded), Vec::new());
         }
         // The coarse choice and the deeper depths near the coarse best, fitted in full:
         // a deeper one is taken where its full misfit is the lower.
         let best = fits.iter().map(|f| f.1).fold(f64::INFINITY, f64::min);
-        let mut full: Vec<(f64, SparseFit, bool)> = Vec::new();
+        let mut full: Vec<DepthFit> = Vec::new();
         for (k, &(z, m)) in fits.iter().enumerate() {
             if k == coarse_pick || (z > fits[coarse_pick].0 && m <= best * self.cfg.z_full_factor) {
                 let (fit, bounded) = self.fit_at(raw, z);
@@ -587,7 +641,10 @@ impl Reconstructor {
             }
         }
         let misfits: Vec<(f64, f64)> = full.iter().map(|f| (f.0, f.1.misfit_rel)).collect();
-        full.swap_remove(shallowest_within(&misfits, self.cfg.z_full_misfit_factor))
+        let kept = full.swap_remove(shallowest_within(&misfits, self.cfg.z_full_misfit_factor));
+        full.retain(|f| f.0 > kept.0);
+        full.sort_by(|a, b| a.0.total_cmp(&b.0));
+        (kept, full)
     }
 
     /// The full fit at kernel height `z`: with a sheet prior, the bounded fit where the

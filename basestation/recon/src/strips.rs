@@ -108,6 +108,55 @@ pub struct StripFit {
     pub misfit_rel: f64,
 }
 
+impl StripFit {
+    /// Whether two of the strips run side by side: within `max_angle_deg` of parallel,
+    /// their centre lines at most `max_gap_m` apart, the shorter at least half as long
+    /// as the other and overlapping it along its length by at least half its own. A kernel too shallow for a buried strip draws it
+    /// so, twice at half the amplitude.
+    pub fn doubled(&self, max_gap_m: f64, max_angle_deg: f64) -> bool {
+        let n = self.strips.len();
+        (0..n).any(|i| {
+            (i + 1..n).any(|j| {
+                let (p, q) = (&self.strips[i], &self.strips[j]);
+                let (lp, lq) = (p.length_m(), q.length_m());
+                if lp < 1e-6 || lq < 1e-6 {
+                    return false;
+                }
+                if lp.min(lq) < 0.5 * lp.max(lq) {
+                    return false;
+                }
+                let (long, short) = if lp >= lq { (p, q) } else { (q, p) };
+                let l = long.length_m();
+                let u = [(long.b[0] - long.a[0]) / l, (long.b[1] - long.a[1]) / l];
+                let sl = short.length_m();
+                let v = [
+                    (short.b[0] - short.a[0]) / sl,
+                    (short.b[1] - short.a[1]) / sl,
+                ];
+                let cos = (u[0] * v[0] + u[1] * v[1]).abs().min(1.0);
+                if cos.acos().to_degrees() > max_angle_deg {
+                    return false;
+                }
+                let mid = [
+                    (short.a[0] + short.b[0]) / 2.0,
+                    (short.a[1] + short.b[1]) / 2.0,
+                ];
+                let r = [mid[0] - long.a[0], mid[1] - long.a[1]];
+                if (r[0] * u[1] - r[1] * u[0]).abs() > max_gap_m {
+                    return false;
+                }
+                let t = |pt: [f64; 2]| (pt[0] - long.a[0]) * u[0] + (pt[1] - long.a[1]) * u[1];
+                let (s0, s1) = {
+                    let (x, y) = (t(short.a), t(short.b));
+                    (x.min(y), x.max(y))
+                };
+                let overlap = s1.min(l) - s0.max(0.0);
+                overlap >= 0.5 * sl
+            })
+        })
+    }
+}
+
 /// Distance from `p` to the segment `a`-`b`.
 fn segment_distance(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     segment_distance2(p, a, b).sqrt()
@@ -2106,5 +2155,31 @@ mod tests {
         // 10 cm x 3 cm with round caps of 1.5 cm radius.
         let area = 0.1 * 0.03 + std::f64::consts::PI * 0.015 * 0.015;
         assert!((covered - area).abs() < 0.15 * area, "{covered} vs {area}");
+    }
+
+    #[test]
+    fn strips_side_by_side_read_as_doubled_and_an_es_arms_do_not() {
+        let fit = |pairs: &[([f64; 2], [f64; 2])]| StripFit {
+            strips: pairs.iter().map(|&(a, b)| strip(a, b)).collect(),
+            width_m: 0.03,
+            misfit_rel: 0.0,
+        };
+        // One arm drawn twice, 5 cm apart and a few degrees askew.
+        let twice = fit(&[([0.0, 0.0], [0.3, 0.0]), ([0.02, 0.05], [0.28, 0.06])]);
+        assert!(twice.doubled(0.07, 15.0));
+        // An E's arms, 9 cm apart; an L's arms, square to each other.
+        let e = fit(&[
+            ([0.0, 0.0], [0.3, 0.0]),
+            ([0.0, 0.09], [0.2, 0.09]),
+            ([0.0, 0.18], [0.3, 0.18]),
+        ]);
+        assert!(!e.doubled(0.07, 15.0));
+        let l = fit(&[([0.0, 0.0], [0.3, 0.0]), ([0.0, 0.0], [0.0, 0.2])]);
+        assert!(!l.doubled(0.07, 15.0));
+        // A short stub beside an arm, and two strips in line end to end.
+        let stub = fit(&[([0.0, 0.0], [0.3, 0.0]), ([0.05, 0.03], [0.12, 0.03])]);
+        assert!(!stub.doubled(0.07, 15.0));
+        let in_line = fit(&[([0.0, 0.0], [0.2, 0.0]), ([0.25, 0.01], [0.45, 0.01])]);
+        assert!(!in_line.doubled(0.07, 15.0));
     }
 }

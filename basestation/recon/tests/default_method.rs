@@ -1,7 +1,8 @@
 //! The default method on the simulator's scripted scans: the strip primitives are fitted
 //! on a branched shape and resolve the E's middle bar, and are skipped on a bar, where
 //! they would cost a tenth of a second for nothing; a buried shape gets a deeper kernel,
-//! also over rough ground, where only the full fit tells its depth.
+//! also over rough ground, where only the full fit tells its depth or the strips drawn
+//! twice side by side tell the kernel too shallow.
 
 use demine_recon::{ReconConfig, Reconstructor, Sample, ShapeClass, metrics};
 
@@ -114,6 +115,51 @@ fn over_rough_ground_a_buried_l_is_drawn_with_the_kernel_its_full_fit_prefers() 
         full_iou,
         coarse_iou,
         0.1,
+    );
+}
+
+#[test]
+fn an_l_drawn_twice_side_by_side_at_the_surface_is_drawn_once_with_a_deeper_kernel() {
+    // The L 2 cm down over sloping, undulating ground: the sheet fits at the surface and
+    // 2 cm down are within a few per cent of each other, and at the surface the strips
+    // fit draws each arm twice, 4-6 cm apart, at half the amplitude.
+    let mut scenario = demine_sim::load_scenario("seed-L-0").expect("built-in scenario");
+    for t in &mut scenario.targets {
+        t.depth_m = 0.02;
+    }
+    scenario.terrain.seed = 2;
+    scenario.terrain.undulation_m = 0.06;
+    scenario.terrain.slope = [0.01, -0.005];
+    let mut unchecked = ReconConfig::default();
+    if let Some(strips) = unchecked.strips.as_mut() {
+        strips.doubled_gap_m = 0.0;
+    }
+    let (checked, checked_iou) = reconstruct_scenario(&scenario, ReconConfig::default());
+    let (doubled, doubled_iou) = reconstruct_scenario(&scenario, unchecked);
+    let strips_of = |r: &demine_recon::Reconstruction| {
+        r.strip_fit
+            .as_ref()
+            .filter(|(_, kept)| *kept)
+            .map(|(fit, _)| fit.clone())
+            .expect("strips drawn")
+    };
+    assert!(
+        strips_of(&doubled).doubled(0.07, 15.0),
+        "without the check the arms are not drawn twice: {:?}",
+        strips_of(&doubled).strips
+    );
+    assert!(
+        !strips_of(&checked).doubled(0.07, 15.0),
+        "drawn twice with the check: {:?}",
+        strips_of(&checked).strips
+    );
+    // Measured: 2 cm down and IoU 0.697 with the check, the surface and 0.251 without.
+    read_deeper_and_better(
+        "the L 2 cm down over undulating ground",
+        &checked,
+        checked_iou,
+        doubled_iou,
+        0.2,
     );
 }
 
