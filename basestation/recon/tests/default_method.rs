@@ -95,13 +95,11 @@ fn over_rough_ground_a_buried_l_is_drawn_with_the_kernel_its_full_fit_prefers() 
     // stones. The coarse search cannot tell 2 cm down from the surface there (misfits
     // within 0-1.5 % of each other on the agent's scans); at the surface kernel the
     // strips fit draws each arm twice, at half the amplitude.
-    let mut scenario = demine_sim::load_scenario("seed-L-0").expect("built-in scenario");
-    for t in &mut scenario.targets {
-        t.depth_m = 0.02;
-    }
-    scenario.terrain.roughness_m = 0.008;
-    scenario.terrain.slope = [0.01, -0.005];
-    scenario.terrain.stones = 250;
+    let scenario = l_2cm_down(|terrain| {
+        terrain.roughness_m = 0.008;
+        terrain.slope = [0.01, -0.005];
+        terrain.stones = 250;
+    });
     let coarse_only = ReconConfig {
         z_full_factor: 0.0,
         ..ReconConfig::default()
@@ -123,13 +121,11 @@ fn an_l_drawn_twice_side_by_side_at_the_surface_is_drawn_once_with_a_deeper_kern
     // The L 2 cm down over sloping, undulating ground: the sheet fits at the surface and
     // 2 cm down are within a few per cent of each other, and at the surface the strips
     // fit draws each arm twice, 4-6 cm apart, at half the amplitude.
-    let mut scenario = demine_sim::load_scenario("seed-L-0").expect("built-in scenario");
-    for t in &mut scenario.targets {
-        t.depth_m = 0.02;
-    }
-    scenario.terrain.seed = 2;
-    scenario.terrain.undulation_m = 0.06;
-    scenario.terrain.slope = [0.01, -0.005];
+    let scenario = l_2cm_down(|terrain| {
+        terrain.seed = 2;
+        terrain.undulation_m = 0.06;
+        terrain.slope = [0.01, -0.005];
+    });
     let mut unchecked = ReconConfig::default();
     if let Some(strips) = unchecked.strips.as_mut() {
         strips.doubled_gap_m = 0.0;
@@ -161,6 +157,16 @@ fn an_l_drawn_twice_side_by_side_at_the_surface_is_drawn_once_with_a_deeper_kern
         doubled_iou,
         0.2,
     );
+}
+
+/// The seed L 2 cm down, over the ground `terrain` makes of the seed scenario's.
+fn l_2cm_down(terrain: impl FnOnce(&mut demine_sim::TerrainSpec)) -> demine_sim::Scenario {
+    let mut scenario = demine_sim::load_scenario("seed-L-0").expect("built-in scenario");
+    for t in &mut scenario.targets {
+        t.depth_m = 0.02;
+    }
+    terrain(&mut scenario.terrain);
+    scenario
 }
 
 /// `buried` read at least 1.5 cm down, and its IoU `with` the rule under test above the
