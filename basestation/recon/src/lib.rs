@@ -436,8 +436,6 @@ impl Reconstructor {
                     if let Some(drawn) = drawn {
                         estimate = drawn;
                         kept = true;
-                    } else {
-                        estimate = fit.estimate.upsampled(factor);
                     }
                     strip_fit = Some((sf, kept));
                 }
