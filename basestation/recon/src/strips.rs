@@ -111,24 +111,23 @@ pub struct StripFit {
 impl StripFit {
     /// Whether two of the strips run side by side: within `max_angle_deg` of parallel,
     /// their centre lines at most `max_gap_m` apart, the shorter at least half as long
-    /// as the other and overlapping it along its length by at least half its own. A kernel too shallow for a buried strip draws it
-    /// so, twice at half the amplitude.
+    /// as the other and overlapping it along its length by at least half its own. A
+    /// kernel too shallow for a buried strip draws it so, twice at half the amplitude.
     pub fn doubled(&self, max_gap_m: f64, max_angle_deg: f64) -> bool {
         let n = self.strips.len();
         (0..n).any(|i| {
             (i + 1..n).any(|j| {
                 let (p, q) = (&self.strips[i], &self.strips[j]);
                 let (lp, lq) = (p.length_m(), q.length_m());
-                if lp < 1e-6 || lq < 1e-6 {
+                let ((long, l), (short, sl)) = if lp >= lq {
+                    ((p, lp), (q, lq))
+                } else {
+                    ((q, lq), (p, lp))
+                };
+                if sl < 1e-6 || sl < 0.5 * l {
                     return false;
                 }
-                if lp.min(lq) < 0.5 * lp.max(lq) {
-                    return false;
-                }
-                let (long, short) = if lp >= lq { (p, q) } else { (q, p) };
-                let l = long.length_m();
                 let u = [(long.b[0] - long.a[0]) / l, (long.b[1] - long.a[1]) / l];
-                let sl = short.length_m();
                 let v = [
                     (short.b[0] - short.a[0]) / sl,
                     (short.b[1] - short.a[1]) / sl,
